@@ -1,0 +1,297 @@
+"""The sphere camera model (Geyer-Daniilidis / Mei), seed 000 Sect. 2.2 and 3.3.
+
+Convention, used by every stage and every file of the project:
+
+    x_cam = R_cam_from_world @ X + t_cam_from_world          (metres)
+    s     = x_cam / |x_cam|                                  (point on the unit sphere)
+    p     = R_p @ (s_x, s_y, s_z + xi),  R_p = Ry(tilt_y) Rx(tilt_x)    (K = A_p R_p, Sect. 3.3)
+    m     = (p_x / p_z, p_y / p_z)                           (valid only where p_z > 0)
+    m'    = radial-tangential distortion of m, exactly as cv2.omnidir (eqs. 20-21):
+            m'_x = m_x (1 + k1 r^2 + k2 r^4) + 2 p1 m_x m_y + p2 (r^2 + 2 m_x^2)
+            m'_y = m_y (1 + k1 r^2 + k2 r^4) + p1 (r^2 + 2 m_y^2) + 2 p2 m_x m_y
+    u     = fx m'_x + skew m'_y + cx,   v = fy m'_y + cy     (pixels; (0, 0) is the centre of the
+                                                              top-left pixel)
+
+The physically true image point is q+ (s as above); the second image point q- of the sphere
+model comes from the antipode -s (seed 000 Sect. 2.2). Validity is decided on the ray, by the sign
+of the denominator p_z, never by z > 0: with xi > 0 the camera sees points behind its image plane.
+
+xi = 0 is the pinhole camera, xi = 1 the para-catadioptric one. The intrinsic parameter vector has
+the order of INTRINSIC_NAMES.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+from typing import NamedTuple
+
+import numpy as np
+
+from calib import so3
+
+INTRINSIC_NAMES = ("xi", "fx", "fy", "cx", "cy", "skew", "k1", "k2", "p1", "p2", "tilt_x", "tilt_y")
+N_INTRINSICS = len(INTRINSIC_NAMES)
+_EPS_DENOM = 1e-9
+
+
+def check_points(points: np.ndarray, dim: int, name: str) -> np.ndarray:
+    """Return points as a float (N, dim) array or raise ValueError naming the shape."""
+    arr = np.asarray(points, dtype=float)
+    if arr.ndim != 2 or arr.shape[1] != dim:
+        raise ValueError(f"{name} must have shape (N, {dim}), got {arr.shape}")
+    return arr
+
+
+class Projection(NamedTuple):
+    """Pixels (N, 2), validity (N,) and, when asked for, the Jacobians of the pixels with respect
+    to the camera-frame point (N, 2, 3) and to the intrinsics (N, 2, 12)."""
+
+    pixels: np.ndarray
+    valid: np.ndarray
+    d_point: np.ndarray | None = None
+    d_intrinsics: np.ndarray | None = None
+
+
+def tilt_matrix(tilt_x: float, tilt_y: float) -> np.ndarray:
+    """R_p = Ry(tilt_y) Rx(tilt_x) (seed 000 Sect. 3.3), (3, 3)."""
+    return so3.rot_y(tilt_y) @ so3.rot_x(tilt_x)
+
+
+def _tilt_derivatives(tilt_x: float, tilt_y: float) -> tuple[np.ndarray, np.ndarray]:
+    cx, sx, cy, sy = np.cos(tilt_x), np.sin(tilt_x), np.cos(tilt_y), np.sin(tilt_y)
+    dRx = np.array([[0.0, 0, 0], [0, -sx, -cx], [0, cx, -sx]])
+    dRy = np.array([[-sy, 0, cy], [0, 0.0, 0], [-cy, 0, -sy]])
+    return so3.rot_y(tilt_y) @ dRx, dRy @ so3.rot_x(tilt_x)
+
+
+def distort(m: np.ndarray, k1: float, k2: float, p1: float, p2: float, with_jacobians: bool = False):
+    """Radial-tangential distortion of normalised points m (N, 2), eqs. 20-21 as cv2.omnidir.
+
+    Returns m' (N, 2) and, with_jacobians, dm'/dm (N, 2, 2) and dm'/d(k1, k2, p1, p2) (N, 2, 4).
+    """
+    x, y = m[:, 0], m[:, 1]
+    r2 = x * x + y * y
+    radial = 1 + k1 * r2 + k2 * r2 * r2
+    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    out = np.stack([xd, yd], axis=1)
+    if not with_jacobians:
+        return out
+    drad = 2 * k1 + 4 * k2 * r2  # d radial / d r2 times 2
+    J = np.empty((len(m), 2, 2))
+    J[:, 0, 0] = radial + x * drad * x + 2 * p1 * y + 6 * p2 * x
+    J[:, 0, 1] = x * drad * y + 2 * p1 * x + 2 * p2 * y
+    J[:, 1, 0] = y * drad * x + 2 * p1 * x + 2 * p2 * y
+    J[:, 1, 1] = radial + y * drad * y + 6 * p1 * y + 2 * p2 * x
+    Jd = np.empty((len(m), 2, 4))
+    Jd[:, 0] = np.stack([x * r2, x * r2 * r2, 2 * x * y, r2 + 2 * x * x], axis=1)
+    Jd[:, 1] = np.stack([y * r2, y * r2 * r2, r2 + 2 * y * y, 2 * x * y], axis=1)
+    return out, J, Jd
+
+
+def undistort(md: np.ndarray, k1: float, k2: float, p1: float, p2: float,
+              tol: float = 1e-12, max_iter: int = 50) -> tuple[np.ndarray, np.ndarray]:
+    """Invert `distort` by Newton's method; returns m (N, 2) and a convergence mask (N,).
+
+    Converged points satisfy |distort(m) - md| < tol (normalised units, about 1e-10 px at
+    f = 100 px or more)."""
+    if k1 == 0 and k2 == 0 and p1 == 0 and p2 == 0:
+        return md.copy(), np.all(np.isfinite(md), axis=1)
+    m = md.copy()
+    done = np.zeros(len(md), dtype=bool)
+    for _ in range(max_iter):
+        f, J, _ = distort(m, k1, k2, p1, p2, with_jacobians=True)
+        err = f - md
+        done = np.linalg.norm(err, axis=1) < tol
+        if done.all():
+            break
+        with np.errstate(all="ignore"):
+            step = np.linalg.solve(J, err[:, :, None])[:, :, 0]
+        m = np.where(done[:, None], m, m - step)
+    ok = done & np.all(np.isfinite(m), axis=1)
+    # Points past the fold of the distortion polynomial are not invertible: the Jacobian must keep
+    # a positive determinant there, as it has at the centre.
+    _, J, _ = distort(np.nan_to_num(m), k1, k2, p1, p2, with_jacobians=True)
+    ok &= np.linalg.det(J) > 0
+    return m, ok
+
+
+def project_in_cam(params: np.ndarray, points_in_cam: np.ndarray, *, antipode: bool = False,
+                   with_jacobians: bool = False) -> Projection:
+    """Project camera-frame points (N, 3) with the intrinsics `params` (12,) to pixels (N, 2).
+
+    antipode=True gives the second image point q- of the sphere model (from -s). With
+    with_jacobians, also d pixel / d x_cam (N, 2, 3) and d pixel / d params (N, 2, 12).
+    A point is valid where p_z > 0 and |x_cam| > 0.
+    """
+    xi, fx, fy, cx, cy, sk, k1, k2, p1, p2, tx, ty = (float(v) for v in params)
+    X = check_points(points_in_cam, 3, "points_in_cam")
+    norm = np.linalg.norm(X, axis=1)
+    with np.errstate(all="ignore"):
+        s = X / norm[:, None]
+    if antipode:
+        s = -s
+    a = s.copy()
+    a[:, 2] += xi
+    Rp = tilt_matrix(tx, ty)
+    p = a @ Rp.T
+    valid = (p[:, 2] > _EPS_DENOM) & (norm > 0) & np.all(np.isfinite(X), axis=1)
+    with np.errstate(all="ignore"):
+        inv_z = 1.0 / p[:, 2]
+        m = p[:, :2] * inv_z[:, None]
+    md = distort(m, k1, k2, p1, p2, with_jacobians=with_jacobians)
+    if with_jacobians:
+        md, J_dist, J_dcoef = md
+    u = fx * md[:, 0] + sk * md[:, 1] + cx
+    v = fy * md[:, 1] + cy
+    pixels = np.stack([u, v], axis=1)
+    if not with_jacobians:
+        return Projection(pixels, valid)
+
+    n = len(X)
+    A = np.array([[fx, sk], [0.0, fy]])
+    # dm/dp (N, 2, 3)
+    J_mp = np.zeros((n, 2, 3))
+    J_mp[:, 0, 0] = inv_z
+    J_mp[:, 1, 1] = inv_z
+    J_mp[:, :, 2] = -m * inv_z[:, None]
+    J_pix_m = A @ J_dist  # (N, 2, 2)
+    J_pix_p = J_pix_m @ J_mp  # (N, 2, 3)
+    # ds/dx = (I - s s^T) / |x|  (sign of s does not matter: -s gives -ds, and ds/dx of -s = -(...))
+    sign = -1.0 if antipode else 1.0
+    with np.errstate(all="ignore"):
+        J_sx = sign * (np.eye(3)[None] - s[:, :, None] * s[:, None, :]) / norm[:, None, None]
+    J_point = J_pix_p @ Rp @ J_sx
+    J_int = np.zeros((n, 2, N_INTRINSICS))
+    J_int[:, :, 0] = J_pix_p @ Rp[:, 2]  # xi
+    J_int[:, 0, 1] = md[:, 0]
+    J_int[:, 1, 2] = md[:, 1]
+    J_int[:, 0, 3] = 1.0
+    J_int[:, 1, 4] = 1.0
+    J_int[:, 0, 5] = md[:, 1]
+    J_int[:, :, 6:10] = A @ J_dcoef
+    dRp_dx, dRp_dy = _tilt_derivatives(tx, ty)
+    J_int[:, :, 10] = np.einsum("nij,nj->ni", J_pix_p, a @ dRp_dx.T)
+    J_int[:, :, 11] = np.einsum("nij,nj->ni", J_pix_p, a @ dRp_dy.T)
+    return Projection(pixels, valid, J_point, J_int)
+
+
+def unproject_to_rays(params: np.ndarray, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Lift pixels (N, 2) to unit rays in the camera frame (N, 3) and a validity mask (N,).
+
+    Inverts the model: K^-1, Newton undistortion (to 1e-12 in normalised units), then
+    d = R_p^T (m, 1) and s = lam d - xi e_z with |s| = 1 and lam > 0, the root of
+    lam^2 |d|^2 - 2 lam xi d_z + xi^2 - 1 = 0 with the larger value (the physical q+ branch).
+    Invalid where undistortion fails or, for xi > 1, where no such ray exists.
+    """
+    xi, fx, fy, cx, cy, sk, k1, k2, p1, p2, tx, ty = (float(v) for v in params)
+    uv = check_points(pixels, 2, "pixels")
+    my = (uv[:, 1] - cy) / fy
+    mx = (uv[:, 0] - cx - sk * my) / fx
+    m, ok = undistort(np.stack([mx, my], axis=1), k1, k2, p1, p2)
+    d = np.concatenate([m, np.ones((len(m), 1))], axis=1) @ tilt_matrix(tx, ty)  # R_p^T (m, 1)
+    dd = np.einsum("ni,ni->n", d, d)
+    disc = (xi * d[:, 2]) ** 2 - dd * (xi * xi - 1.0)
+    with np.errstate(all="ignore"):
+        lam = (xi * d[:, 2] + np.sqrt(disc)) / dd
+    rays = lam[:, None] * d
+    rays[:, 2] -= xi
+    ok &= (disc >= 0) & (lam > 0)
+    with np.errstate(all="ignore"):
+        rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    ok &= np.all(np.isfinite(rays), axis=1)
+    rays[~ok] = np.nan
+    return rays, ok
+
+
+@dataclass(frozen=True, kw_only=True)
+class SphereCamera:
+    """Sphere-model camera: intrinsics (see module docstring) and image size in pixels."""
+
+    width: int
+    height: int
+    xi: float
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    skew: float = 0.0
+    k1: float = 0.0
+    k2: float = 0.0
+    p1: float = 0.0
+    p2: float = 0.0
+    tilt_x: float = 0.0
+    tilt_y: float = 0.0
+
+    def __post_init__(self):
+        if not (int(self.width) > 0 and int(self.height) > 0):
+            raise ValueError(f"image size must be positive, got {self.width} x {self.height}")
+        vals = self.params
+        if not np.all(np.isfinite(vals)):
+            raise ValueError(f"camera parameters must be finite, got {dict(zip(INTRINSIC_NAMES, vals))}")
+        if self.xi <= -1 or self.fx <= 0 or self.fy <= 0:
+            raise ValueError(f"need xi > -1 and fx, fy > 0, got xi={self.xi}, fx={self.fx}, fy={self.fy}")
+
+    @property
+    def params(self) -> np.ndarray:
+        """Intrinsics as a (12,) vector in INTRINSIC_NAMES order."""
+        return np.array([getattr(self, n) for n in INTRINSIC_NAMES], dtype=float)
+
+    @classmethod
+    def from_params(cls, params, width: int, height: int) -> "SphereCamera":
+        return cls(width=int(width), height=int(height),
+                   **{n: float(v) for n, v in zip(INTRINSIC_NAMES, params)})
+
+    def with_params(self, params) -> "SphereCamera":
+        return SphereCamera.from_params(params, self.width, self.height)
+
+    def replace(self, **changes) -> "SphereCamera":
+        return replace(self, **changes)
+
+    def as_dict(self) -> dict:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    @property
+    def K(self) -> np.ndarray:
+        """A_p of eq. (1) with fx, fy and skew, (3, 3)."""
+        return np.array([[self.fx, self.skew, self.cx], [0, self.fy, self.cy], [0, 0, 1.0]])
+
+    @property
+    def has_distortion(self) -> bool:
+        return any(v != 0 for v in (self.k1, self.k2, self.p1, self.p2))
+
+    def project(self, points_in_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Camera-frame points (N, 3) -> pixels q+ (N, 2) and validity (N,)."""
+        pr = project_in_cam(self.params, points_in_cam)
+        return pr.pixels, pr.valid
+
+    def project_both(self, points_in_cam: np.ndarray):
+        """Both image points of the sphere model: (q_plus, valid_plus, q_minus, valid_minus)."""
+        plus = project_in_cam(self.params, points_in_cam)
+        minus = project_in_cam(self.params, points_in_cam, antipode=True)
+        return plus.pixels, plus.valid, minus.pixels, minus.valid
+
+    def project_world(self, points_in_world: np.ndarray, R_cam_from_world: np.ndarray,
+                      t_cam_from_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World points (N, 3) with cam_from_world -> pixels (N, 2) and validity (N,)."""
+        X = check_points(points_in_world, 3, "points_in_world")
+        return self.project(X @ np.asarray(R_cam_from_world).T + np.asarray(t_cam_from_world))
+
+    def project_jacobians(self, points_in_cam: np.ndarray) -> Projection:
+        """Pixels, validity and the Jacobians d pixel / d x_cam (N, 2, 3), d pixel / d params (N, 2, 12)."""
+        return project_in_cam(self.params, points_in_cam, with_jacobians=True)
+
+    def unproject(self, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pixels (N, 2) -> unit rays in the camera frame (N, 3) and validity (N,)."""
+        return unproject_to_rays(self.params, pixels)
+
+    def in_image(self, pixels: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        """Mask of pixels inside [-0.5 - margin, W - 0.5 + margin] x [..., H - 0.5 + margin]."""
+        uv = check_points(pixels, 2, "pixels")
+        return ((uv[:, 0] >= -0.5 - margin) & (uv[:, 0] <= self.width - 0.5 + margin)
+                & (uv[:, 1] >= -0.5 - margin) & (uv[:, 1] <= self.height - 0.5 + margin))
+
+
+def pose_jacobian(points_in_cam: np.ndarray, d_point: np.ndarray) -> np.ndarray:
+    """d pixel / d pose (N, 2, 6) for the left perturbation of cam_from_world,
+    x_cam -> exp([w]x) x_cam + tau, ordered (w, tau): d x_cam / d w = -[x_cam]x, d x_cam / d tau = I."""
+    return np.concatenate([-d_point @ so3.skew(points_in_cam), d_point], axis=2)
