@@ -109,10 +109,11 @@ def estimate_pcata(points_in_target: np.ndarray, pixels: np.ndarray) -> DLTResul
     L = lifted.lifted_skew(qn)  # (N, 6, 6)
     # (Qhat^T kron L) vec(P) with vec stacking columns: entry [j, k*6 + r] = Qhat_k L_jr.
     A = np.einsum("nk,njr->njkr", Qhat, L).reshape(6 * len(X), 60)
-    # Each point gives rank 3; QR first keeps the SVD small.
-    Rfac = np.linalg.qr(A, mode="r")
-    _, sv, Vt = np.linalg.svd(Rfac)
-    Pn = Vt[-1].reshape(10, 6).T
+    # The normal matrix (60 x 60) is well conditioned after normalisation; its eigenvectors are
+    # the right singular vectors of A.
+    evals, evecs = np.linalg.eigh(A.T @ A)
+    sv = np.sqrt(np.clip(evals[::-1], 0, None))
+    Pn = evecs[:, 0].reshape(10, 6).T
     P = np.linalg.solve(lifted.lift_matrix(N2), Pn @ lifted.lift_matrix(N3))
     P /= np.linalg.norm(P)
     return DLTResult(P, sv[::-1])
