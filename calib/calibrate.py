@@ -18,18 +18,19 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from calib import so3
 from calib._blas import single_threaded_blas
 from calib.camera import INTRINSIC_NAMES, N_INTRINSICS, SphereCamera, pose_jacobian, project_in_cam
 from calib.correspondences import Correspondences
+from calib.lm import levenberg_marquardt
 from calib.dlt import DegenerateTargetError, decompose_pcata, estimate_pcata
 from calib.pinhole_dlt import estimate_pinhole
 
 log = logging.getLogger(__name__)
 
 CORRELATION_WARNING = 0.98
+PREFER_LIFTED = 4.0
 
 
 class Distortion(enum.Enum):
@@ -94,7 +95,7 @@ class CalibrationResult:
     estimated: tuple[str, ...]
     covariance: np.ndarray  # of the estimated intrinsics
     initial_camera: SphereCamera  # from the linear step
-    cost_history: list[float]  # 0.5 * sum of squared residuals, per Jacobian evaluation
+    cost_history: list[float]  # 0.5 * sum of squared residuals (robust cost), initial then per iteration
     warnings: list[str] = field(default_factory=list)
     iterations: int = 0
 
@@ -114,18 +115,24 @@ def _view_rms(camera: SphereCamera, view: _View, R, t) -> float:
 
 
 def initialise_view(view: _View, width: int, height: int):
-    """Linear initialisation of one view: lifted DLT + decomposition, and the pinhole DLT (the only
-    one that works at xi = 0); the one with the lower reprojection error wins."""
-    candidates = []
-    dec = decompose_pcata(estimate_pcata(view.points, view.pixels).P_cata, width, height)
-    candidates.append(dec)
+    """Linear initialisation of one view: the lifted DLT and its decomposition (seed 000 Sect. 3).
+
+    At xi = 0 the lifted system is degenerate (see calib.pinhole_dlt), so the pinhole DLT is
+    computed too and taken when the lifted one reprojects more than PREFER_LIFTED times worse. The
+    lifted DLT is preferred otherwise: its xi is biased low under noise (Table 1), but it starts the
+    refinement in the right basin and converges in fewer iterations than the pinhole one even when
+    its reprojection error is higher.
+    """
+    lifted_init = decompose_pcata(estimate_pcata(view.points, view.pixels).P_cata, width, height)
+    rms_lifted = _view_rms(lifted_init.camera, view, lifted_init.R_cam_from_world, lifted_init.t_cam_from_world)
     try:
-        candidates.append(estimate_pinhole(view.points, view.pixels, width, height))
+        pinhole = estimate_pinhole(view.points, view.pixels, width, height)
+        rms_pinhole = _view_rms(pinhole.camera, view, pinhole.R_cam_from_world, pinhole.t_cam_from_world)
     except (np.linalg.LinAlgError, ValueError):
-        pass
-    rms = [_view_rms(c.camera, view, c.R_cam_from_world, c.t_cam_from_world) for c in candidates]
-    best = int(np.argmin(rms))
-    return candidates[best], rms[best]
+        return lifted_init, rms_lifted
+    if not rms_lifted <= PREFER_LIFTED * rms_pinhole:
+        return pinhole, rms_pinhole
+    return lifted_init, rms_lifted
 
 
 class _Problem:
@@ -138,8 +145,6 @@ class _Problem:
         self.views, self.base, self.free = views, camera.params, free
         self.nf = int(free.sum())
         self.sizes = [2 * len(v.points) for v in views]
-        self.history: list[float] = []
-        self._last = None  # (x, residuals): scipy asks for the residuals again at the Jacobian's x
 
     def pack(self, camera: SphereCamera, poses) -> np.ndarray:
         parts = [camera.params[self.free]]
@@ -155,55 +160,41 @@ class _Problem:
         return params, poses
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
-        if self._last is not None and np.array_equal(self._last[0], x):
-            return self._last[1]
         params, poses = self.unpack(x)
-        out = []
-        for v, (R, t) in zip(self.views, poses):
-            pr = project_in_cam(params, v.points @ R.T + t)
-            out.append((pr.pixels - v.pixels).ravel())
-        r = np.nan_to_num(np.concatenate(out), nan=1e6, posinf=1e6, neginf=-1e6)
-        self._last = (x.copy(), r)
-        return r
+        r = np.concatenate([(project_in_cam(params, v.points @ R.T + t).pixels - v.pixels).ravel()
+                            for v, (R, t) in zip(self.views, poses)])
+        return np.nan_to_num(r, nan=1e6, posinf=1e6, neginf=-1e6)
 
-    def jacobian(self, x: np.ndarray) -> np.ndarray:
+    def residuals_and_jacobian(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         params, poses = self.unpack(x)
-        J = np.zeros((sum(self.sizes), len(x)))
+        m = sum(self.sizes)
+        J = np.zeros((m, len(x)))
+        r = np.empty(m)
         row = 0
         for i, (v, (R, t)) in enumerate(zip(self.views, poses)):
             RX = v.points @ R.T
             pr = project_in_cam(params, RX + t, with_jacobians=True)
             n = 2 * len(v.points)
+            r[row:row + n] = (pr.pixels - v.pixels).ravel()
             J[row:row + n, : self.nf] = pr.d_intrinsics[:, :, self.free].reshape(n, self.nf)
             Jl = so3.left_jacobian(x[self.nf + 6 * i: self.nf + 6 * i + 3])
-            J_rot = -(pr.d_point @ so3.skew(RX)) @ Jl
             c = self.nf + 6 * i
-            J[row:row + n, c:c + 3] = J_rot.reshape(n, 3)
+            # d^T (-[x]_x) = (x cross d)^T for each pixel row d of d pixel / d x_cam.
+            J[row:row + n, c:c + 3] = (np.cross(RX[:, None, :], pr.d_point) @ Jl).reshape(n, 3)
             J[row:row + n, c + 3:c + 6] = pr.d_point.reshape(n, 3)
             row += n
-        self.history.append(0.5 * float(np.sum(self.residuals(x) ** 2)))
-        return np.nan_to_num(J)
+        return np.nan_to_num(r, nan=1e6, posinf=1e6, neginf=-1e6), np.nan_to_num(J)
 
 
 def refine(views: list[_View], camera: SphereCamera, poses, free: np.ndarray, *, loss: Loss = Loss.LINEAR,
            loss_scale_px: float = 2.0, max_iterations: int = 100, callback: Callable[[int, float], None] | None = None):
-    """Levenberg-Marquardt (trust-region for robust losses) on the reprojection error.
+    """Levenberg-Marquardt (calib.lm) on the reprojection error, robust loss by IRLS.
 
-    Returns (camera, poses, scipy result, problem)."""
+    Returns (camera, poses, LMResult, problem)."""
     prob = _Problem(views, camera, free)
-    x0 = prob.pack(camera, poses)
-    jac = prob.jacobian
-    if callback is not None:
-        def jac(x):  # noqa: E306 - report after each Jacobian evaluation, i.e. per iteration
-            J = prob.jacobian(x)
-            callback(len(prob.history), prob.history[-1])
-            return J
-    if loss is Loss.LINEAR and sum(prob.sizes) >= len(x0):
-        res = least_squares(prob.residuals, x0, jac=jac, method="lm", xtol=1e-10, ftol=1e-12, gtol=1e-12,
-                            max_nfev=max_iterations * (len(x0) + 1))
-    else:
-        res = least_squares(prob.residuals, x0, jac=jac, method="trf", loss=loss.value, f_scale=loss_scale_px,
-                            xtol=1e-10, ftol=1e-12, gtol=1e-12, max_nfev=max_iterations, x_scale="jac")
+    res = levenberg_marquardt(prob.residuals, prob.residuals_and_jacobian, prob.pack(camera, poses), group=2,
+                              loss=loss.value, loss_scale=loss_scale_px, max_iterations=max_iterations,
+                              callback=callback)
     params, new_poses = prob.unpack(res.x)
     return camera.with_params(params), new_poses, res, prob
 
@@ -244,11 +235,10 @@ def run(options: CalibrationOptions, correspondences: Correspondences,
     camera, poses, res, prob = refine(views, cam0, poses, free, loss=options.loss, loss_scale_px=options.loss_scale_px,
                                       max_iterations=options.max_iterations, callback=progress)
     warnings: list[str] = []
-    r = prob.residuals(res.x)
+    r = res.residuals
     n_obs, n_par = len(r), len(res.x)
-    sigma2 = float(np.sum(r**2) / max(n_obs - n_par, 1))
-    J = prob.jacobian(res.x) if options.loss is Loss.LINEAR else res.jac
-    prob.history.pop()  # that evaluation was for the covariance, not an iteration
+    sigma2 = float(2 * res.cost / max(n_obs - n_par, 1))
+    J = res.jac  # at the solution (for robust losses, weighted so that J^T J is the Gauss-Newton Hessian)
     try:
         cov_full = sigma2 * np.linalg.inv(J.T @ J)
     except np.linalg.LinAlgError:
@@ -267,6 +257,8 @@ def run(options: CalibrationOptions, correspondences: Correspondences,
                                 "their individual values are poorly determined")
     if not res.success:
         warnings.append(f"refinement did not converge: {res.message}")
+    if not np.isfinite(cov_full).all() or np.any(np.diag(cov_full) <= 0):
+        warnings.append("the information matrix is near-singular: some parameters are not determined by the data")
     images = {}
     for v, (R, t) in zip(views, poses):
         images[v.image] = ImageResult(R, t, _view_rms(camera, v, R, t), len(v.points))
@@ -277,4 +269,4 @@ def run(options: CalibrationOptions, correspondences: Correspondences,
     return CalibrationResult(
         camera=camera, images=images, rms_px=float(np.sqrt(np.mean(r**2) * 2)),
         std={n: float(s) for n, s in zip(names, std_vals)}, correlation=corr, estimated=names, covariance=cov,
-        initial_camera=cam0, cost_history=list(prob.history), warnings=warnings, iterations=len(prob.history))
+        initial_camera=cam0, cost_history=list(res.history), warnings=warnings, iterations=res.iterations)

@@ -73,7 +73,8 @@ def distort(m: np.ndarray, k1: float, k2: float, p1: float, p2: float, with_jaco
     radial = 1 + k1 * r2 + k2 * r2 * r2
     xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
     yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-    out = np.stack([xd, yd], axis=1)
+    out = np.empty_like(m)
+    out[:, 0], out[:, 1] = xd, yd
     if not with_jacobians:
         return out
     drad = 2 * k1 + 4 * k2 * r2  # d radial / d r2 times 2
@@ -83,8 +84,9 @@ def distort(m: np.ndarray, k1: float, k2: float, p1: float, p2: float, with_jaco
     J[:, 1, 0] = y * drad * x + 2 * p1 * x + 2 * p2 * y
     J[:, 1, 1] = radial + y * drad * y + 6 * p1 * y + 2 * p2 * x
     Jd = np.empty((len(m), 2, 4))
-    Jd[:, 0] = np.stack([x * r2, x * r2 * r2, 2 * x * y, r2 + 2 * x * x], axis=1)
-    Jd[:, 1] = np.stack([y * r2, y * r2 * r2, r2 + 2 * y * y, 2 * x * y], axis=1)
+    xy2 = 2 * x * y
+    Jd[:, 0, 0], Jd[:, 0, 1], Jd[:, 0, 2], Jd[:, 0, 3] = x * r2, x * r2 * r2, xy2, r2 + 2 * x * x
+    Jd[:, 1, 0], Jd[:, 1, 1], Jd[:, 1, 2], Jd[:, 1, 3] = y * r2, y * r2 * r2, r2 + 2 * y * y, xy2
     return out, J, Jd
 
 
@@ -125,50 +127,52 @@ def project_in_cam(params: np.ndarray, points_in_cam: np.ndarray, *, antipode: b
     """
     xi, fx, fy, cx, cy, sk, k1, k2, p1, p2, tx, ty = (float(v) for v in params)
     X = check_points(points_in_cam, 3, "points_in_cam")
-    norm = np.linalg.norm(X, axis=1)
+    norm = np.sqrt(np.einsum("ni,ni->n", X, X))
     with np.errstate(all="ignore"):
         s = X / norm[:, None]
     if antipode:
         s = -s
     a = s.copy()
     a[:, 2] += xi
+    tilted = bool(tx or ty)
     Rp = tilt_matrix(tx, ty)
-    p = a @ Rp.T
-    valid = (p[:, 2] > _EPS_DENOM) & (norm > 0) & np.all(np.isfinite(X), axis=1)
+    p = a @ Rp.T if tilted else a
+    valid = (p[:, 2] > _EPS_DENOM) & (norm > 0) & np.isfinite(norm)
     with np.errstate(all="ignore"):
         inv_z = 1.0 / p[:, 2]
         m = p[:, :2] * inv_z[:, None]
     md = distort(m, k1, k2, p1, p2, with_jacobians=with_jacobians)
     if with_jacobians:
         md, J_dist, J_dcoef = md
-    u = fx * md[:, 0] + sk * md[:, 1] + cx
-    v = fy * md[:, 1] + cy
-    pixels = np.stack([u, v], axis=1)
+    pixels = np.empty_like(md)
+    pixels[:, 0] = fx * md[:, 0] + sk * md[:, 1] + cx
+    pixels[:, 1] = fy * md[:, 1] + cy
     if not with_jacobians:
         return Projection(pixels, valid)
 
     n = len(X)
-    A = np.array([[fx, sk], [0.0, fy]])
-    # dm/dp (N, 2, 3)
-    J_mp = np.zeros((n, 2, 3))
-    J_mp[:, 0, 0] = inv_z
-    J_mp[:, 1, 1] = inv_z
-    J_mp[:, :, 2] = -m * inv_z[:, None]
-    J_pix_m = A @ J_dist  # (N, 2, 2)
-    J_pix_p = J_pix_m @ J_mp  # (N, 2, 3)
-    # ds/dx = (I - s s^T) / |x|  (sign of s does not matter: -s gives -ds, and ds/dx of -s = -(...))
+    # d pixel / d m = A_p[:2, :2] @ d m'/d m, then through m = p_xy / p_z.
+    J_pix_m = np.empty((n, 2, 2))
+    J_pix_m[:, 0] = fx * J_dist[:, 0] + sk * J_dist[:, 1]
+    J_pix_m[:, 1] = fy * J_dist[:, 1]
+    J_pix_p = np.empty((n, 2, 3))
+    J_pix_p[:, :, :2] = J_pix_m * inv_z[:, None, None]
+    J_pix_p[:, :, 2] = -(J_pix_m[:, :, 0] * m[:, 0:1] + J_pix_m[:, :, 1] * m[:, 1:2]) * inv_z[:, None]
+    J_pix_a = J_pix_p @ Rp if tilted else J_pix_p
+    # ds/dx = (I - s s^T) / |x|, negated for the antipode -s.
     sign = -1.0 if antipode else 1.0
     with np.errstate(all="ignore"):
-        J_sx = sign * (np.eye(3)[None] - s[:, :, None] * s[:, None, :]) / norm[:, None, None]
-    J_point = J_pix_p @ Rp @ J_sx
+        Js = J_pix_a - np.einsum("nij,nj->ni", J_pix_a, s)[:, :, None] * s[:, None, :]
+        J_point = Js * (sign / norm)[:, None, None]
     J_int = np.zeros((n, 2, N_INTRINSICS))
-    J_int[:, :, 0] = J_pix_p @ Rp[:, 2]  # xi
+    J_int[:, :, 0] = J_pix_a[:, :, 2]  # xi
     J_int[:, 0, 1] = md[:, 0]
     J_int[:, 1, 2] = md[:, 1]
     J_int[:, 0, 3] = 1.0
     J_int[:, 1, 4] = 1.0
     J_int[:, 0, 5] = md[:, 1]
-    J_int[:, :, 6:10] = A @ J_dcoef
+    J_int[:, 0, 6:10] = fx * J_dcoef[:, 0] + sk * J_dcoef[:, 1]
+    J_int[:, 1, 6:10] = fy * J_dcoef[:, 1]
     dRp_dx, dRp_dy = _tilt_derivatives(tx, ty)
     J_int[:, :, 10] = np.einsum("nij,nj->ni", J_pix_p, a @ dRp_dx.T)
     J_int[:, :, 11] = np.einsum("nij,nj->ni", J_pix_p, a @ dRp_dy.T)

@@ -107,11 +107,15 @@ def estimate_pcata(points_in_target: np.ndarray, pixels: np.ndarray) -> DLTResul
     qn = np.hstack([uv, np.ones((len(uv), 1))]) @ N2.T
     Qhat = lifted.lift(Qn)  # (N, 10)
     L = lifted.lifted_skew(qn)  # (N, 6, 6)
-    # (Qhat^T kron L) vec(P) with vec stacking columns: entry [j, k*6 + r] = Qhat_k L_jr.
-    A = np.einsum("nk,njr->njkr", Qhat, L).reshape(6 * len(X), 60)
-    # The normal matrix (60 x 60) is well conditioned after normalisation; its eigenvectors are
-    # the right singular vectors of A.
-    evals, evecs = np.linalg.eigh(A.T @ A)
+    # Rows (Qhat^T kron L) vec(P) with vec stacking columns: entry [j, k*6 + r] = Qhat_k L_jr.
+    # Their normal matrix is sum_n (Qhat Qhat^T) kron (L^T L), formed without building A:
+    # entry [(k, r), (l, s)] = sum_n Qhat_nk Qhat_nl (L^T L)_nrs. After normalisation it is well
+    # conditioned, and its eigenvectors are the right singular vectors of A.
+    n = len(X)
+    QQ = (Qhat[:, :, None] * Qhat[:, None, :]).reshape(n, 100)
+    LL = np.einsum("njr,njs->nrs", L, L).reshape(n, 36)
+    AtA = (QQ.T @ LL).reshape(10, 10, 6, 6).transpose(0, 2, 1, 3).reshape(60, 60)
+    evals, evecs = np.linalg.eigh(AtA)
     sv = np.sqrt(np.clip(evals[::-1], 0, None))
     Pn = evecs[:, 0].reshape(10, 6).T
     P = np.linalg.solve(lifted.lift_matrix(N2), Pn @ lifted.lift_matrix(N3))
