@@ -444,9 +444,9 @@ class RelativePoseResult:
     R_cam2_from_cam1: np.ndarray = field(repr=False)
     t_cam2_from_cam1: np.ndarray = field(repr=False)
     inlier_mask: np.ndarray = field(repr=False)
-    n_inliers: int = 0
-    residuals_deg: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
-    iterations: int = 0
+    n_inliers: int
+    residuals_deg: np.ndarray = field(repr=False)
+    iterations: int
 
 
 def _fail(n: int, message: str, iterations: int = 0, residuals=None, mask=None) -> RelativePoseResult:
