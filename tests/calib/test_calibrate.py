@@ -1,0 +1,119 @@
+"""Calibration stage end to end on simulated data (seeded), options, uncertainty, solver check."""
+import numpy as np
+import pytest
+from scipy.optimize import least_squares
+
+from calib import calibrate as C
+from calib.mirror import mirror_from_sphere, psi_from_xi, real_focal_length, sphere_from_mirror
+from datasets.simulate import seed_setup
+
+
+def _run(sim, **opts):
+    return C.run(C.CalibrationOptions(width=sim.camera.width, height=sim.camera.height, **opts), sim.correspondences)
+
+
+@pytest.mark.parametrize("xi,f", [(0.96, 360.0), (1.0, 360.0), (0.0, 300.0), (0.6, 210.0)])
+def test_recovers_truth_within_uncertainty(xi, f):
+    sim = seed_setup(xi=xi, f=f, noise_px=1.0, seed=3)
+    res = _run(sim)
+    cam = res.camera
+    for name in ("xi", "fx", "fy", "cx", "cy"):
+        err = getattr(cam, name) - getattr(sim.camera, name)
+        assert abs(err) < 4 * res.std[name], (name, err, res.std[name])
+        assert 0 < res.std[name] < {"xi": 0.01, "fx": 2, "fy": 2, "cx": 2, "cy": 2}[name]
+    assert 1.2 < res.rms_px < 1.6  # sqrt(2) px expected for 1 px per coordinate
+    hist = np.array(res.cost_history)
+    assert np.all(np.diff(hist) <= 1e-9 * hist[0])
+
+
+def test_noise_free_is_exact_and_pose_recovered():
+    sim = seed_setup(xi=0.8, f=270, noise_px=0.0, n_images=2, rotation_deg=5)
+    res = _run(sim)
+    np.testing.assert_allclose(res.camera.params[:5], sim.camera.params[:5], rtol=1e-8, atol=1e-8)
+    for name, (R, t) in sim.poses.items():
+        np.testing.assert_allclose(res.images[name].R_cam_from_world, R, atol=1e-9)
+        np.testing.assert_allclose(res.images[name].t_cam_from_world, t, atol=1e-9)
+    assert res.rms_px < 1e-6
+
+
+def test_lm_agrees_with_scipy_least_squares():
+    sim = seed_setup(xi=0.9, f=330, noise_px=1.0, seed=5, n_images=2)
+    views = C._views(sim.correspondences)
+    inits = [C.initialise_view(v, 1000, 1000)[0] for v in views]
+    free = C.CalibrationOptions(width=1000, height=1000).free_mask()
+    poses = [(d.R_cam_from_world, d.t_cam_from_world) for d in inits]
+    _, _, res, prob = C.refine(views, inits[0].camera, poses, free)
+    ref = least_squares(prob.residuals, prob.pack(inits[0].camera, poses),
+                        jac=lambda x: prob.residuals_and_jacobian(x)[1], method="lm", xtol=1e-15, ftol=1e-15)
+    assert abs(res.cost - ref.cost) <= 1e-9 * ref.cost
+
+
+@pytest.mark.parametrize("distortion,tilt", [(C.Distortion.RADTAN, False), (C.Distortion.RADIAL, True)])
+def test_distortion_and_tilt_rays_match(distortion, tilt):
+    extra = dict(k1=-0.05, k2=0.01, p1=1e-3, p2=-5e-4) if not tilt else dict(k1=-0.05, tilt_x=0.01, tilt_y=-0.02)
+    sim = seed_setup(xi=0.9, f=330, noise_px=0.5, seed=8, n_images=3, **extra)
+    res = _run(sim, distortion=distortion, tilt=tilt)
+    plain = _run(sim)  # the same data without the distortion/tilt terms
+
+    def ray_errors_deg(cam):
+        # parameters trade off; compare back-projected rays over a grid covering the image instead
+        # over the part of the image the data cover (the disc out to the farthest observation)
+        u, v = np.meshgrid(np.linspace(0, 1000, 41), np.linspace(0, 1000, 41))
+        grid = np.c_[u.ravel(), v.ravel()]
+        reach = np.linalg.norm(sim.correspondences.pixels - 500, axis=1).max()
+        grid = grid[np.linalg.norm(grid - 500, axis=1) <= reach]
+        r1, ok1 = sim.camera.unproject(grid)
+        r2, ok2 = cam.unproject(grid)
+        assert (ok1 & ok2).mean() > 0.9
+        return np.degrees(np.arccos(np.clip(np.sum(r1[ok1 & ok2] * r2[ok1 & ok2], axis=1), -1, 1)))
+
+    # Near the centre 1 px is (1 + xi) / f rad = 0.33 deg here, and the principal point is known to
+    # about 0.2 px at 0.5 px noise: a median of a few hundredths of a degree is the noise floor.
+    ang = ray_errors_deg(res.camera)
+    assert np.median(ang) < 0.08 and ang.max() < 0.3
+    ang_plain = ray_errors_deg(plain.camera)
+    assert np.median(ang_plain) > 0.3  # the model terms are needed: without them the rays are off
+    assert 0.6 < res.rms_px < 0.8 < 1.2 < plain.rms_px
+
+
+def test_tilt_with_tangential_is_refused():
+    with pytest.raises(ValueError, match="tilt and tangential"):
+        C.CalibrationOptions(width=10, height=10, tilt=True, distortion=C.Distortion.RADTAN)
+
+
+def test_robust_loss_resists_outliers():
+    sim = seed_setup(xi=0.96, f=360, noise_px=1.0, seed=9)
+    corr = sim.correspondences
+    rng = np.random.default_rng(9)
+    bad = rng.choice(len(corr), 15, replace=False)
+    corr.pixels[bad] += rng.normal(scale=40, size=(15, 2))
+    plain = C.run(C.CalibrationOptions(width=1000, height=1000), corr)
+    robust = C.run(C.CalibrationOptions(width=1000, height=1000, loss=C.Loss.CAUCHY, loss_scale_px=2.0), corr)
+    assert abs(robust.camera.xi - 0.96) < abs(plain.camera.xi - 0.96) or abs(robust.camera.xi - 0.96) < 0.003
+    assert abs(robust.camera.fx - 360) < 1.5
+
+
+def test_correlation_warning():
+    sim = seed_setup(xi=0.9, f=330, noise_px=1.0, seed=2, k1=-0.05)
+    res = _run(sim, distortion=C.Distortion.RADIAL)
+    assert any("correlated" in w and "xi" in w for w in res.warnings)
+    assert res.correlation.shape == (len(res.estimated),) * 2
+
+
+def test_degenerate_image_named():
+    sim = seed_setup(xi=0.9, f=330)
+    corr = sim.correspondences
+    keep = corr.plane != "z0"
+    from calib.correspondences import Correspondences
+    two = Correspondences(corr.image[keep], corr.plane[keep], corr.points[keep], corr.pixels[keep])
+    with pytest.raises(ValueError, match="image img00: degenerate target"):
+        C.run(C.CalibrationOptions(width=1000, height=1000), two)
+
+
+def test_real_system_relations():
+    xi, psi = sphere_from_mirror(0.1, 0.02)
+    assert psi == pytest.approx(psi_from_xi(xi))
+    assert mirror_from_sphere(xi, 0.1) == pytest.approx(0.02)
+    assert real_focal_length(300.0, 0.6) == pytest.approx(375.0)
+    assert real_focal_length(300.0, 1.0) == float("inf")
+    assert real_focal_length(300.0, 0.0) == 300.0
