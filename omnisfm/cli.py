@@ -1,0 +1,169 @@
+"""The `omnisfm` command. It only parses arguments, builds options and calls the stages.
+
+Errors in the input end with a one-line message on stderr and exit status 2; no output file is
+written then (every file is written atomically).
+"""
+from __future__ import annotations
+
+import logging
+import sys
+from pathlib import Path
+
+import click
+import numpy as np
+
+log = logging.getLogger("omnisfm")
+
+
+class UserError(Exception):
+    """Bad input: reported as one line, exit status 2."""
+
+
+def _fail(msg: str):
+    raise UserError(msg)
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.option("-v", "--verbose", count=True, help="More log output (-v info, -vv debug).")
+@click.option("-q", "--quiet", is_flag=True, help="Only errors.")
+def cli(verbose: int, quiet: bool):
+    """Calibration and structure from motion for omnidirectional (catadioptric, fisheye) cameras."""
+    level = logging.ERROR if quiet else (logging.WARNING, logging.INFO, logging.DEBUG)[min(verbose, 2)]
+    logging.basicConfig(level=level, format="%(levelname)s: %(message)s", stream=sys.stderr)
+
+
+def _iteration_progress(label: str):
+    """A progress callback printing the cost per iteration on stderr when it is a terminal."""
+    if not sys.stderr.isatty():
+        return None
+
+    def report(iteration: int, cost: float):
+        click.echo(f"\r{label}: iteration {iteration:3d}  cost {cost:.6g}   ", err=True, nl=False)
+
+    return report
+
+
+def _end_progress(progress):
+    if progress is not None:
+        click.echo("", err=True)
+
+
+@cli.command()
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
+@click.option("--xi", default=0.96, show_default=True, type=float)
+@click.option("--f", "focal", default=360.0, show_default=True, type=float, help="Focal length fx = fy (px).")
+@click.option("--distance", default=0.45, show_default=True, type=float, help="Camera to target corner (m).")
+@click.option("--rotation", default=0.0, show_default=True, type=float, help="Turn away from the diagonal (deg).")
+@click.option("--noise", default=1.0, show_default=True, type=float, help="Gaussian pixel noise sigma (px).")
+@click.option("--images", "n_images", default=1, show_default=True, type=click.IntRange(1, 100))
+@click.option("--size", default=1000, show_default=True, type=click.IntRange(16, 20000), help="Square image size (px).")
+@click.option("--k1", default=0.0, type=float)
+@click.option("--k2", default=0.0, type=float)
+@click.option("--p1", default=0.0, type=float)
+@click.option("--p2", default=0.0, type=float)
+@click.option("--tilt-x", default=0.0, type=float, help="rad")
+@click.option("--tilt-y", default=0.0, type=float, help="rad")
+@click.option("--seed", default=0, show_default=True, type=int)
+def simulate(out_dir, xi, focal, distance, rotation, noise, n_images, size, k1, k2, p1, p2, tilt_x, tilt_y, seed):
+    """Simulate the seed's three-plane target: DIR/correspondences.csv and DIR/truth.yaml."""
+    import yaml
+
+    from calib.correspondences import write_csv
+    from calib.fileio import atomic_write_text, camera_to_dict
+    from datasets.simulate import seed_setup
+
+    if not (distance > 0 and noise >= 0 and focal > 0 and xi >= 0):
+        _fail("need --distance > 0, --noise >= 0, --f > 0 and --xi >= 0")
+    sim = seed_setup(xi=xi, f=focal, distance=distance, noise_px=noise, n_images=n_images, rotation_deg=rotation,
+                     size=size, seed=seed, k1=k1, k2=k2, p1=p1, p2=p2, tilt_x=tilt_x, tilt_y=tilt_y)
+    counts = {k: len(v) for k, v in sim.correspondences.by_image().items()}
+    if min(counts.values(), default=0) < 20:
+        _fail(f"too few target points fall inside the image ({counts}); change --f, --xi or --distance")
+    truth = camera_to_dict(sim.camera)
+    truth["noise_px"] = noise
+    truth["seed"] = seed
+    truth["images"] = {name: {"R_cam_from_world": R.tolist(), "t_cam_from_world": t.tolist(), "n_points": counts[name]}
+                       for name, (R, t) in sim.poses.items()}
+    out = Path(out_dir)
+    write_csv(out / "correspondences.csv", sim.correspondences)
+    atomic_write_text(out / "truth.yaml", yaml.safe_dump(truth, sort_keys=False))
+    click.echo(f"wrote {out / 'correspondences.csv'} ({len(sim.correspondences)} points in {n_images} image(s)) "
+               f"and {out / 'truth.yaml'}")
+
+
+@cli.command()
+@click.option("--correspondences", "corr_path", required=True, type=click.Path(dir_okay=False),
+              help="CSV with header image,plane,X,Y,Z,u,v.")
+@click.option("--image-size", nargs=2, type=int, required=True, metavar="W H")
+@click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False), help="calib.yaml to write.")
+@click.option("--distortion", type=click.Choice(["none", "radial", "radtan"]), default="none", show_default=True)
+@click.option("--tilt", is_flag=True, help="Estimate the tilt R_p (not with radtan).")
+@click.option("--skew", "est_skew", is_flag=True, help="Estimate the skew.")
+@click.option("--robust", is_flag=True, help="Robust loss (Huber unless --robust-loss says otherwise).")
+@click.option("--robust-loss", type=click.Choice(["huber", "cauchy"]), default="huber", show_default=True)
+@click.option("--robust-scale", type=float, default=2.0, show_default=True, help="Robust loss scale (px).")
+@click.option("--rerun", "rrd_path", type=click.Path(dir_okay=False), help="Write a rerun recording.")
+def calibrate(corr_path, image_size, out_path, distortion, tilt, est_skew, robust, robust_loss, robust_scale, rrd_path):
+    """Calibrate from 3D-2D correspondences of a target on three or more planes."""
+    from calib import calibrate as C
+    from calib.correspondences import read_csv
+    from calib.fileio import write_calibration
+
+    w, h = image_size
+    if w <= 0 or h <= 0:
+        _fail(f"image size must be positive, got {w} x {h}")
+    if robust_scale <= 0:
+        _fail("--robust-scale must be positive")
+    corr = read_csv(corr_path)
+    corr.validate(w, h)
+    options = C.CalibrationOptions(width=w, height=h, distortion=C.Distortion(distortion), tilt=tilt, skew=est_skew,
+                                   loss=C.Loss(robust_loss) if robust else C.Loss.LINEAR, loss_scale_px=robust_scale)
+    progress = _iteration_progress("calibrate")
+    result = C.run(options, corr, progress=progress)
+    _end_progress(progress)
+    if rrd_path:
+        from omnisfm import viz
+
+        with viz.recording(rrd_path) as rec:
+            viz.log_calibration(rec, result, corr)
+    write_calibration(out_path, result)
+    _print_calibration(result)
+    click.echo(f"wrote {out_path}" + (f" and {rrd_path}" if rrd_path else ""))
+
+
+def _print_calibration(result) -> None:
+    cam = result.camera
+    click.echo(f"RMS {result.rms_px:.3f} px over {sum(im.n_points for im in result.images.values())} points "
+               f"in {len(result.images)} image(s), {result.iterations} iterations")
+    for name in ("xi", "fx", "fy", "cx", "cy", "skew", "k1", "k2", "p1", "p2", "tilt_x", "tilt_y"):
+        if name in result.std:
+            click.echo(f"  {name:7s} {getattr(cam, name):12.6g}  +- {result.std[name]:.3g}")
+    for name, im in result.images.items():
+        click.echo(f"  image {name}: {im.n_points} points, RMS {im.rms_px:.3f} px")
+    if result.warnings:
+        click.echo(f"  {len(result.warnings)} warning(s), shown above")
+
+
+def main(argv=None) -> int:
+    """Entry point: run the command, turning bad input into one line and exit status 2."""
+    from calib.correspondences import InputError
+
+    try:
+        cli.main(args=argv, prog_name="omnisfm", standalone_mode=False)
+    except click.exceptions.Abort:
+        click.echo("aborted", err=True)
+        return 1
+    except click.exceptions.Exit as e:
+        return e.exit_code
+    except click.ClickException as e:
+        e.show()
+        return 2
+    except (UserError, InputError, ValueError, OSError, np.linalg.LinAlgError) as e:
+        msg = " ".join(str(e).split()) or type(e).__name__
+        click.echo(f"omnisfm: error: {msg}", err=True)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,109 @@
+"""Visualisation: logs the results of every stage to a rerun recording (.rrd).
+
+This module only reads results; no computation imports it. Entity layout (3D in metres, the world
+or target frame at `world`; cameras as ChildFromParent transforms, i.e. cam_from_world):
+
+    world/target/points                Points3D of the calibration target, coloured by face
+    world/cameras/<image>              Transform3D cam_from_world + axis glyph (360-degree cameras
+                                       have no meaningful frustum)
+    images/<image>/measured            Points2D, the detected / given pixels
+    images/<image>/reprojected         Points2D, the calibrated model's projections
+    images/<image>/residuals           Arrows2D from measured to reprojected
+    plots/calibration/cost             Scalars on the `iteration` timeline
+    plots/calibration/rms_px/<image>   per-image RMS (one Scalars value)
+"""
+from __future__ import annotations
+
+import os
+import re
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+
+FACE_COLOURS = np.array([[230, 80, 60], [70, 170, 90], [60, 110, 220], [220, 180, 50], [160, 90, 200], [90, 200, 210]],
+                        dtype=np.uint8)
+
+
+def entity_name(name: str) -> str:
+    """A rerun-safe path component for an image or track name."""
+    return re.sub(r"[^A-Za-z0-9_.-]", "_", str(name)) or "_"
+
+
+@contextmanager
+def recording(path, application_id: str = "omnisfm"):
+    """A rerun RecordingStream written to `path` atomically: the file appears only when the block
+    finishes without an error."""
+    import rerun as rr
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    rec = rr.RecordingStream(application_id)
+    rec.save(tmp)
+    try:
+        rec.log("world", rr.ViewCoordinates.RDF, static=True)
+        yield rec
+        rec.flush()
+        rec.disconnect()
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def face_colours(labels) -> np.ndarray:
+    """A colour per point from its face label (unlabelled points grey)."""
+    labels = np.asarray(labels, dtype=object)
+    out = np.full((len(labels), 3), 180, dtype=np.uint8)
+    for i, lab in enumerate(sorted({str(v) for v in labels if str(v)})):
+        out[labels == lab] = FACE_COLOURS[i % len(FACE_COLOURS)]
+    return out
+
+
+def log_camera_pose(rec, path: str, R_cam_from_world, t_cam_from_world, axis_length: float = 0.05) -> None:
+    import rerun as rr
+
+    rec.log(path, rr.Transform3D(translation=np.asarray(t_cam_from_world, float),
+                                 mat3x3=np.asarray(R_cam_from_world, float),
+                                 relation=rr.TransformRelation.ChildFromParent),
+            rr.TransformAxes3D(axis_length=axis_length))
+
+
+def log_calibration(rec, result, correspondences) -> None:
+    """Log a calib.calibrate.CalibrationResult with the correspondences it came from."""
+    import rerun as rr
+
+    corr = correspondences
+    uniq, first = np.unique(corr.points.round(9), axis=0, return_index=True)
+    rec.log("world/target/points", rr.Points3D(uniq, colors=face_colours(corr.plane[first]), radii=0.004), static=True)
+    cam = result.camera
+    for name, idx in corr.by_image().items():
+        im = result.images[name]
+        ent = entity_name(name)
+        log_camera_pose(rec, f"world/cameras/{ent}", im.R_cam_from_world, im.t_cam_from_world)
+        measured = corr.pixels[idx]
+        reproj, _ = cam.project_world(corr.points[idx], im.R_cam_from_world, im.t_cam_from_world)
+        rec.log(f"images/{ent}/measured", rr.Points2D(measured, colors=[40, 200, 40], radii=2.0), static=True)
+        rec.log(f"images/{ent}/reprojected", rr.Points2D(reproj, colors=[230, 50, 50], radii=1.5), static=True)
+        rec.log(f"images/{ent}/residuals", rr.Arrows2D(origins=measured, vectors=reproj - measured, colors=[250, 200, 0]),
+                static=True)
+        rec.log(f"plots/calibration/rms_px/{ent}", rr.Scalars([im.rms_px]), static=True)
+    for i, cost in enumerate(result.cost_history):
+        rec.set_time("iteration", sequence=i)
+        rec.log("plots/calibration/cost", rr.Scalars([cost]))
+    rec.reset_time()
+
+
+def read_entities(path) -> dict[str, int]:
+    """Entity paths of a recording with the number of rows (log calls) of each; for tests and the
+    `view` command's summary."""
+    from rerun.chunk import RrdReader
+
+    counts: dict[str, int] = {}
+    for chunk in RrdReader(str(path)).stream():
+        ent = str(chunk.entity_path)
+        counts[ent] = counts.get(ent, 0) + chunk.num_rows
+    return counts
