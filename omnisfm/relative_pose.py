@@ -41,6 +41,7 @@ __all__ = [
     "essential_from_pose",
     "decompose_essential",
     "epipolar_angular_errors",
+    "angular_sampson_errors",
     "estimate_relative_pose",
     "rotation_only_fit",
 ]
@@ -107,14 +108,24 @@ def epipolar_angular_errors(E: np.ndarray, rays1: np.ndarray, rays2: np.ndarray)
     return np.arcsin(np.clip(np.stack([s1, s2], axis=1), 0.0, 1.0))
 
 
-def _signed_epipolar_angles(E: np.ndarray, rays1: np.ndarray, rays2: np.ndarray) -> np.ndarray:
-    """Signed version of :func:`epipolar_angular_errors`, flattened (2N,)."""
-    n2 = rays1 @ E.T
-    n1 = rays2 @ E
+def angular_sampson_errors(E: np.ndarray, rays1: np.ndarray, rays2: np.ndarray) -> np.ndarray:
+    """Signed angular Sampson error (radians, (N,)) on bearing vectors.
+
+    ``e = r2^T E r1`` divided by the norm of its gradient with respect to
+    tangent (angular) perturbations of both rays:
+    ``e / sqrt(|P1 E^T r2|^2 + |P2 E r1|^2)`` with ``Pk = I - rk rk^T``.
+    To first order this is the smallest total angle
+    ``sqrt(d1^2 + d2^2)`` by which the two rays must be rotated to satisfy
+    the epipolar constraint, i.e. the maximum-likelihood residual for
+    isotropic angular noise of equal size on both rays.
+    """
+    n2 = rays1 @ E.T  # E r1
+    n1 = rays2 @ E  # E^T r2
     alg = np.einsum("ij,ij->i", rays2, n2)
-    d1 = np.maximum(np.linalg.norm(n1, axis=1), 1e-12)
-    d2 = np.maximum(np.linalg.norm(n2, axis=1), 1e-12)
-    return np.arcsin(np.clip(np.concatenate([alg / d1, alg / d2]), -1.0, 1.0))
+    g1 = n1 - np.einsum("ij,ij->i", n1, rays1)[:, None] * rays1
+    g2 = n2 - np.einsum("ij,ij->i", n2, rays2)[:, None] * rays2
+    den = np.sqrt(np.einsum("ij,ij->i", g1, g1) + np.einsum("ij,ij->i", g2, g2))
+    return alg / np.maximum(den, 1e-12)
 
 
 # ---------------------------------------------------------------------------
@@ -487,7 +498,12 @@ def _score(
 def _refine(
     R0: np.ndarray, t0: np.ndarray, rays1: np.ndarray, rays2: np.ndarray, thr: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Minimise signed angular epipolar errors over R (3 dof) and unit t (2 dof)."""
+    """Minimise signed angular epipolar errors over R (3 dof) and unit t (2 dof).
+
+    ``R = exp([w]_x) R0`` and ``t = normalize(t0 + a b1 + b b2)`` with (b1, b2)
+    a tangent basis at t0; residuals are the N angular Sampson errors (rad),
+    see :func:`angular_sampson_errors`.
+    """
     t0 = t0 / np.linalg.norm(t0)
     # tangent basis of the unit sphere at t0
     a = np.eye(3)[np.argmin(np.abs(t0))]
@@ -502,9 +518,10 @@ def _refine(
 
     def fun(p):
         R, t = unpack(p)
-        return _signed_epipolar_angles(_skew(t) @ R, rays1, rays2)
+        return angular_sampson_errors(_skew(t) @ R, rays1, rays2)
 
-    sol = least_squares(fun, np.zeros(5), method="trf", loss="huber", f_scale=thr, x_scale=1.0)
+    # Cauchy loss: ~L2 for noise-level residuals, down-weights borderline outliers
+    sol = least_squares(fun, np.zeros(5), method="trf", loss="cauchy", f_scale=0.5 * thr)
     return unpack(sol.x)
 
 
@@ -519,7 +536,9 @@ def estimate_relative_pose(
     inliers defined by the angular epipolar error (max over both images)
     below ``options.max_angular_error_deg`` *and* positive depth along both
     rays.  The best model is refined (``scipy.optimize.least_squares``,
-    rotation-vector increment and 2-dof unit translation) on its inliers.
+    rotation-vector increment and 2-dof unit translation, Cauchy loss) on its
+    inliers by minimising the angular Sampson error; inliers are recomputed
+    and the refinement repeated until the inlier set is stable.
 
     Parameters
     ----------
@@ -576,6 +595,9 @@ def estimate_relative_pose(
         else:
             Es = [essential_eight_point(rays1[idx], rays2[idx])]
         for E in Es:
+            err = epipolar_angular_errors(E, rays1, rays2).max(axis=1)
+            if np.count_nonzero(err <= thr) <= best_count:
+                continue  # chirality can only remove inliers
             mask, _, R, t = _score(E, rays1, rays2, thr, parallel_cos)
             c = int(np.count_nonzero(mask))
             if c > best_count:
@@ -590,15 +612,15 @@ def estimate_relative_pose(
 
     R, t, mask = best_R, best_t, best_mask
     if opt.refine:
-        # two rounds: refine on inliers, recompute inliers, refine again
-        for _ in range(2):
+        # refine on the inliers, recompute the inliers, repeat until stable
+        for _ in range(5):
             if np.count_nonzero(mask) < 5:
                 break
             R, t = _refine(R, t, rays1[mask], rays2[mask], thr)
             E = _skew(t) @ R
             err = epipolar_angular_errors(E, rays1, rays2).max(axis=1)
             new_mask = (err <= thr) & _in_front(R, t, rays1, rays2, parallel_cos)
-            if np.count_nonzero(new_mask) < 5:
+            if np.count_nonzero(new_mask) < 5 or np.array_equal(new_mask, mask):
                 break
             mask = new_mask
     E = _skew(t) @ R
