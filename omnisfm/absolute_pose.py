@@ -208,11 +208,9 @@ def absolute_angular_errors(
 ) -> np.ndarray:
     """Angle (radians, (N,)) between each ray and ``R X + t`` (the direction to X)."""
     p = points_in_world @ R_cam_from_world.T + t_cam_from_world
-    pn = np.linalg.norm(p, axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        cosang = np.einsum("ij,ij->i", rays_in_cam, p) / pn
-    cosang = np.where(np.isfinite(cosang), cosang, -1.0)
-    return np.arccos(np.clip(cosang, -1.0, 1.0))
+    # atan2(|r x p|, r . p) is accurate for tiny angles (arccos is not)
+    ang = np.arctan2(np.linalg.norm(np.cross(rays_in_cam, p), axis=1), np.einsum("ij,ij->i", rays_in_cam, p))
+    return np.where(np.isfinite(ang), ang, np.pi)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -280,6 +278,7 @@ def _point_spread(points: np.ndarray) -> float:
 
 
 def _refine(R0, t0, rays, points, thr):
+    """Minimise the log-map angular residuals over ``R = exp([w]_x) R0``, ``t = t0 + dt``."""
     B = tangent_basis(rays)
 
     def unpack(p):
@@ -289,7 +288,7 @@ def _refine(R0, t0, rays, points, thr):
         R, t = unpack(p)
         return angular_residuals(rays, points @ R.T + t, B).ravel()
 
-    sol = least_squares(fun, np.zeros(6), method="trf", loss="huber", f_scale=thr)
+    sol = least_squares(fun, np.zeros(6), method="trf", loss="cauchy", f_scale=0.5 * thr)
     return unpack(sol.x)
 
 
@@ -353,12 +352,12 @@ def estimate_absolute_pose(
     R, t = best
     mask = absolute_angular_errors(R, t, rays, pts) <= thr
     if opt.refine:
-        for _ in range(2):
+        for _ in range(5):
             if np.count_nonzero(mask) < 4:
                 break
             R, t = _refine(R, t, rays[mask], pts[mask], thr)
             new_mask = absolute_angular_errors(R, t, rays, pts) <= thr
-            if np.count_nonzero(new_mask) < 4:
+            if np.count_nonzero(new_mask) < 4 or np.array_equal(new_mask, mask):
                 break
             mask = new_mask
     residuals = np.rad2deg(absolute_angular_errors(R, t, rays, pts))

@@ -397,8 +397,12 @@ def rotation_only_fit(rays1: np.ndarray, rays2: np.ndarray) -> tuple[np.ndarray,
     U, _, Vt = np.linalg.svd(H)
     D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0])
     R = U @ D @ Vt
-    cosang = np.clip(np.einsum("ij,ij->i", rays1 @ R.T, rays2), -1.0, 1.0)
-    return R, np.arccos(cosang)
+    return R, _ray_angles(rays1 @ R.T, rays2)
+
+
+def _ray_angles(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Angle (rad) between rows of a and b, accurate for tiny angles."""
+    return np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.einsum("ij,ij->i", a, b))
 
 
 # ---------------------------------------------------------------------------
@@ -652,7 +656,7 @@ def estimate_relative_pose(
         if np.count_nonzero(sel) < 3:
             break
         Rrot, _ = rotation_only_fit(rays1[mask][sel], rays2[mask][sel])
-        rres = np.arccos(np.clip(np.einsum("ij,ij->i", rays1[mask] @ Rrot.T, rays2[mask]), -1, 1))
+        rres = _ray_angles(rays1[mask] @ Rrot.T, rays2[mask])
     rot_ratio = float(np.count_nonzero(rres <= thr)) / n_in
     if rot_ratio >= opt.pure_rotation_ratio:
         return _fail(

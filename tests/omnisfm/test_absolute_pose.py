@@ -1,0 +1,151 @@
+"""Tests of omnisfm.absolute_pose.
+
+Scenes: camera at a random centre ~N(0, 1) with a random orientation; points
+with camera-frame directions uniform on the full sphere (about half with
+z < 0) at distance 2..8.  Noise: Gaussian tangent perturbation of
+SIGMA = 1/300 rad per axis (1 px at f = 300 px).  Seeds fixed.
+"""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from omnisfm.absolute_pose import (
+    AbsolutePoseOptions,
+    absolute_angular_errors,
+    estimate_absolute_pose,
+    p3p,
+)
+
+SEED = 4242
+SIGMA = 1.0 / 300.0
+
+
+def normalize(v):
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def perturb(rays, sigma, rng):
+    a = np.eye(3)[np.argmin(np.abs(rays), axis=1)]
+    b1 = normalize(np.cross(rays, a))
+    b2 = np.cross(rays, b1)
+    n = rng.normal(scale=sigma, size=(len(rays), 2))
+    th = np.linalg.norm(n, axis=1, keepdims=True)
+    v = (n[:, :1] * b1 + n[:, 1:] * b2) / np.maximum(th, 1e-300)
+    return np.cos(th) * rays + np.sin(th) * v
+
+
+def make_scene(rng, n):
+    R = Rotation.random(random_state=int(rng.integers(1 << 31))).as_matrix()
+    c = rng.normal(size=3)
+    t = -R @ c
+    Xc = normalize(rng.normal(size=(n, 3))) * rng.uniform(2.0, 8.0, size=(n, 1))
+    Xw = (Xc - t) @ R  # R^T (Xc - t)
+    return R, t, normalize(Xc), Xw
+
+
+def rot_err_deg(Ra, Rb):
+    return float(np.rad2deg(Rotation.from_matrix(Ra @ Rb.T).magnitude()))
+
+
+def test_p3p_noise_free():
+    rng = np.random.default_rng(SEED)
+    n_neg = 0
+    for _ in range(200):
+        R, t, rays, Xw = make_scene(rng, 3)
+        n_neg += int(np.sum(rays[:, 2] < 0))
+        sols = p3p(rays, Xw)
+        assert 1 <= len(sols) <= 4
+        err = min(np.linalg.norm(Rs - R) + np.linalg.norm(ts - t) for Rs, ts in sols)
+        assert err < 1e-8
+        for Rs, ts in sols:  # every solution reprojects the 3 points exactly
+            assert np.all(absolute_angular_errors(Rs, ts, rays, Xw) < 1e-6)
+    assert n_neg > 200
+
+
+def test_p3p_collinear_returns_empty():
+    rays = normalize(np.array([[0.0, 0.1, -1.0], [0.2, 0.0, -1.0], [0.4, -0.1, -1.0]]))
+    Xw = np.array([[0.0, 0.0, 1.0], [1.0, 1.0, 2.0], [2.0, 2.0, 3.0]])
+    assert p3p(rays, Xw) == []
+
+
+def test_estimate_noise_free_exact():
+    rng = np.random.default_rng(SEED + 1)
+    R, t, rays, Xw = make_scene(rng, 50)
+    res = estimate_absolute_pose(rays, Xw, AbsolutePoseOptions(seed=np.random.default_rng(0)))
+    assert res.success, res.message
+    assert rot_err_deg(res.R_cam_from_world, R) < 1e-7
+    np.testing.assert_allclose(res.t_cam_from_world, t, atol=1e-8)
+    assert res.n_inliers == 50 and np.all(res.residuals_deg < 1e-6)
+
+
+def test_estimate_noisy_with_outliers():
+    rng = np.random.default_rng(SEED + 2)
+    n, n_out = 200, 60
+    R, t, rays, Xw = make_scene(rng, n)
+    assert 0.35 < np.mean(rays[:, 2] < 0) < 0.65
+    rays = perturb(rays, SIGMA, rng)
+    out = rng.choice(n, n_out, replace=False)
+    rays[out] = normalize(rng.normal(size=(n_out, 3)))
+    is_out = np.zeros(n, dtype=bool)
+    is_out[out] = True
+    opts = AbsolutePoseOptions(max_angular_error_deg=1.0, seed=np.random.default_rng(SEED))
+    res = estimate_absolute_pose(rays, Xw, opts)
+    assert res.success, res.message
+    # measured over 10 scenes: rotation 0.02-0.08 deg, centre 1-4 mm
+    assert rot_err_deg(res.R_cam_from_world, R) < 0.15
+    c_est = -res.R_cam_from_world.T @ res.t_cam_from_world
+    assert np.linalg.norm(c_est - (-R.T @ t)) < 0.01
+    assert np.count_nonzero(~res.inlier_mask & is_out) >= 58
+    assert np.count_nonzero(res.inlier_mask & ~is_out) >= 135
+    # two-sided: squared angle of an inlier is sigma^2 chi^2(2)
+    ms = np.mean(np.deg2rad(res.residuals_deg[res.inlier_mask]) ** 2) / (2 * SIGMA**2)
+    assert 0.8 < ms < 1.2
+
+
+def _assert_failed(res):
+    assert res.success is False and res.message
+    assert np.all(np.isnan(res.R_cam_from_world))
+    return res.message
+
+
+def test_degenerate_cases():
+    rng = np.random.default_rng(SEED + 3)
+    R, t, rays, Xw = make_scene(rng, 30)
+    assert "too few points" in _assert_failed(estimate_absolute_pose(rays[:3], Xw[:3]))
+    # collinear world points
+    Xl = np.outer(rng.uniform(1, 5, 30), [1.0, 2.0, 0.5]) + np.array([0.0, 0.0, 3.0])
+    rl = normalize(Xl @ R.T + t)
+    assert "collinear" in _assert_failed(estimate_absolute_pose(rl, Xl))
+    bad = rays.copy()
+    bad[4, 2] = np.nan
+    assert "NaN" in _assert_failed(estimate_absolute_pose(bad, Xw))
+    # all outliers
+    rr = normalize(rng.normal(size=(100, 3)))
+    Xr = rng.normal(size=(100, 3)) * 3
+    opts = AbsolutePoseOptions(seed=np.random.default_rng(0))
+    assert "too few inliers" in _assert_failed(estimate_absolute_pose(rr, Xr, opts))
+
+
+def test_antipodal_rays_not_accepted():
+    # every ray flipped (points behind their rays): the point-reflected scene is
+    # a mirror image, so no proper pose explains it and chirality along the
+    # rays (P3P depths > 0, angular test) must reject it.
+    rng = np.random.default_rng(SEED + 4)
+    R, t, rays, Xw = make_scene(rng, 40)
+    res = estimate_absolute_pose(-rays, Xw, AbsolutePoseOptions(seed=np.random.default_rng(0)))
+    assert not res.success and "too few inliers" in res.message
+    assert res.n_inliers <= 10
+    # flipping only some rays: those are outliers, the pose is still exact
+    flipped = rays.copy()
+    flipped[:8] *= -1.0
+    res = estimate_absolute_pose(flipped, Xw, AbsolutePoseOptions(seed=np.random.default_rng(0)))
+    assert res.success and not res.inlier_mask[:8].any() and res.inlier_mask[8:].all()
+    assert rot_err_deg(res.R_cam_from_world, R) < 1e-7
+
+
+def test_shape_errors():
+    with pytest.raises(ValueError, match=r"\(5, 3\).*\(4, 3\)"):
+        estimate_absolute_pose(np.ones((5, 3)), np.ones((4, 3)))
+    with pytest.raises(ValueError, match=r"\(4, 3\)"):
+        p3p(np.ones((4, 3)), np.ones((4, 3)))
