@@ -217,7 +217,8 @@ def test_degenerate_all_outliers():
     rng = np.random.default_rng(SEED + 10)
     r1 = normalize(rng.normal(size=(200, 3)))
     r2 = normalize(rng.normal(size=(200, 3)))
-    opts = RelativePoseOptions(max_angular_error_deg=1.0, seed=np.random.default_rng(SEED))
+    # 500 iterations keep the test fast; random data would run to the cap anyway
+    opts = RelativePoseOptions(max_angular_error_deg=1.0, max_iterations=500, seed=np.random.default_rng(SEED))
     msg = _assert_failed(estimate_relative_pose(r1, r2, opts))
     assert "too few inliers" in msg
 
@@ -236,3 +237,18 @@ def test_shape_errors_raise_value_error_with_shapes():
         essential_eight_point(np.ones((10, 2)), np.ones((10, 2)))
     with pytest.raises(ValueError, match=r"\(4, 3\)"):
         essential_five_point(np.ones((4, 3)), np.ones((4, 3)))
+
+
+def test_antipodal_partner_rays_rejected_by_chirality():
+    # r2 -> -r2 leaves the epipolar error at exactly zero; only chirality
+    # along the rays (positive midpoint depths) can reject these matches.
+    rng = np.random.default_rng(SEED + 12)
+    R, t, r1, r2 = make_scene(rng, 100)
+    r2 = r2.copy()
+    r2[:15] *= -1.0
+    res = estimate_relative_pose(r1, r2, RelativePoseOptions(seed=np.random.default_rng(0)))
+    assert res.success, res.message
+    assert not res.inlier_mask[:15].any() and res.inlier_mask[15:].all()
+    assert np.all(res.residuals_deg[:15] < 1e-6)  # epipolar-consistent, yet outliers
+    assert rot_err_deg(res.R_cam2_from_cam1, R) < 1e-7
+    assert dir_err_deg(res.t_cam2_from_cam1, t) < 1e-7
