@@ -218,7 +218,9 @@ def test_degenerate_all_outliers():
     r1 = normalize(rng.normal(size=(200, 3)))
     r2 = normalize(rng.normal(size=(200, 3)))
     # 500 iterations keep the test fast; random data would run to the cap anyway
-    opts = RelativePoseOptions(max_angular_error_deg=1.0, max_iterations=500, seed=np.random.default_rng(SEED))
+    opts = RelativePoseOptions(
+        max_angular_error_deg=1.0, max_iterations=500, seed=np.random.default_rng(SEED)
+    )
     msg = _assert_failed(estimate_relative_pose(r1, r2, opts))
     assert "too few inliers" in msg
 
