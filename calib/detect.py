@@ -1,0 +1,578 @@
+"""Corner detection of calibration targets (calib.targets) on omnidirectional images.
+
+ChArUco faces: the ArUco markers are found once per image and dictionary
+(cv2.aruco.ArucoDetector, sub-pixel marker corners); every marker of a face predicts the (up to
+four) chessboard corners of its square by the homography of its own four corners (a local
+homography, valid over one square even under strong omnidirectional distortion), the
+predictions of a corner (two markers) are averaged, and cv2.cornerSubPix refines them with a
+half window of 0.8 times the white border between the corner and the nearest marker edge. A
+corner is kept when the border is at least MIN_BORDER_PX, the two predictions agree, the
+refinement stays near the prediction, a refinement with a window one pixel smaller agrees to
+STABILITY_PX, and the window lies inside the mask. Corners rejected this way are retried from
+the estimate of cv2.aruco.CharucoDetector (fed the same markers; its homography interpolation
+alone loses corners on omnidirectional images) with a 3 px half window and the same checks.
+On rendered catadioptric images (xi 0.9, tests/calib/test_detect.py) this finds more corners
+than CharucoDetector with default parameters plus cornerSubPix (`detect_charuco_opencv`, kept
+for comparison), at a similar median error (about 0.1 px) and without outliers.
+Marker ids are unique over the target, so a face seen alone identifies itself and ChArUco boards
+have no 180-degree ambiguity.
+
+Checkerboard faces: cv2.findChessboardCornersSB (then the classic cv2.findChessboardCorners with
+cv2.cornerSubPix as a fall-back), one face after the other from the largest; a found board is
+blanked out before the next face is searched. The corner ordering OpenCV gives is ambiguous by
+180 degrees: when the board has one odd and one even number of squares (inner corners cols + rows
+odd) the colours of the two outer corner squares fix it (the top-left square is black, see
+calib.targets); otherwise (even x even or odd x odd squares) the ordering is whatever OpenCV
+gives and the image report says `ambiguous 180`; such boards give consistent 3D points only up
+to that flip, which single-board calibration tolerates (the pose absorbs it) but multi-face
+targets do not. Faces with the same grid size cannot be told apart: a board is assigned to the
+first face of its size that is still unassigned.
+
+Mirror mask: None (default) estimates it from the images (the bright disc of a catadioptric
+image: Otsu threshold of the per-pixel maximum over the images, the largest outer contour, its
+enclosing circle, used when the contour fills it well and does not fill the whole frame);
+False: no mask; an (H, W) array: nonzero = usable; a tuple (cx, cy, radius): a disc. Corners
+outside the mask (shrunk by a few pixels) are dropped, and the outside is painted mid-grey
+before detection.
+
+Image ids in the Correspondences are the file names (without folders).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import cv2
+import numpy as np
+
+from calib.correspondences import Correspondences, InputError
+from calib.targets import Target, dictionary_by_name, load_target
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".pgm", ".ppm", ".pnm", ".bmp", ".tif", ".tiff", ".webp")
+MIN_BORDER_PX = 2.5  # ChArUco: pixels between a corner and the nearest marker edge, at least
+STABILITY_PX = 0.25  # ChArUco: refinements with two window sizes must agree to this
+
+
+@dataclass
+class ImageDetection:
+    """Corners found in one image (ids, pixels (n, 2), target points (n, 3), face labels) and
+    why an image was unusable (status != 'ok')."""
+
+    name: str
+    path: str = ""
+    status: str = "ok"  # ok | unreadable | nothing detected
+    message: str = ""
+    ids: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    pixels: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    labels: np.ndarray = field(default_factory=lambda: np.zeros(0, object))
+    marker_corners: list = field(default_factory=list)  # ArUco marker corners (4, 2) each
+    marker_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    notes: list = field(default_factory=list)
+    mask_circle: tuple | None = None
+
+    @property
+    def n_corners(self) -> int:
+        return int(len(self.ids))
+
+    def per_face(self) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for lab in self.labels:
+            out[str(lab)] = out.get(str(lab), 0) + 1
+        return out
+
+
+@dataclass
+class DetectionReport:
+    """Per image: how many corners were found (per face) or why it was unusable."""
+
+    images: list[ImageDetection]
+    target: str
+    mask: str
+
+    @property
+    def n_usable(self) -> int:
+        return sum(1 for d in self.images if d.status == "ok")
+
+    def lines(self) -> list[str]:
+        out = []
+        for d in self.images:
+            if d.status == "ok":
+                faces = ", ".join(f"{k} {v}" for k, v in d.per_face().items())
+                extra = f"; {'; '.join(d.notes)}" if d.notes else ""
+                out.append(f"{d.name}: {d.n_corners} corners ({faces}){extra}")
+            else:
+                out.append(f"{d.name}: unusable, {d.status}" + (f" ({d.message})" if d.message else ""))
+        return out
+
+    def __str__(self) -> str:
+        head = f"target {self.target}, mask {self.mask}: {self.n_usable} of {len(self.images)} images usable"
+        return "\n".join([head] + ["  " + s for s in self.lines()])
+
+    def as_dict(self) -> dict:
+        return {"target": self.target, "mask": self.mask,
+                "images": {d.name: {"status": d.status, "n_corners": d.n_corners, "per_face": d.per_face(),
+                                    **({"message": d.message} if d.message else {}),
+                                    **({"notes": list(d.notes)} if d.notes else {})}
+                           for d in self.images}}
+
+
+# ------------------------------------------------------------------------------------ masks
+
+
+def estimate_mirror_mask(images) -> tuple[np.ndarray | None, tuple | None]:
+    """(mask uint8 (H, W) or None, (cx, cy, r) or None) from one gray image or a list of them.
+
+    None when the bright region is not a disc inside the frame (perspective or full-frame
+    fisheye images)."""
+    imgs = [images] if isinstance(images, np.ndarray) else list(images)
+    mx = imgs[0].copy()
+    for im in imgs[1:]:
+        np.maximum(mx, im, out=mx)
+    h, w = mx.shape
+    blur = cv2.GaussianBlur(mx, (0, 0), 2.0)
+    _, th = cv2.threshold(blur, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    # A dark outside must exist and be dark: otherwise there is no mirror rim.
+    if np.mean(th == 0) < 0.05 or np.median(blur[th == 0]) > 60:
+        return None, None
+    th = cv2.morphologyEx(th, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (15, 15)))
+    contours, _ = cv2.findContours(th, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not contours:
+        return None, None
+    c = max(contours, key=cv2.contourArea)
+    area = cv2.contourArea(c)
+    (cx, cy), r = cv2.minEnclosingCircle(c)
+    hull_area = cv2.contourArea(cv2.convexHull(c))
+    if r < 0.1 * min(h, w) or hull_area < 0.6 * np.pi * r * r or area > 0.97 * h * w:
+        return None, None
+    # The enclosing circle may leave the frame; the rim is the part of it inside the image.
+    # Refit with the contour points that are not on the image border.
+    pts = c[:, 0, :].astype(float)
+    inner = (pts[:, 0] > 1) & (pts[:, 0] < w - 2) & (pts[:, 1] > 1) & (pts[:, 1] < h - 2)
+    if inner.sum() > 20:
+        P = pts[inner]
+        A = np.c_[2 * P, np.ones(len(P))]
+        sol, *_ = np.linalg.lstsq(A, (P ** 2).sum(1), rcond=None)
+        cx2, cy2 = sol[0], sol[1]
+        r2 = np.sqrt(max(sol[2] + cx2 ** 2 + cy2 ** 2, 0.0))
+        res = np.abs(np.hypot(P[:, 0] - cx2, P[:, 1] - cy2) - r2)
+        if np.median(res) < 0.02 * r2:
+            cx, cy, r = cx2, cy2, r2
+    mask = np.zeros((h, w), np.uint8)
+    cv2.circle(mask, (int(round(cx)), int(round(cy))), int(round(r)), 255, -1)
+    # The central blind spot: a dark, round hole near the centre of the disc.
+    holes, _ = cv2.findContours(np.where((th == 0) & (mask > 0), 255, 0).astype(np.uint8), cv2.RETR_EXTERNAL,
+                                cv2.CHAIN_APPROX_NONE)
+    for hc in holes:
+        (hx, hy), hr = cv2.minEnclosingCircle(hc)
+        if (hr > 3 and hr < 0.5 * r and np.hypot(hx - cx, hy - cy) < 0.15 * r
+                and cv2.contourArea(hc) > 0.8 * np.pi * hr * hr):
+            cv2.circle(mask, (int(round(hx)), int(round(hy))), int(np.ceil(hr)) + 1, 0, -1)
+    return mask, (float(cx), float(cy), float(r))
+
+
+def _mask_from_arg(mask, shape, gray_images):
+    """(mask uint8 or None, circle or None, description)."""
+    h, w = shape
+    if mask is False or (isinstance(mask, str) and mask == "none"):
+        return None, None, "none"
+    if mask is None or (isinstance(mask, str) and mask == "auto"):
+        m, circ = estimate_mirror_mask(gray_images)
+        if m is None:
+            return None, None, "auto (no mirror rim found)"
+        return m, circ, f"auto (circle at {circ[0]:.1f}, {circ[1]:.1f}, radius {circ[2]:.1f} px)"
+    if isinstance(mask, tuple) and len(mask) == 3:
+        cx, cy, r = (float(v) for v in mask)
+        m = np.zeros((h, w), np.uint8)
+        cv2.circle(m, (int(round(cx)), int(round(cy))), int(round(r)), 255, -1)
+        return m, (cx, cy, r), f"circle at {cx:.1f}, {cy:.1f}, radius {r:.1f} px"
+    if isinstance(mask, (str, Path)):
+        arr = cv2.imread(str(mask), cv2.IMREAD_GRAYSCALE)
+        if arr is None:
+            raise InputError(f"cannot read mask image {mask}")
+        mask, desc = arr, f"file {mask}"
+    else:
+        desc = "given"
+    arr = np.asarray(mask)
+    if arr.shape != (h, w):
+        raise InputError(f"mask is {arr.shape[1]} x {arr.shape[0]} but the images are {w} x {h}")
+    return np.where(arr != 0, 255, 0).astype(np.uint8), None, desc
+
+
+def _apply_mask(gray: np.ndarray, mask: np.ndarray | None):
+    """(image with the outside painted mid-grey, distance in pixels to the outside or None)."""
+    if mask is None:
+        return gray, None
+    inside = mask > 0
+    fill = np.uint8(np.median(gray[inside])) if inside.any() else np.uint8(128)
+    out = gray.copy()
+    out[~inside] = fill
+    dist = cv2.distanceTransform(np.where(inside, 255, 0).astype(np.uint8), cv2.DIST_L2, 3)
+    return out, dist
+
+
+def _window_inside(px: np.ndarray, half_windows: np.ndarray, dist: np.ndarray | None) -> np.ndarray:
+    """Corners whose refinement window (plus 2 px) lies inside the mask."""
+    if dist is None:
+        return np.ones(len(px), bool)
+    h, w = dist.shape
+    u = np.rint(px[:, 0]).astype(int)
+    v = np.rint(px[:, 1]).astype(int)
+    ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    ok[ok] = dist[v[ok], u[ok]] > np.sqrt(2) * (np.asarray(half_windows)[ok] + 2)
+    return ok
+
+
+# ------------------------------------------------------------------------------------ ChArUco
+
+
+def _aruco_detector(dictionary_name: str):
+    params = cv2.aruco.DetectorParameters()
+    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    params.cornerRefinementWinSize = 4
+    params.adaptiveThreshWinSizeMin = 5
+    params.adaptiveThreshWinSizeMax = 45
+    params.adaptiveThreshWinSizeStep = 8
+    params.minMarkerPerimeterRate = 0.01
+    params.polygonalApproxAccuracyRate = 0.05
+    return cv2.aruco.ArucoDetector(dictionary_by_name(dictionary_name), params)
+
+
+def _charuco_geometry(face):
+    """Per marker id: (marker corners in the face frame (4, 2), indices of its square's inner
+    corners, those corners (k, 2)); inner corners (n, 2) in the face frame."""
+    board = face.charuco_board()
+    obj = np.asarray(board.getObjPoints(), float)[:, :, :2]
+    ids = np.asarray(board.getIds()).ravel()
+    inner = np.asarray(board.getChessboardCorners(), float)[:, :2]
+    s = face.square
+    geo = {}
+    for k, mid in enumerate(ids):
+        c = obj[k].mean(axis=0)
+        near = np.flatnonzero(np.max(np.abs(inner - c), axis=1) < 0.51 * s)
+        geo[int(mid)] = (obj[k], near)
+    return geo, inner
+
+
+def _refine(gray, pts: np.ndarray, half_windows: np.ndarray) -> np.ndarray:
+    out = pts.astype(np.float32).copy()
+    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 60, 0.002)
+    for w in np.unique(half_windows):
+        sel = np.flatnonzero(half_windows == w)
+        c = out[sel].reshape(-1, 1, 2).copy()
+        cv2.cornerSubPix(gray, c, (int(w), int(w)), (-1, -1), crit)
+        out[sel] = c.reshape(-1, 2)
+    return out.astype(float)
+
+
+def _detect_charuco_faces(gray, faces, dist, det: ImageDetection):
+    by_dict: dict[str, list] = {}
+    for f in faces:
+        by_dict.setdefault(f.dictionary, []).append(f)
+    ids_all, px_all, lab_all = [], [], []
+    for dname, flist in by_dict.items():
+        corners, mids, _ = _aruco_detector(dname).detectMarkers(gray)
+        if mids is None or len(mids) == 0:
+            continue
+        mids = mids.ravel()
+        det.marker_corners += [c.reshape(4, 2) for c in corners]
+        det.marker_ids = np.concatenate([det.marker_ids, mids])
+        for f in flist:
+            geo, inner = _charuco_geometry(f)
+            border = 0.5 * (f.square - f.marker)
+            preds: dict[int, list] = {}
+            scales: dict[int, list] = {}
+            seen = set()
+            for c, mid in zip(corners, mids):
+                mid = int(mid)
+                if mid not in geo or mid in seen:
+                    continue  # not this face, or a duplicate decode
+                seen.add(mid)
+                obj, near = geo[mid]
+                H, _ = cv2.findHomography(obj.astype(np.float32), c.reshape(4, 2).astype(np.float32), 0)
+                if H is None:
+                    continue
+                for j in near:
+                    q = inner[j]
+                    pp = np.array([q, q + [border, 0], q + [0, border], q - [border, 0], q - [0, border]])
+                    im = cv2.perspectiveTransform(pp.reshape(-1, 1, 2), H).reshape(-1, 2)
+                    preds.setdefault(j, []).append(im[0])
+                    scales.setdefault(j, []).append(np.min(np.linalg.norm(im[1:] - im[0], axis=1)))
+            # Also the corners cv2.aruco.CharucoDetector interpolates from the same markers: they
+            # add candidates (checked like ours) where our single-square predictions are rejected.
+            ocv = {}
+            sel = [k for k, m_ in enumerate(mids) if int(m_) in geo]
+            if sel:
+                try:
+                    cc, cid, _, _ = cv2.aruco.CharucoDetector(f.charuco_board()).detectBoard(
+                        gray, markerCorners=[corners[k] for k in sel], markerIds=mids[sel].reshape(-1, 1))
+                except cv2.error:
+                    cc, cid = None, None
+                if cid is not None:
+                    ocv = {int(j): c.reshape(2) for j, c in zip(cid.ravel(), cc)}
+            if not preds:
+                continue
+            js = np.array(sorted(preds))
+            P = np.array([np.mean(preds[j], axis=0) for j in js])
+            spread = np.array([np.max(np.linalg.norm(np.array(preds[j]) - np.mean(preds[j], axis=0), axis=1))
+                               for j in js])
+            b = np.array([min(scales[j]) for j in js])
+            # Half window: inside the white border (cornerSubPix also skips the central pixel).
+            hw = np.clip(np.floor(0.8 * b), 2, 12).astype(int)
+            R = _refine(gray, P, hw)
+            # Stability: a smaller window must agree (marker edges or a mask rim inside the window
+            # pull the corner, by different amounts for different windows).
+            R2 = _refine(gray, P, np.maximum(hw - 1, 2))
+            moved = np.linalg.norm(R - P, axis=1)
+            keep = ((b >= MIN_BORDER_PX) & (moved < np.maximum(1.0, 0.4 * b)) & (spread < np.maximum(1.0, 0.3 * b))
+                    & (np.linalg.norm(R - R2, axis=1) < STABILITY_PX))
+            keep &= _window_inside(R, hw, dist)
+            # Rejected corners: retry from OpenCV's estimate, with its 3 px half window.
+            retry = np.flatnonzero(~keep & (b >= 1.5) & np.isin(js, list(ocv)))
+            if len(retry):
+                P0 = np.array([ocv[int(j)] for j in js[retry]])
+                Q = _refine(gray, P0, np.full(len(retry), 3))
+                Q2 = _refine(gray, P0, np.full(len(retry), 2))
+                good = ((np.linalg.norm(Q - Q2, axis=1) < 0.5 * STABILITY_PX)
+                        & (np.linalg.norm(Q - P[retry], axis=1) < np.maximum(1.0, 0.4 * b[retry]))
+                        & _window_inside(Q, np.full(len(retry), 3), dist))
+                R[retry[good]] = Q[good]
+                keep[retry[good]] = True
+            ids_all.append(f.corner_ids[js[keep]])
+            px_all.append(R[keep])
+            lab_all.append(np.full(int(keep.sum()), f.label, dtype=object))
+    return ids_all, px_all, lab_all
+
+
+def detect_charuco_opencv(gray: np.ndarray, face) -> tuple[np.ndarray, np.ndarray]:
+    """cv2.aruco.CharucoDetector with default parameters on one ChArUco face, then
+    cv2.cornerSubPix (3 x 3 half window): (corner ids of the target, pixels). For comparison."""
+    detector = cv2.aruco.CharucoDetector(face.charuco_board())
+    cc, cid, _, _ = detector.detectBoard(gray)
+    if cid is None or len(cid) == 0:
+        return np.zeros(0, int), np.zeros((0, 2))
+    px = _refine(gray, cc.reshape(-1, 2), np.full(len(cc), 3))
+    return face.corner_ids[cid.ravel()], px
+
+
+# ------------------------------------------------------------------------------------ checkerboard
+
+
+def _square_colour(gray, centre: np.ndarray) -> float:
+    h, w = gray.shape
+    u, v = int(round(centre[0])), int(round(centre[1]))
+    if not (1 <= u < w - 1 and 1 <= v < h - 1):
+        return np.nan
+    return float(gray[v - 1:v + 2, u - 1:u + 2].mean())
+
+
+def _orient_checkerboard(gray, P: np.ndarray, cols: int, rows: int) -> tuple[np.ndarray, bool]:
+    """Fix the 180-degree ambiguity from the outer corner squares' colours where the board
+    allows it (cols + rows odd). Returns (pixels in the target's order, resolved)."""
+    if (cols + rows) % 2 == 0:
+        return P, False
+    G = P.reshape(rows, cols, 2)
+    c00 = G[0, 0] + 0.5 * ((G[0, 0] - G[0, 1]) + (G[0, 0] - G[1, 0]))
+    cnn = G[-1, -1] + 0.5 * ((G[-1, -1] - G[-1, -2]) + (G[-1, -1] - G[-2, -1]))
+    a, b = _square_colour(gray, c00), _square_colour(gray, cnn)
+    if not (np.isfinite(a) and np.isfinite(b)) or abs(a - b) < 10:
+        return P, False
+    # Square (0, 0) is black; the opposite corner square is white when cols + rows is odd.
+    return (P if a < b else P[::-1].copy()), True
+
+
+def _find_checkerboard(gray, cols: int, rows: int):
+    flags = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
+    ok, c = cv2.findChessboardCornersSB(gray, (cols, rows), flags=flags)
+    if ok:
+        return c.reshape(-1, 2).astype(float)
+    ok, c = cv2.findChessboardCorners(gray, (cols, rows),
+                                      flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
+    if not ok:
+        return None
+    P = c.reshape(-1, 2).astype(float)
+    G = P.reshape(rows, cols, 2)
+    d = np.full((rows, cols), np.inf)
+    dx = np.linalg.norm(np.diff(G, axis=1), axis=2)
+    dy = np.linalg.norm(np.diff(G, axis=0), axis=2)
+    d[:, :-1] = np.minimum(d[:, :-1], dx)
+    d[:, 1:] = np.minimum(d[:, 1:], dx)
+    d[:-1, :] = np.minimum(d[:-1, :], dy)
+    d[1:, :] = np.minimum(d[1:, :], dy)
+    hw = np.clip(np.floor(0.35 * d.ravel()), 2, 11).astype(int)
+    return _refine(gray, P, hw)
+
+
+def _detect_checkerboard_faces(gray, faces, dist, det: ImageDetection):
+    work = gray.copy()
+    ids_all, px_all, lab_all = [], [], []
+    fill = np.uint8(np.median(gray))
+    sizes = [f.corner_grid for f in faces]
+    for f in sorted(faces, key=lambda f: -f.corner_grid[0] * f.corner_grid[1]):
+        cols, rows = f.corner_grid
+        P = _find_checkerboard(work, cols, rows)
+        if P is None:
+            continue
+        if sizes.count((cols, rows)) > 1:
+            det.notes.append(f"{f.label}: faces of the same size {cols}x{rows} cannot be told apart")
+        P, resolved = _orient_checkerboard(gray, P, cols, rows)
+        if not resolved:
+            det.notes.append(f"{f.label}: ambiguous 180 (ordering as OpenCV gives)")
+        hull = cv2.convexHull(P.astype(np.float32)).astype(np.int32)
+        G = P.reshape(rows, cols, 2)
+        pad = int(np.ceil(np.median(np.linalg.norm(np.diff(G, axis=1), axis=2)) * 1.5))
+        m = np.zeros_like(work)
+        cv2.fillConvexPoly(m, hull, 255)
+        m = cv2.dilate(m, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * pad + 1,) * 2))
+        work[m > 0] = fill
+        G = P.reshape(rows, cols, 2)
+        keep = _window_inside(P, np.full(len(P), 2), dist)
+        ids_all.append(f.corner_ids[keep])
+        px_all.append(P[keep])
+        lab_all.append(np.full(int(keep.sum()), f.label, dtype=object))
+    return ids_all, px_all, lab_all
+
+
+# ------------------------------------------------------------------------------------ images
+
+
+def detect_image(gray: np.ndarray, target: Target | str, mask=None, name: str = "image") -> ImageDetection:
+    """Detect the target's corners in one gray (or BGR) image; `mask` as in detect_images."""
+    target = load_target(target) if not isinstance(target, Target) else target
+    if gray.ndim == 3:
+        gray = cv2.cvtColor(gray, cv2.COLOR_BGR2GRAY)
+    if gray.dtype != np.uint8:
+        gray = np.clip(gray, 0, 255).astype(np.uint8)
+    m, circ, _ = _mask_from_arg(mask, gray.shape, [gray])
+    return _detect(gray, target, m, circ, name, "")
+
+
+def _detect(gray, target: Target, mask, circle, name, path) -> ImageDetection:
+    det = ImageDetection(name=name, path=path, mask_circle=circle)
+    work, dist = _apply_mask(gray, mask)
+    ch = [f for f in target.faces if f.kind == "charuco"]
+    cb = [f for f in target.faces if f.kind == "checkerboard"]
+    parts = ([], [], [])
+    if ch:
+        for a, b in zip(parts, _detect_charuco_faces(work, ch, dist, det)):
+            a += b
+    if cb:
+        for a, b in zip(parts, _detect_checkerboard_faces(work, cb, dist, det)):
+            a += b
+    if parts[0] and sum(len(x) for x in parts[0]):
+        det.ids = np.concatenate(parts[0]).astype(int)
+        det.pixels = np.vstack(parts[1])
+        det.labels = np.concatenate(parts[2])
+        det.points, _ = target.lookup(det.ids)
+    else:
+        det.status = "nothing detected"
+        n_m = len(det.marker_ids)
+        det.message = (f"{n_m} ArUco markers but no corners" if n_m else
+                       "no markers or boards of the target found")
+    return det
+
+
+def _list_images(folder_or_paths) -> list[Path]:
+    if isinstance(folder_or_paths, (str, Path)):
+        p = Path(folder_or_paths)
+        if p.is_dir():
+            files = sorted(q for q in p.iterdir() if q.is_file() and q.suffix.lower() in IMAGE_SUFFIXES)
+            if not files:
+                raise InputError(f"no images ({', '.join(IMAGE_SUFFIXES)}) in folder {p}")
+            return files
+        if not p.exists():
+            raise InputError(f"no such image or folder: {p}")
+        return [p]
+    files = [Path(q) for q in folder_or_paths]
+    if not files:
+        raise InputError("no images given")
+    for q in files:
+        if not q.is_file():
+            raise InputError(f"no such image: {q}")
+    return files
+
+
+def detect_images(folder_or_paths, target: Target | str | None = None, mask=None,
+                  progress: Callable[[int, int, str], None] | None = None) -> tuple[Correspondences, DetectionReport]:
+    """Detect the target in a folder of images (or a list of paths).
+
+    Returns the correspondences (image id = file name; plane = face label; target points; pixels)
+    and a DetectionReport. Unreadable images and images without detections are reported and
+    skipped; InputError for an empty folder, a missing path, duplicate file names, images of
+    different sizes or when no image can be read. The correspondences may be empty (nothing
+    detected anywhere): check len() or report.n_usable. progress(i, n, name) is called before
+    each image."""
+    target = load_target(target if target is not None else None) if not isinstance(target, Target) else target
+    files = _list_images(folder_or_paths)
+    names = [q.name for q in files]
+    for n_ in names:
+        if names.count(n_) > 1:
+            raise InputError(f"two images named {n_}: image ids are file names and must be unique")
+    grays: list[np.ndarray | None] = []
+    size = None
+    first = None
+    for q in files:
+        g = cv2.imread(str(q), cv2.IMREAD_GRAYSCALE)
+        if g is not None and g.size == 0:
+            g = None
+        if g is not None:
+            if size is None:
+                size, first = g.shape, q.name
+            elif g.shape != size:
+                raise InputError(f"image {q.name} is {g.shape[1]} x {g.shape[0]} but {first} is "
+                                 f"{size[1]} x {size[0]}: all images must have one size")
+        grays.append(g)
+    readable = [g for g in grays if g is not None]
+    if not readable:
+        raise InputError(f"none of the {len(files)} images can be read (first: {files[0]})")
+    m, circ, desc = _mask_from_arg(mask, size, readable)
+    dets = []
+    for i, (q, g) in enumerate(zip(files, grays)):
+        if progress is not None:
+            progress(i, len(files), q.name)
+        if g is None:
+            dets.append(ImageDetection(name=q.name, path=str(q), status="unreadable",
+                                       message="not an image OpenCV can decode"))
+            continue
+        dets.append(_detect(g, target, m, circ, q.name, str(q)))
+    ok = [d for d in dets if d.status == "ok"]
+    if ok:
+        corr = Correspondences(np.concatenate([np.full(d.n_corners, d.name, dtype=object) for d in ok]),
+                               np.concatenate([d.labels.astype(object) for d in ok]),
+                               np.vstack([d.points for d in ok]), np.vstack([d.pixels for d in ok]))
+    else:
+        corr = Correspondences(np.zeros(0, object), np.zeros(0, object), np.zeros((0, 3)), np.zeros((0, 2)))
+    return corr, DetectionReport(dets, target.name, desc)
+
+
+# ------------------------------------------------------------------------------------ drawing
+
+_COLOURS = [(0, 200, 0), (0, 128, 255), (255, 64, 64), (200, 0, 200), (0, 200, 200), (200, 200, 0)]
+
+
+def draw_detections(image: np.ndarray, detections: ImageDetection, draw_ids: bool = True) -> np.ndarray:
+    """A BGR picture: the image, the mask circle, the ArUco markers, the corners coloured per face
+    (with ids), and a status line."""
+    out = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR) if image.ndim == 2 else image.copy()
+    scale = max(out.shape[:2]) / 1000.0
+    th = max(1, int(round(scale)))
+    if detections.mask_circle is not None:
+        cx, cy, r = detections.mask_circle
+        cv2.circle(out, (int(round(cx)), int(round(cy))), int(round(r)), (0, 255, 255), th)
+    if detections.marker_corners:
+        cv2.aruco.drawDetectedMarkers(out, [c.reshape(1, 4, 2).astype(np.float32) for c in detections.marker_corners],
+                                      np.asarray(detections.marker_ids, np.int32).reshape(-1, 1), (255, 160, 0))
+    labels = sorted(set(str(x) for x in detections.labels))
+    for i, (p, cid, lab) in enumerate(zip(detections.pixels, detections.ids, detections.labels)):
+        col = _COLOURS[labels.index(str(lab)) % len(_COLOURS)]
+        c = (int(round(p[0])), int(round(p[1])))
+        cv2.drawMarker(out, c, col, cv2.MARKER_CROSS, max(6, int(8 * scale)), th)
+        if draw_ids:
+            cv2.putText(out, str(int(cid)), (c[0] + 3, c[1] - 3), cv2.FONT_HERSHEY_SIMPLEX, 0.35 * scale + 0.1,
+                        col, 1, cv2.LINE_AA)
+    text = (f"{detections.name}: {detections.n_corners} corners" if detections.status == "ok"
+            else f"{detections.name}: {detections.status}")
+    cv2.putText(out, text, (10, int(25 * scale) + 10), cv2.FONT_HERSHEY_SIMPLEX, 0.7 * scale + 0.2, (0, 0, 255),
+                th, cv2.LINE_AA)
+    return out
