@@ -1,0 +1,81 @@
+"""Features and matching for omnidirectional images: SIFT (OpenCV) inside the visible mask,
+mutual nearest neighbours with Lowe's ratio test, and guided matching on rays once the relative
+pose is known (the epipolar test is an angle on the sphere).
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, kw_only=True)
+class FeatureOptions:
+    max_features: int = 8000
+    ratio: float = 0.8
+    contrast_threshold: float = 0.02
+    mutual: bool = True
+
+
+@dataclass(frozen=True)
+class Features:
+    pixels: np.ndarray  # (K, 2), (0, 0) the centre of the top-left pixel
+    descriptors: np.ndarray  # (K, 128) float32
+    colors: np.ndarray  # (K, 3) uint8 (RGB)
+
+
+def detect_features(image: np.ndarray, mask: np.ndarray | None = None,
+                    options: FeatureOptions = FeatureOptions()) -> Features:
+    """SIFT keypoints and descriptors of an 8-bit image (grey or BGR), inside `mask` (H, W) bool."""
+    grey = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    sift = cv2.SIFT_create(nfeatures=options.max_features, contrastThreshold=options.contrast_threshold)
+    m = None if mask is None else (np.asarray(mask, dtype=bool).astype(np.uint8) * 255)
+    kps, desc = sift.detectAndCompute(grey, m)
+    if desc is None or not kps:
+        return Features(np.zeros((0, 2)), np.zeros((0, 128), np.float32), np.zeros((0, 3), np.uint8))
+    px = np.array([k.pt for k in kps], dtype=float)  # OpenCV keypoints use the same pixel-centre convention
+    iu = np.clip(np.rint(px[:, 0]).astype(int), 0, grey.shape[1] - 1)
+    iv = np.clip(np.rint(px[:, 1]).astype(int), 0, grey.shape[0] - 1)
+    if image.ndim == 2:
+        col = np.repeat(image[iv, iu][:, None], 3, axis=1)
+    else:
+        col = image[iv, iu][:, ::-1]
+    return Features(px, desc.astype(np.float32), col.astype(np.uint8))
+
+
+def match_descriptors(d1: np.ndarray, d2: np.ndarray, options: FeatureOptions = FeatureOptions()) -> np.ndarray:
+    """Indices (L, 2) of matches passing the ratio test (and mutual, if asked)."""
+    if len(d1) < 2 or len(d2) < 2:
+        return np.zeros((0, 2), dtype=int)
+    matcher = cv2.BFMatcher(cv2.NORM_L2)
+    knn = matcher.knnMatch(d1, d2, k=2)
+    fwd = {m[0].queryIdx: m[0].trainIdx for m in knn if len(m) == 2 and m[0].distance < options.ratio * m[1].distance}
+    if options.mutual:
+        back = matcher.match(d2, d1)
+        best_back = {m.queryIdx: m.trainIdx for m in back}
+        fwd = {i: j for i, j in fwd.items() if best_back.get(j) == i}
+    return np.array(sorted(fwd.items()), dtype=int).reshape(-1, 2)
+
+
+def guided_matches(rays1: np.ndarray, rays2: np.ndarray, d1: np.ndarray, d2: np.ndarray, E: np.ndarray,
+                   max_angle_deg: float = 0.5, ratio: float = 0.9) -> np.ndarray:
+    """Matches (L, 2) among candidates consistent with the essential matrix E (x2^T E x1 = 0):
+    for each feature of image 1 the best descriptor among features of image 2 whose ray lies within
+    max_angle_deg of the epipolar plane, with a ratio test among those candidates."""
+    n2 = rays1 @ E.T  # normals of the epipolar planes in image 2
+    n2 /= np.linalg.norm(n2, axis=1, keepdims=True) + 1e-300
+    sin_lim = np.sin(np.radians(max_angle_deg))
+    out = []
+    for i in range(len(rays1)):
+        cand = np.flatnonzero(np.abs(rays2 @ n2[i]) < sin_lim)
+        if len(cand) == 0:
+            continue
+        dist = np.linalg.norm(d2[cand] - d1[i], axis=1)
+        order = np.argsort(dist)
+        if len(cand) == 1 or dist[order[0]] < ratio * dist[order[1]]:
+            out.append((i, int(cand[order[0]])))
+    return np.array(out, dtype=int).reshape(-1, 2)
