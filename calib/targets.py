@@ -293,6 +293,8 @@ def _pose(d, err) -> tuple[np.ndarray, np.ndarray]:
         t = np.array(d.get("t", [0, 0, 0]), dtype=float)
         if t.shape != (3,) or not np.all(np.isfinite(t)):
             raise ValueError
+    except InputError:
+        raise
     except (TypeError, ValueError):
         raise err("target_from_face: R must be 3x3, rvec and t 3 finite numbers") from None
     return R, t
