@@ -1,0 +1,195 @@
+"""Benchmark omnisfm.bundle against pycolmap's bundle adjustment (run by hand, prints figures).
+
+Scene (seed 7): 10 images of a sphere camera (xi 0.9, f 300 px, 1000 x 1000) near the origin
+looking along world +Z, 2000 points in front of all of them, about 15000 observations, all with
+z > 0, 1 px noise; initial values perturbed (poses 1 cm / 0.5 deg, points 5 cm, fx, fy +-1 %,
+c +-3 px).
+
+pycolmap uses its EUCM camera with beta = 1: alpha = xi / (1 + xi), fx_eucm = fx / (1 + xi)
+(MATH-NOTES). The free intrinsics are fx, fy, cx, cy on both sides with xi (alpha) fixed: pycolmap
+refines the EUCM extra parameters (alpha, beta) only together (refine_extra_params), so freeing xi
+alone is not expressible there. Gauge: image 0 constant on both sides; scale by our camera
+distance prior, left free in pycolmap (Ceres' LM damping handles the 1-dim null space); the
+optimal cost is gauge independent. Both final states are re-scored with the same function
+(1/2 sum |r|^2 from calib.camera.project_in_cam).
+
+Part 2 adds observations with z < 0 (points behind the image planes, within the field of view),
+which pycolmap's EUCM cannot project (img_from_cam is NaN for z < 0).
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from calib import so3
+from calib.camera import SphereCamera, project_in_cam
+from omnisfm import bundle
+
+SEED = 7
+XI, F = 0.9, 300.0
+
+
+def make_scene(rng, n_images=10, n_points=2000, target_obs=15000, behind=0):
+    cam = SphereCamera(width=1000, height=1000, xi=XI, fx=F, fy=F, cx=500.0, cy=500.0)
+    poses = []
+    for _ in range(n_images):
+        R = so3.exp(rng.normal(0, 0.1, 3))
+        C = rng.uniform(-1.0, 1.0, 3)
+        poses.append((R, -R @ C))
+    X = np.column_stack([rng.uniform(-5, 5, n_points), rng.uniform(-5, 5, n_points), rng.uniform(3, 9, n_points)])
+    if behind:
+        # Points slightly behind the image planes (elevation -5 .. -25 deg from the xy plane).
+        az = rng.uniform(-np.pi, np.pi, behind)
+        el = np.radians(rng.uniform(-25, -5, behind))
+        r = rng.uniform(4, 8, behind)
+        X = np.vstack([X, np.column_stack([r * np.cos(el) * np.cos(az), r * np.cos(el) * np.sin(az), r * np.sin(el)])])
+    oi, op, uv, zc = [], [], [], []
+    keep_p = min(1.0, target_obs / (n_images * n_points))
+    for i, (R, t) in enumerate(poses):
+        xc = X @ R.T + t
+        pr = project_in_cam(cam.params, xc)
+        ok = pr.valid & cam.in_image(pr.pixels)
+        front = np.arange(len(X)) < n_points
+        ok &= ~front | (xc[:, 2] > 0.1)
+        ok &= ~front | (rng.random(len(X)) < keep_p)
+        idx = np.flatnonzero(ok)
+        oi.append(np.full(len(idx), i))
+        op.append(idx)
+        uv.append(pr.pixels[idx])
+        zc.append(xc[idx, 2])
+    oi, op, uv, zc = (np.concatenate(a) for a in (oi, op, uv, zc))
+    uv = uv + rng.normal(0, 1.0, uv.shape)
+    return cam, poses, X, oi, op, uv, zc
+
+
+def perturb(rng, cam, poses, X):
+    cam0 = cam.replace(fx=cam.fx * (1 + rng.uniform(-0.01, 0.01)), fy=cam.fy * (1 + rng.uniform(-0.01, 0.01)),
+                       cx=cam.cx + rng.uniform(-3, 3), cy=cam.cy + rng.uniform(-3, 3))
+    poses0 = [poses[0]] + [(so3.exp(rng.normal(0, np.radians(0.5), 3)) @ R, t + rng.normal(0, 0.01, 3))
+                           for R, t in poses[1:]]
+    return cam0, poses0, X + rng.normal(0, 0.05, X.shape)
+
+
+def score(cam, poses, X, oi, op, uv):
+    """1/2 sum |r|^2 (pixels) and the RMS."""
+    R = np.array([p[0] for p in poses])
+    t = np.array([p[1] for p in poses])
+    xc = np.einsum("mij,mj->mi", R[oi], X[op]) + t[oi]
+    pr = project_in_cam(cam.params, xc)
+    r = pr.pixels - uv
+    return 0.5 * float(np.sum(r**2)), float(np.sqrt(np.mean(np.sum(r**2, axis=1))))
+
+
+def run_ours(cam0, poses0, X0, oi, op, uv, free=("fx", "fy", "cx", "cy")):
+    prob = bundle.BundleProblem(cameras=[cam0], poses=poses0, image_camera=np.zeros(len(poses0), int),
+                                points_in_world=X0, obs_image=oi, obs_point=op, obs_pixels=uv)
+    opts = bundle.BundleOptions(free_intrinsics=free, compute_covariances=False, relative_tolerance=1e-12)
+    t = time.perf_counter()
+    res = bundle.run(opts, prob)
+    return res, time.perf_counter() - t
+
+
+def run_pycolmap(cam0, poses0, X0, oi, op, uv, refine_xi=False):
+    import pycolmap
+
+    a = cam0.xi / (1 + cam0.xi)
+    ecam = pycolmap.Camera(model="EUCM", width=cam0.width, height=cam0.height, camera_id=1,
+                           params=[cam0.fx / (1 + cam0.xi), cam0.fy / (1 + cam0.xi), cam0.cx, cam0.cy, a, 1.0])
+    t_build = time.perf_counter()
+    rec = pycolmap.Reconstruction()
+    rec.add_camera_with_trivial_rig(ecam)
+    point2d_index = np.empty(len(oi), int)
+    for i, (R, t) in enumerate(poses0):
+        rows = np.flatnonzero(oi == i)
+        point2d_index[rows] = np.arange(len(rows))
+        im = pycolmap.Image(name=f"im{i}", camera_id=1, image_id=i + 1,
+                            points2D=pycolmap.Point2DList([pycolmap.Point2D(uv[k]) for k in rows]))
+        rec.add_image_with_trivial_frame(im, pycolmap.Rigid3d(pycolmap.Rotation3d(R), t))
+    order = np.argsort(op, kind="stable")
+    starts = np.searchsorted(op[order], np.arange(len(X0) + 1))
+    pid_of = {}
+    for j in range(len(X0)):
+        ks = order[starts[j]:starts[j + 1]]
+        if len(ks) < 2:
+            continue
+        track = pycolmap.Track([pycolmap.TrackElement(int(oi[k]) + 1, int(point2d_index[k])) for k in ks])
+        pid_of[j] = rec.add_point3D(X0[j], track)
+    t_build = time.perf_counter() - t_build
+    opts = pycolmap.BundleAdjustmentOptions()
+    opts.refine_focal_length = True
+    opts.refine_principal_point = True
+    opts.refine_extra_params = refine_xi
+    opts.print_summary = False
+    opts.ceres.solver_options.function_tolerance = 1e-12
+    opts.ceres.solver_options.gradient_tolerance = 1e-12
+    opts.ceres.solver_options.parameter_tolerance = 1e-12
+    config = pycolmap.BundleAdjustmentConfig()
+    for i in range(len(poses0)):
+        config.add_image(i + 1)
+    config.set_constant_rig_from_world_pose(1)
+    t = time.perf_counter()
+    ba = pycolmap.create_default_bundle_adjuster(opts, config, rec)
+    summary = ba.solve()
+    wall = time.perf_counter() - t
+    p = rec.camera(1).params
+    xi = p[4] / (1 - p[4])
+    cam = cam0.replace(fx=p[0] * (1 + xi), fy=p[1] * (1 + xi), cx=p[2], cy=p[3], xi=xi)
+    poses = []
+    for i in range(len(poses0)):
+        m = rec.image(i + 1).cam_from_world().matrix()
+        poses.append((m[:, :3], m[:, 3]))
+    X = X0.copy()
+    for j, pid in pid_of.items():
+        X[j] = rec.point3D(pid).xyz
+    return cam, poses, X, wall, t_build, summary
+
+
+def main():
+    rng = np.random.default_rng(SEED)
+    cam, poses, X, oi, op, uv, zc = make_scene(rng)
+    cam0, poses0, X0 = perturb(rng, cam, poses, X)
+    print(f"part 1: {len(poses)} images, {len(X)} points, {len(oi)} observations, "
+          f"{np.mean(zc < 0) * 100:.1f} % with z < 0")
+    c0, rms0 = score(cam0, poses0, X0, oi, op, uv)
+    print(f"  initial cost {c0:.6g}, RMS {rms0:.3f} px")
+
+    res, wall_ours = run_ours(cam0, poses0, X0, oi, op, uv)
+    c_ours, rms_ours = score(res.cameras[0], res.poses, res.points_in_world, oi, op, uv)
+    print(f"  omnisfm.bundle : {wall_ours:7.3f} s wall, {res.iterations} iterations, cost {c_ours:.10g} "
+          f"(graph error {res.final_cost:.10g}), RMS {rms_ours:.4f} px")
+    try:
+        pcam, pposes, pX, wall_pc, t_build, summary = run_pycolmap(cam0, poses0, X0, oi, op, uv)
+    except Exception as exc:  # pragma: no cover - reported, not hidden
+        print(f"  pycolmap failed: {type(exc).__name__}: {exc}")
+        return
+    c_pc, rms_pc = score(pcam, pposes, pX, oi, op, uv)
+    print(f"  pycolmap BA    : {wall_pc:7.3f} s wall (+{t_build:.3f} s building the Reconstruction), "
+          f"cost {c_pc:.10g}, RMS {rms_pc:.4f} px, termination {summary.termination_type}")
+    print(f"  relative cost difference (ours - pycolmap) / pycolmap: {(c_ours - c_pc) / c_pc:+.3e}")
+    print(f"  wall-time ratio ours / pycolmap: {wall_ours / wall_pc:.2f}")
+    print(f"  intrinsics ours     fx {res.cameras[0].fx:.4f} fy {res.cameras[0].fy:.4f} "
+          f"cx {res.cameras[0].cx:.4f} cy {res.cameras[0].cy:.4f}")
+    print(f"  intrinsics pycolmap fx {pcam.fx:.4f} fy {pcam.fy:.4f} cx {pcam.cx:.4f} cy {pcam.cy:.4f}")
+
+    print("part 2: the same scene plus points behind the image planes")
+    rng = np.random.default_rng(SEED)
+    cam, poses, X, oi, op, uv, zc = make_scene(rng, behind=600)
+    cam0, poses0, X0 = perturb(rng, cam, poses, X)
+    print(f"  {len(X)} points, {len(oi)} observations, {np.mean(zc < 0) * 100:.1f} % with z < 0")
+    for free in (("fx", "fy", "cx", "cy"), ("xi", "fx", "fy", "cx", "cy")):
+        res, wall_ours = run_ours(cam0, poses0, X0, oi, op, uv, free=free)
+        c_ours, rms_ours = score(res.cameras[0], res.poses, res.points_in_world, oi, op, uv)
+        print(f"  omnisfm.bundle free {free}: {wall_ours:.3f} s, {res.iterations} iterations, cost {c_ours:.10g}, "
+              f"RMS {rms_ours:.4f} px, xi {res.cameras[0].xi:.5f} (true {XI})")
+    try:
+        pcam, pposes, pX, wall_pc, _, summary = run_pycolmap(cam0, poses0, X0, oi, op, uv)
+        c_pc, rms_pc = score(pcam, pposes, pX, oi, op, uv)
+        print(f"  pycolmap BA on the same data: {wall_pc:.3f} s, cost {c_pc:.6g}, RMS {rms_pc:.4f} px, "
+              f"termination {summary.termination_type} (z < 0 observations are not modelled)")
+    except Exception as exc:
+        print(f"  pycolmap BA on the same data failed: {type(exc).__name__}: {exc}")
+
+
+if __name__ == "__main__":
+    main()
