@@ -144,6 +144,79 @@ def _print_calibration(result) -> None:
         click.echo(f"  {len(result.warnings)} warning(s), shown above")
 
 
+def _stage_progress(label: str):
+    """A progress callback (stage, done, total) drawing one line on stderr when it is a terminal."""
+    if not sys.stderr.isatty():
+        return None
+
+    def report(stage: str, done: int, total: int):
+        click.echo(f"\r{label}: {stage} {done}/{total}   ", err=True, nl=False)
+
+    return report
+
+
+@cli.command()
+@click.option("--calib", "calib_path", required=True, type=click.Path(dir_okay=False), help="calib.yaml of the camera.")
+@click.option("--tracks", "tracks_path", type=click.Path(dir_okay=False), help="CSV image,track,u,v[,plane].")
+@click.option("--images", "images_dir", type=click.Path(file_okay=False), help="Folder of images (SIFT matching).")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Reconstruction folder.")
+@click.option("--sigma-px", default=1.0, show_default=True, type=float, help="Pixel noise (sets the thresholds).")
+@click.option("--threshold-deg", type=float, help="Angular inlier threshold (default: from --sigma-px).")
+@click.option("--min-angle-deg", default=1.0, show_default=True, type=float, help="Minimum triangulation angle.")
+@click.option("--rerun", "rrd_path", type=click.Path(dir_okay=False), help="Write a rerun recording.")
+@click.option("--seed", default=0, show_default=True, type=int)
+def reconstruct(calib_path, tracks_path, images_dir, out_dir, sigma_px, threshold_deg, min_angle_deg, rrd_path, seed):
+    """Reconstruct cameras and points from 2D tracks or from images."""
+    from calib.fileio import read_calibration
+    from omnisfm import reconstruct as RC
+    from omnisfm import reconstruction as recon_io
+
+    if (tracks_path is None) == (images_dir is None):
+        _fail("give exactly one of --tracks and --images")
+    if sigma_px <= 0 or (threshold_deg is not None and threshold_deg <= 0) or min_angle_deg < 0:
+        _fail("--sigma-px and --threshold-deg must be positive, --min-angle-deg not negative")
+    camera, _ = read_calibration(calib_path)
+    progress = _stage_progress("reconstruct")
+    images = None
+    if tracks_path:
+        from omnisfm.tracks import read_tracks_csv
+
+        tracks = read_tracks_csv(tracks_path)
+    else:
+        from omnisfm.features import MatchingOptions, match_images, read_image_folder
+
+        images = read_image_folder(images_dir)
+        h, w = next(iter(images.values())).shape[:2]
+        if (w, h) != (camera.width, camera.height):
+            _fail(f"the images are {w} x {h} but the calibration is for {camera.width} x {camera.height}")
+        tracks, _ = match_images(MatchingOptions(seed=seed), camera, images, progress=progress)
+        if len(tracks) == 0:
+            _fail(f"no image pair in {images_dir} has enough verified matches")
+    options = RC.ReconstructOptions(max_angular_error_deg=threshold_deg, min_triangulation_angle_deg=min_angle_deg,
+                                    sigma_px=sigma_px, seed=seed)
+    result = RC.run(options, camera, tracks, progress=progress)
+    _end_progress(progress)
+    if not result.success:
+        _fail(f"reconstruction failed: {result.message}")
+    rec = result.reconstruction
+    if rrd_path:
+        from omnisfm import viz
+
+        with viz.recording(rrd_path) as rr_rec:
+            viz.log_reconstruction(rr_rec, rec, images=images, registration_order=result.registration_order)
+    recon_io.write(out_dir, rec)
+    _print_reconstruction(rec, result.message)
+    click.echo(f"wrote {out_dir}" + (f" and {rrd_path}" if rrd_path else ""))
+
+
+def _print_reconstruction(rec, message: str) -> None:
+    n_obs = rec.n_obs
+    click.echo(message)
+    click.echo(f"  images registered {len(rec.images)}, points {len(rec.track_ids)}, "
+               f"mean track length {n_obs.mean() if len(n_obs) else 0:.2f}, "
+               f"RMS angular error {np.sqrt(np.mean(rec.error_deg ** 2)) if len(n_obs) else 0:.4f} deg")
+
+
 def main(argv=None) -> int:
     """Entry point: run the command, turning bad input into one line and exit status 2."""
     from calib.correspondences import InputError

@@ -79,3 +79,84 @@ def guided_matches(rays1: np.ndarray, rays2: np.ndarray, d1: np.ndarray, d2: np.
         if len(cand) == 1 or dist[order[0]] < ratio * dist[order[1]]:
             out.append((i, int(cand[order[0]])))
     return np.array(out, dtype=int).reshape(-1, 2)
+
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".pgm", ".ppm", ".bmp", ".tif", ".tiff")
+
+
+def read_image_folder(folder) -> dict[str, np.ndarray]:
+    """All images of a folder (sorted by name) as 8-bit arrays; InputError for an empty or missing
+    folder, an unreadable image or mixed image sizes."""
+    from pathlib import Path
+
+    from calib.correspondences import InputError
+
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise InputError(f"image folder {folder} does not exist")
+    paths = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    if not paths:
+        raise InputError(f"no images ({', '.join(IMAGE_SUFFIXES)}) in {folder}")
+    images, size = {}, None
+    for p in paths:
+        img = cv2.imread(str(p), cv2.IMREAD_COLOR)
+        if img is None:
+            raise InputError(f"cannot read image {p}")
+        if size is None:
+            size = img.shape[:2]
+        elif img.shape[:2] != size:
+            raise InputError(f"mixed image sizes: {p.name} is {img.shape[1]} x {img.shape[0]}, "
+                             f"{paths[0].name} is {size[1]} x {size[0]}")
+        images[p.name] = img
+    return images
+
+
+@dataclass(frozen=True, kw_only=True)
+class MatchingOptions:
+    features: FeatureOptions = FeatureOptions()
+    max_angular_error_deg: float = 0.5  # epipolar inlier threshold of the pairwise verification
+    min_matches: int = 20  # verified matches a pair needs to contribute
+    window: int | None = None  # match image i only with i+1..i+window (None: all pairs)
+    seed: int = 0
+
+
+def match_images(options: MatchingOptions, camera, images: dict[str, np.ndarray],
+                 masks: dict[str, np.ndarray] | None = None, progress=None):
+    """Features, pairwise matching verified by the relative pose on rays, and tracks.
+
+    Returns (Tracks, report) where report maps "a|b" to the number of verified matches or the
+    reason the pair was dropped."""
+    from omnisfm.lifting import lift_pixels
+    from omnisfm.relative_pose import RelativePoseOptions, estimate_relative_pose
+    from omnisfm.tracks import tracks_from_matches
+
+    names = list(images)
+    feats, rays = {}, {}
+    for k, n in enumerate(names):
+        f = detect_features(images[n], None if masks is None else masks.get(n), options.features)
+        r, ok = lift_pixels(camera, f.pixels, None if masks is None else masks.get(n))
+        feats[n] = Features(f.pixels[ok], f.descriptors[ok], f.colors[ok])
+        rays[n] = r[ok]
+        if progress:
+            progress("features", k + 1, len(names))
+    pairs = [(a, b) for i, a in enumerate(names) for b in names[i + 1:]
+             if options.window is None or names.index(b) - i <= options.window]
+    rng = np.random.default_rng(options.seed)
+    rel_opts = RelativePoseOptions(max_angular_error_deg=options.max_angular_error_deg, seed=rng,
+                                   min_inliers=options.min_matches)
+    matches, report = {}, {}
+    for k, (a, b) in enumerate(pairs):
+        m = match_descriptors(feats[a].descriptors, feats[b].descriptors, options.features)
+        if len(m) < options.min_matches:
+            report[f"{a}|{b}"] = f"{len(m)} putative matches"
+        else:
+            rel = estimate_relative_pose(rays[a][m[:, 0]], rays[b][m[:, 1]], rel_opts)
+            if rel.success and rel.n_inliers >= options.min_matches:
+                matches[(a, b)] = m[rel.inlier_mask]
+                report[f"{a}|{b}"] = int(rel.n_inliers)
+            else:
+                report[f"{a}|{b}"] = rel.message if not rel.success else f"{rel.n_inliers} verified matches"
+        if progress:
+            progress("matching", k + 1, len(pairs))
+    tracks = tracks_from_matches({n: feats[n].pixels for n in names}, matches, {n: feats[n].colors for n in names})
+    return tracks, report

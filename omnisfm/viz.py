@@ -11,6 +11,10 @@ or target frame at `world`; cameras as ChildFromParent transforms, i.e. cam_from
     images/<image>/residuals           Arrows2D from measured to reprojected
     plots/calibration/cost             Scalars on the `iteration` timeline
     plots/calibration/rms_px/<image>   per-image RMS (one Scalars value)
+    world/points                       Points3D of a reconstruction, with colours
+    world/rays/<track>                 LineStrips3D from each camera centre to the point (a few tracks)
+    images/<image>/image               the image (when given), keypoints at images/<image>/keypoints
+    registration (timeline)            world/cameras/<image> appear in registration order
 """
 from __future__ import annotations
 
@@ -95,6 +99,38 @@ def log_calibration(rec, result, correspondences) -> None:
         rec.set_time("iteration", sequence=i)
         rec.log("plots/calibration/cost", rr.Scalars([cost]))
     rec.reset_time()
+
+
+def log_reconstruction(rec, recon, *, images: dict | None = None, registration_order=None,
+                       n_ray_tracks: int = 5, prefix: str = "world") -> None:
+    """Log an omnisfm.reconstruction.Reconstruction: cameras in registration order (timeline
+    `registration`), the point cloud, ray bundles of a few long tracks and the images with their
+    observations."""
+    import rerun as rr
+
+    order = list(registration_order or recon.images)
+    rec.log(f"{prefix}/points", rr.Points3D(recon.points_in_world, colors=recon.colors, radii=0.01), static=True)
+    index = recon.point_index()
+    for step, name in enumerate(order):
+        im = recon.images[name]
+        rec.set_time("registration", sequence=step)
+        log_camera_pose(rec, f"{prefix}/cameras/{entity_name(name)}", im.R_cam_from_world, im.t_cam_from_world,
+                        axis_length=0.1)
+    rec.reset_time()
+    n_obs = recon.n_obs
+    for t in recon.track_ids[np.argsort(-n_obs)][:n_ray_tracks]:
+        X = recon.points_in_world[index[int(t)]]
+        ims = recon.obs_image[recon.obs_track == t]
+        strips = [[recon.images[str(i)].center_in_world, X] for i in ims if str(i) in recon.images]
+        rec.log(f"{prefix}/rays/{int(t)}", rr.LineStrips3D(strips, colors=[255, 160, 0]), static=True)
+    for name in order:
+        ent = entity_name(name)
+        sel = recon.obs_image == name
+        if images is not None and name in images:
+            img = images[name]
+            rec.log(f"images/{ent}/image", rr.Image(img[..., ::-1] if img.ndim == 3 else img), static=True)
+        rec.log(f"images/{ent}/keypoints", rr.Points2D(recon.obs_pixels[sel], colors=[40, 220, 40], radii=2.0),
+                static=True)
 
 
 def read_entities(path) -> dict[str, int]:
