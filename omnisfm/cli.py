@@ -217,6 +217,34 @@ def _print_reconstruction(rec, message: str) -> None:
                f"RMS angular error {np.sqrt(np.mean(rec.error_deg ** 2)) if len(n_obs) else 0:.4f} deg")
 
 
+@cli.command("export-colmap")
+@click.argument("recon_dir", type=click.Path(file_okay=False))
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="COLMAP model folder.")
+@click.option("--text", is_flag=True, help="Write the text format (cameras.txt, images.txt, points3D.txt).")
+def export_colmap(recon_dir, out_dir, text):
+    """Write a reconstruction as a COLMAP model (EUCM cameras) through pycolmap."""
+    import shutil
+    import tempfile
+
+    from omnisfm import colmap_export
+    from omnisfm import reconstruction as recon_io
+
+    rec = recon_io.read(recon_dir)
+    out = Path(out_dir)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
+    try:
+        report = colmap_export.export(rec, tmp, text=text)
+        if out.exists():
+            shutil.rmtree(out)
+        tmp.rename(out)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    for line in report.lines():
+        click.echo(line)
+    click.echo(f"wrote {out}")
+
+
 def main(argv=None) -> int:
     """Entry point: run the command, turning bad input into one line and exit status 2."""
     from calib.correspondences import InputError

@@ -146,3 +146,22 @@ def test_reconstruct_bad_input(tmp_path, capsys, args, msg):
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and msg in err[0]
     assert not (tmp_path / "o").exists()
+
+
+def test_export_colmap_is_exact_on_kept_observations(tmp_path, capsys):
+    import pycolmap
+
+    cam = default_camera()
+    scene = random_scene(cam, n_points=200, n_images=3, seed=4)
+    rec = RC.run(RC.ReconstructOptions(), cam, scene.tracks()).reconstruction
+    recon_io.write(tmp_path / "r", rec)
+    assert main(["export-colmap", str(tmp_path / "r"), "--out", str(tmp_path / "colmap")]) == 0
+    out = capsys.readouterr().out
+    assert "z <= 0" in out  # this scene has observations behind the image plane: reported as left out
+    m = pycolmap.Reconstruction(str(tmp_path / "colmap"))
+    assert m.num_reg_images() == 3 and 0 < m.num_points3D() <= len(rec.track_ids)
+    c = m.camera(1)
+    x = np.array([[0.3, -0.2, 1.0], [-1.0, 0.4, 0.2]])
+    np.testing.assert_allclose(c.img_from_cam(x), cam.project(x)[0], atol=1e-9)
+    assert main(["export-colmap", str(tmp_path / "nope"), "--out", str(tmp_path / "c2")]) == 2
+    assert not (tmp_path / "c2").exists()
