@@ -649,14 +649,21 @@ def run(options: BundleOptions, problem: BundleProblem,
                 return None, (f"degenerate problem: {n_und} of {int(observed.sum())} points are "
                               f"undetermined (cameras without baseline?)")
             used = used & free_point[problem.obs_point]
-        layout = FactorLayout(free_image, free_point, tuple(layout_idx))
+        seen_img = np.bincount(problem.obs_image[used], minlength=n_img) > 0
+        if (free_image & ~seen_img).any():
+            warn(f"images {np.flatnonzero(free_image & ~seen_img).tolist()} have no usable observation: "
+                 f"their poses are held")
+        layout = FactorLayout(free_image & seen_img, free_point, tuple(layout_idx))
         gauge = None
         if not options.fixed_points:
             fi = options.fixed_image
             if options.scale_gauge is ScaleGauge.CAMERA_DISTANCE:
                 C = -np.einsum("nji,nj->ni", R, t)
                 dist = np.linalg.norm(C - C[fi], axis=1)
-                b = options.scale_image if options.scale_image is not None else int(np.argmax(dist))
+                b = (options.scale_image if options.scale_image is not None
+                     else int(np.argmax(np.where(layout.free_image, dist, -1.0))))
+                if not layout.free_image[b]:
+                    return None, f"scale image {b} has no usable observation"
                 d_init = float(dist[b])
                 scene = float(np.max(np.linalg.norm(X[free_point] - C[fi], axis=1))) if free_point.any() else 1.0
                 if b == fi or not d_init > 1e-9 * max(scene, 1e-300):

@@ -26,13 +26,17 @@ Speed
 A Python CustomFactor callback costs about 8 us of GTSAM/pybind overhead per linearisation call.
 `SphereObservationCache` therefore evaluates every residual and Jacobian of one Values in a single
 numpy pass (on the first callback of a pass) and the per-factor callbacks only read rows of the
-cached arrays. A pass is detected as the callback of the first factor of the cache or a callback out of index
-order; the cache then re-reads all variables and recomputes only when they changed. GTSAM
+cached arrays. A new pass is detected by the callback of the first factor of the cache, a callback out of index
+order, or a different Values object (the cache holds a reference to the last one, so identity is
+meaningful); the cache then re-reads all variables and recomputes only when they changed. GTSAM
 evaluates the (non-sendable) custom factors serially in graph order, so a full-graph error() or
-linearize() always starts with the first factor. Contract: evaluate these factors either through
-whole-graph passes or one at a time (out of order); a run of consecutive factors k, k+1, ... called
-by hand on different Values without starting from the first is not detected.
-(pybind11 gives a new wrapper per callback, so the identity of the Values cannot be used.)
+linearize() always starts with the first factor. Not detected: a Values object mutated in place
+(Values.update) between hand calls of consecutive factors k, k+1; use a new Values instead.
+
+pybind11 passes a Python-owned Values by reference, but a Values owned by C++ (e.g. inside
+gtsam.LevenbergMarquardtOptimizer) is COPIED for every callback; that costs O(number of
+variables) per call and defeats the cache's identity test, so every callback then re-reads the
+variables (correct, slow). omnisfm.bundle therefore runs its own LM loop over Python-owned Values.
 """
 from __future__ import annotations
 
@@ -133,6 +137,7 @@ class SphereObservationCache:
         # State of the pass protocol.
         self._first = 0
         self._last = -2
+        self._last_values = None
         self._have_eval = False
         self._have_jac = False
         self.n_evaluations = 0  # vectorised passes actually computed
@@ -227,8 +232,9 @@ class SphereObservationCache:
 
     def callback(self, k: int, this, values, H):
         """The CustomFactor error function of observation k: returns the (2,) pixel residual."""
-        if k == self._first or k != self._last + 1:
+        if k == self._first or k != self._last + 1 or values is not self._last_values:
             self.sync(values, with_jacobians=H is not None)
+            self._last_values = values
         elif H is not None and not self._have_jac:
             self.evaluate(*self.state, with_jacobians=True)
         self._last = k

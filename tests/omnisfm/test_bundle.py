@@ -1,0 +1,381 @@
+"""Tests of omnisfm.bundle and omnisfm.sphere_factor on synthetic scenes with z < 0 observations.
+
+Scenes: sphere cameras (xi 0.9, f 300 px, 1000 x 1000) near the origin with their optical axes
+about world +Z, points all around them at elevations -32 .. +30 deg (4 - 8 m), so that 40 % or
+more of the observations have z < 0 in the camera frame. Seeds are stated per test.
+"""
+from __future__ import annotations
+
+import functools
+
+import gtsam
+import numpy as np
+import pytest
+from scipy.optimize import least_squares
+
+from calib import so3
+from calib.camera import SphereCamera, project_in_cam
+from omnisfm import bundle
+from omnisfm.sphere_factor import (
+    FactorLayout,
+    SphereObservationCache,
+    cam_from_world_from_pose3,
+    pose3_from_cam_from_world,
+)
+
+XI, F = 0.9, 300.0
+
+
+@functools.lru_cache(maxsize=None)
+def scene(seed: int, n_images: int = 5, n_points: int = 300):
+    """(camera, poses, points, obs_image, obs_point, exact pixels, z < 0 mask); every point is
+    seen at least twice."""
+    rng = np.random.default_rng(seed)
+    cam = SphereCamera(width=1000, height=1000, xi=XI, fx=F, fy=F, cx=500.0, cy=500.0)
+    poses = []
+    for _ in range(n_images):
+        R_wc = so3.rot_z(rng.uniform(-np.pi, np.pi)) @ so3.exp(rng.normal(0, 0.15, 3))
+        C = rng.uniform(-1, 1, 3) * np.array([1.0, 1.0, 0.3])
+        poses.append((R_wc.T, -R_wc.T @ C))
+    az = rng.uniform(-np.pi, np.pi, n_points)
+    el = np.radians(rng.uniform(-32, 30, n_points))
+    r = rng.uniform(4, 8, n_points)
+    X = np.column_stack([r * np.cos(el) * np.cos(az), r * np.cos(el) * np.sin(az), r * np.sin(el)])
+    oi, op, uv, zneg = [], [], [], []
+    for i, (R, t) in enumerate(poses):
+        xc = X @ R.T + t
+        pr = project_in_cam(cam.params, xc)
+        idx = np.flatnonzero(pr.valid & cam.in_image(pr.pixels))
+        oi.append(np.full(len(idx), i))
+        op.append(idx)
+        uv.append(pr.pixels[idx])
+        zneg.append(xc[idx, 2] < 0)
+    oi, op, uv, zneg = (np.concatenate(a) for a in (oi, op, uv, zneg))
+    seen = np.bincount(op, minlength=n_points) >= 2
+    keep = seen[op]
+    remap = -np.ones(n_points, int)
+    remap[seen] = np.arange(seen.sum())
+    return cam, poses, X[seen], oi[keep], remap[op[keep]], uv[keep], zneg[keep]
+
+
+def noisy_problem(seed: int, n_images=5, n_points=300, noise=1.0):
+    cam, poses, X, oi, op, uv, zneg = scene(seed, n_images, n_points)
+    rng = np.random.default_rng(seed + 1000)
+    uv = uv + rng.normal(0, noise, uv.shape)
+    cam0 = cam.replace(xi=XI - 0.03, fx=F * 1.02, fy=F * 0.99, cx=504.0, cy=497.0)
+    poses0 = [poses[0]] + [(so3.exp(rng.normal(0, 0.01, 3)) @ R, t + rng.normal(0, 0.02, 3)) for R, t in poses[1:]]
+    X0 = X + rng.normal(0, 0.05, X.shape)
+    prob = bundle.BundleProblem(cameras=[cam0], poses=poses0, image_camera=np.zeros(len(poses), int),
+                                points_in_world=X0, obs_image=oi, obs_point=op, obs_pixels=uv)
+    return prob, cam, poses, X
+
+
+def test_scene_has_many_observations_behind_the_image_plane():
+    *_, zneg = scene(0)
+    assert zneg.mean() >= 0.4
+
+
+def test_pose_conversion_round_trip():
+    rng = np.random.default_rng(1)
+    R, t = so3.exp(rng.normal(size=3)), rng.normal(size=3)
+    pose = pose3_from_cam_from_world(R, t)
+    X = rng.normal(size=3)
+    np.testing.assert_allclose(pose.transformTo(X), R @ X + t, atol=1e-12)  # world -> cam
+    R2, t2 = cam_from_world_from_pose3(pose)
+    np.testing.assert_allclose(R2, R, atol=1e-12)
+    np.testing.assert_allclose(t2, t, atol=1e-12)
+
+
+def _cache_and_graph(seed, free_idx=(0, 1, 2, 3, 4), fixed_first=True):
+    cam, poses, X, oi, op, uv, zneg = scene(seed)
+    n = len(poses)
+    layout = FactorLayout(np.array([not fixed_first] + [True] * (n - 1)), np.ones(len(X), bool),
+                          (np.array(free_idx, int),))
+    R = np.array([p[0] for p in poses])
+    t = np.array([p[1] for p in poses])
+    cache = SphereObservationCache(layout, np.zeros(n, int), cam.params[None], R, t, X, oi, op, uv)
+    factors = cache.make_factors(gtsam.noiseModel.Unit.Create(2))
+    graph = gtsam.NonlinearFactorGraph()
+    for f in factors:
+        graph.add(f)
+    values = gtsam.Values()
+    cache.insert_initial(values)
+    return cache, factors, graph, values, zneg
+
+
+def test_factor_error_is_zero_at_the_truth():
+    # seed 0
+    cache, factors, graph, values, zneg = _cache_and_graph(0)
+    assert graph.error(values) < 1e-18
+    assert cache.valid.all()
+
+
+def _numerical_jacobian(factor, values, eps=1e-6):
+    blocks = []
+    for key in factor.keys():
+        ch = chr(gtsam.Symbol(key).chr())
+        base = values.atPose3(key) if ch == "x" else values.atPoint3(key) if ch == "l" else values.atVector(key)
+        dim = 6 if ch == "x" else len(base)
+        J = np.zeros((2, dim))
+        for d in range(dim):
+            step = np.zeros(dim)
+            step[d] = eps
+            out = []
+            for sgn in (1.0, -1.0):
+                w = gtsam.Values(values)
+                w.update(key, base.retract(sgn * step) if ch == "x" else base + sgn * step)
+                out.append(factor.unwhitenedError(w))
+            J[:, d] = (out[0] - out[1]) / (2 * eps)
+        blocks.append(J)
+    return np.hstack(blocks)
+
+
+def test_jacobians_match_numerical_derivatives_in_front_of_and_behind_the_image_plane():
+    # seed 0; intrinsics: all 12 free, the Pose3 block by central differences on the manifold
+    cache, factors, graph, values, zneg = _cache_and_graph(0, free_idx=range(12))
+    lin = graph.linearize(values)
+    moving = cache.obs_image > 0  # image 0 is a constant: no pose block
+    behind = np.flatnonzero(zneg & moving)[:4].tolist()
+    front = np.flatnonzero(~zneg & moving)[:4].tolist()
+    assert behind and front
+    for k in behind + front:
+        A = lin.at(k).jacobian()[0]
+        N = _numerical_jacobian(factors[k], values)
+        assert A.shape == (2, 6 + 3 + 12)
+        np.testing.assert_allclose(A, N, rtol=1e-5, atol=1e-5 * np.abs(N).max())
+
+
+def test_cache_tracks_new_values_and_out_of_order_calls():
+    # seed 0: the pass protocol (first factor or out-of-order call re-reads the Values)
+    cache, factors, graph, values, zneg = _cache_and_graph(0)
+    e0 = graph.error(values)
+    moved = gtsam.Values(values)
+    key = [q for q in factors[7].keys() if chr(gtsam.Symbol(q).chr()) == "l"][0]
+    moved.update(key, values.atPoint3(key) + np.array([0.05, 0.0, 0.0]))
+    single = factors[7].error(moved)
+    assert single > 1e-6
+    assert graph.error(moved) > e0
+    assert factors[7].error(values) == pytest.approx(0.0, abs=1e-18)
+
+
+def test_noisy_refinement_decreases_monotonically_and_intrinsics_within_three_sigma():
+    # seed 3, 1 px noise
+    prob, cam, poses, X = noisy_problem(3)
+    seen = []
+    res = bundle.run(bundle.BundleOptions(), prob, progress=lambda i, e: seen.append((i, e)))
+    assert res.success, res.message
+    hist = np.array(res.cost_history[0])
+    assert np.all(np.diff(hist) <= 0)
+    assert [e for _, e in seen] == list(hist)
+    assert res.final_cost < 1e-2 * res.initial_cost
+    assert 0.8 < res.final_rms_px < 1.6
+    cov = res.intrinsics_covariances[0]
+    for q in range(5):
+        sd = np.sqrt(cov[q, q])
+        assert sd > 0
+        assert abs(res.cameras[0].params[q] - cam.params[q]) < 3 * sd
+    # held intrinsics have zero covariance, the fixed pose too; points have 3x3 covariances
+    assert np.all(cov[5:, :] == 0)
+    assert np.all(res.pose_covariances[0] == 0) and np.all(np.linalg.eigvalsh(res.pose_covariances[1]) > 0)
+    assert np.all(np.linalg.eigvalsh(res.point_covariances) > 0)
+
+
+def _scipy_solution(prob: bundle.BundleProblem, scale_image: int, sigma_s: float):
+    """The same problem with scipy.optimize.least_squares (MINPACK LM): image 0 constant, poses
+    R = exp(w) R_init, t; points; (xi, fx, fy, cx, cy); the distance prior of run()."""
+    cam0 = prob.cameras[0]
+    R_init = np.array([p[0] for p in prob.poses])
+    t_init = np.array([p[1] for p in prob.poses])
+    n, P = prob.n_images, len(prob.points_in_world)
+    C0 = -R_init[0].T @ t_init[0]
+    Cb = -R_init[scale_image].T @ t_init[scale_image]
+    d0 = np.linalg.norm(Cb - C0)
+    oi, op, uv = prob.obs_image, prob.obs_point, prob.obs_pixels
+    M = len(oi)
+
+    def unpack(x):
+        w = x[: 6 * (n - 1)].reshape(n - 1, 6)
+        R, t = R_init.copy(), t_init.copy()
+        for i in range(1, n):
+            R[i] = so3.exp(w[i - 1, :3]) @ R_init[i]
+            t[i] = w[i - 1, 3:]
+        X = x[6 * (n - 1): 6 * (n - 1) + 3 * P].reshape(P, 3)
+        params = cam0.params.copy()
+        params[:5] = x[-5:]
+        return R, t, X, params
+
+    def fun_jac(x):
+        R, t, X, params = unpack(x)
+        xc = np.einsum("mij,mj->mi", R[oi], X[op]) + t[oi]
+        pr = project_in_cam(params, xc, with_jacobians=True)
+        r = np.concatenate([(pr.pixels - uv).ravel(), [0.0]])
+        J = np.zeros((2 * M + 1, len(x)))
+        rows = np.arange(M)
+        for k in rows:
+            i, j = oi[k], op[k]
+            if i > 0:
+                w = x[6 * (i - 1): 6 * (i - 1) + 3]
+                J[2 * k: 2 * k + 2, 6 * (i - 1): 6 * (i - 1) + 3] = (
+                    -pr.d_point[k] @ so3.skew(xc[k] - t[i]) @ so3.left_jacobian(w))
+                J[2 * k: 2 * k + 2, 6 * (i - 1) + 3: 6 * i] = pr.d_point[k]
+            c = 6 * (n - 1) + 3 * j
+            J[2 * k: 2 * k + 2, c: c + 3] = pr.d_point[k] @ R[i]
+            J[2 * k: 2 * k + 2, -5:] = pr.d_intrinsics[k][:, :5]
+        b = scale_image
+        Cb_ = -R[b].T @ t[b]
+        u = (Cb_ - C0) / np.linalg.norm(Cb_ - C0)
+        r[-1] = (np.linalg.norm(Cb_ - C0) - d0) / sigma_s
+        # C_b = -R^T t with R = exp(w) R_init: dC/dt = -R^T, dC/dw = -R^T [t]x J_l(w)
+        w = x[6 * (b - 1): 6 * (b - 1) + 3]
+        J[-1, 6 * (b - 1): 6 * (b - 1) + 3] = -u @ R[b].T @ so3.skew(t[b]) @ so3.left_jacobian(w) / sigma_s
+        J[-1, 6 * (b - 1) + 3: 6 * b] = -u @ R[b].T / sigma_s
+        return r, J
+
+    x0 = np.concatenate([np.concatenate([np.zeros((n - 1, 3)), t_init[1:]], 1).ravel(),
+                         prob.points_in_world.ravel(), cam0.params[:5]])
+    cache = {}
+
+    def f(x):
+        cache["rj"] = fun_jac(x)
+        cache["x"] = x.copy()
+        return cache["rj"][0]
+
+    def jac(x):
+        if "x" not in cache or not np.array_equal(cache["x"], x):
+            f(x)
+        return cache["rj"][1]
+
+    sol = least_squares(f, x0, jac=jac, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=200)
+    return sol
+
+
+def test_agrees_with_scipy_least_squares_on_the_same_problem():
+    # seed 5, 4 images, 60 points (small: the scipy reference uses a dense Jacobian)
+    prob, *_ = noisy_problem(5, n_images=4, n_points=60)
+    opts = bundle.BundleOptions(relative_tolerance=1e-14, compute_covariances=False)
+    res = bundle.run(opts, prob)
+    assert res.success and res.used.all()
+    R = np.array([p[0] for p in prob.poses])
+    t = np.array([p[1] for p in prob.poses])
+    C = -np.einsum("nji,nj->ni", R, t)
+    b = int(np.argmax(np.linalg.norm(C - C[0], axis=1)))
+    d0 = np.linalg.norm(C[b] - C[0])
+    sol = _scipy_solution(prob, b, opts.scale_sigma * d0)
+    assert sol.success
+    assert abs(res.final_cost - sol.cost) <= 1e-6 * sol.cost
+    np.testing.assert_allclose(res.cameras[0].params[:5], sol.x[-5:], rtol=1e-5)
+
+
+def test_gauge_first_pose_constant_and_scale_kept():
+    # seed 3
+    prob, *_ = noisy_problem(3)
+    res = bundle.run(bundle.BundleOptions(compute_covariances=False), prob)
+    np.testing.assert_array_equal(res.poses[0][0], prob.poses[0][0])
+    np.testing.assert_array_equal(res.poses[0][1], prob.poses[0][1])
+
+    def centres(poses):
+        return np.array([-R.T @ t for R, t in poses])
+
+    C0, C1 = centres(prob.poses), centres(res.poses)
+    d0 = np.linalg.norm(C0 - C0[0], axis=1)
+    b = int(np.argmax(d0))
+    assert np.linalg.norm(C1[b] - C1[0]) == pytest.approx(d0[b], rel=1e-5)
+    # explicit scale: a known distance between two points
+    res2 = bundle.run(bundle.BundleOptions(compute_covariances=False, scale_gauge=bundle.ScaleGauge.POINT_DISTANCE,
+                                           scale_points=(0, 1), scale_distance=2.0), prob)
+    assert res2.success
+    assert np.linalg.norm(res2.points_in_world[0] - res2.points_in_world[1]) == pytest.approx(2.0, rel=1e-5)
+    assert res2.final_cost == pytest.approx(res.final_cost, rel=1e-6)  # the optimum is gauge free
+
+
+def test_fixed_points_calibration_target():
+    # seed 4: points are constants, every pose free, no gauge prior
+    prob, cam, poses, X = noisy_problem(4)
+    prob = bundle.BundleProblem(cameras=prob.cameras, poses=prob.poses, image_camera=prob.image_camera,
+                                points_in_world=X, obs_image=prob.obs_image, obs_point=prob.obs_point,
+                                obs_pixels=prob.obs_pixels)
+    res = bundle.run(bundle.BundleOptions(fixed_points=True), prob)
+    assert res.success
+    np.testing.assert_array_equal(res.points_in_world, X)
+    assert np.all(np.linalg.eigvalsh(res.pose_covariances[0]) > 0)
+    assert abs(res.cameras[0].xi - XI) < 3 * np.sqrt(res.intrinsics_covariances[0][0, 0])
+
+
+def test_degenerate_problem_is_reported():
+    # seed 6: all cameras at one place: no parallax, points undetermined
+    cam, poses, X, oi, op, uv, _ = scene(6)
+    poses = [(R, np.zeros(3)) for R, _ in poses]
+    uv = np.concatenate([project_in_cam(cam.params, X[op[oi == i]] @ poses[i][0].T).pixels
+                         for i in range(len(poses))])
+    prob = bundle.BundleProblem(cameras=[cam], poses=poses, image_camera=np.zeros(len(poses), int),
+                                points_in_world=X, obs_image=oi, obs_point=op, obs_pixels=uv)
+    res = bundle.run(bundle.BundleOptions(), prob)
+    assert not res.success
+    assert "degenerate" in res.message
+
+
+def test_undetermined_intrinsics_are_held_with_a_warning():
+    # seed 3: skew and tilt are free too, but k1, k2, p1, p2 with tilt: a camera that sees nothing
+    # gives no information at all; a second, unobserved camera's intrinsics must be held.
+    prob, *_ = noisy_problem(3)
+    cam2 = prob.cameras[0]
+    prob2 = bundle.BundleProblem(cameras=[prob.cameras[0], cam2], poses=prob.poses + [prob.poses[1]],
+                                 image_camera=np.r_[prob.image_camera, 1], points_in_world=prob.points_in_world,
+                                 obs_image=prob.obs_image, obs_point=prob.obs_point, obs_pixels=prob.obs_pixels)
+    res = bundle.run(bundle.BundleOptions(compute_covariances=False), prob2)
+    assert any("camera 1" in w for w in res.warnings)
+    assert res.cameras[1] == cam2
+    # Narrow field of view (points within ~3 deg of the axis): xi is not separable from f.
+    rng = np.random.default_rng(11)
+    camn = SphereCamera(width=1000, height=1000, xi=0.9, fx=300, fy=300, cx=500, cy=500)
+    poses = [(np.eye(3), np.array([0.3 * i, 0.0, 0.0])) for i in range(3)]
+    Xn = np.column_stack([rng.uniform(-0.5, 0.5, 80), rng.uniform(-0.5, 0.5, 80), rng.uniform(9, 11, 80)])
+    oi = np.repeat(np.arange(3), 80)
+    op = np.tile(np.arange(80), 3)
+    uv = np.concatenate([project_in_cam(camn.params, Xn @ R.T + t).pixels for R, t in poses])
+    probn = bundle.BundleProblem(cameras=[camn], poses=poses, image_camera=np.zeros(3, int), points_in_world=Xn,
+                                 obs_image=oi, obs_point=op, obs_pixels=uv + rng.normal(0, 0.5, uv.shape))
+    resn = bundle.run(bundle.BundleOptions(compute_covariances=False), probn)
+    assert "xi" in resn.fixed_intrinsics[0]
+    assert resn.cameras[0].xi == 0.9
+    assert any("cannot determine" in w for w in resn.warnings)
+
+
+def test_outliers_are_removed_and_refined_again():
+    # seed 3: 25 observations moved by 40 px
+    prob, cam, poses, X = noisy_problem(3)
+    rng = np.random.default_rng(33)
+    uv = prob.obs_pixels.copy()
+    bad = rng.choice(len(uv), 25, replace=False)
+    uv[bad] += 40.0 * np.column_stack([np.cos(rng.uniform(0, 6.3, 25)), np.sin(rng.uniform(0, 6.3, 25))])
+    prob = bundle.BundleProblem(cameras=prob.cameras, poses=prob.poses, image_camera=prob.image_camera,
+                                points_in_world=prob.points_in_world, obs_image=prob.obs_image,
+                                obs_point=prob.obs_point, obs_pixels=uv)
+    res = bundle.run(bundle.BundleOptions(outlier_threshold_px=5.0, loss=bundle.Loss.HUBER, loss_scale_px=2.0,
+                                          compute_covariances=False), prob)
+    assert res.success
+    assert res.n_outliers_removed >= 25
+    assert not res.used[bad].any()
+    assert len(res.cost_history) == 2
+    assert res.final_rms_px < 1.6
+
+
+def test_gtsam_optimizer_reaches_the_same_optimum():
+    # seed 5, small problem (the gtsam optimiser pays a Values copy per Python callback)
+    prob, *_ = noisy_problem(5, n_images=4, n_points=60)
+    a = bundle.run(bundle.BundleOptions(compute_covariances=False, relative_tolerance=1e-13), prob)
+    b = bundle.run(bundle.BundleOptions(compute_covariances=False, relative_tolerance=1e-13,
+                                        optimizer=bundle.Optimizer.GTSAM_LM), prob)
+    assert np.all(np.diff(b.cost_history[0]) <= 0)
+    assert b.final_cost == pytest.approx(a.final_cost, rel=1e-8)
+
+
+def test_shape_errors_name_the_shapes():
+    cam = SphereCamera(width=10, height=10, xi=0.5, fx=5, fy=5, cx=5, cy=5)
+    with pytest.raises(ValueError, match=r"\(7, 2\)|\(7, 3\)"):
+        bundle.BundleProblem(cameras=[cam], poses=[(np.eye(3), np.zeros(3))], image_camera=np.zeros(1, int),
+                             points_in_world=np.zeros((7, 2)), obs_image=np.zeros(0, int),
+                             obs_point=np.zeros(0, int), obs_pixels=np.zeros((0, 2)))
+    with pytest.raises(ValueError, match="unknown intrinsic"):
+        prob, *_ = noisy_problem(3)
+        bundle.run(bundle.BundleOptions(free_intrinsics=("focal",)), prob)
