@@ -88,7 +88,8 @@ class Optimizer(enum.Enum):
     LM = "lm"
     #: gtsam.LevenbergMarquardtOptimizer with .iterate() called in a loop. pybind11 COPIES the
     #: optimiser's internal Values for every Python callback (O(variables) per factor call), so
-    #: it is only practical for small problems.
+    #: it is only practical for small problems. Use diagonal_damping=False with it: GTSAM's
+    #: diagonal damping includes the stiff scale-gauge prior and then converges very slowly.
     GTSAM_LM = "gtsam_lm"
 
 
