@@ -24,7 +24,8 @@ from calib._blas import single_threaded_blas
 from calib.camera import INTRINSIC_NAMES, N_INTRINSICS, SphereCamera, pose_jacobian, project_in_cam
 from calib.correspondences import Correspondences
 from calib.lm import levenberg_marquardt
-from calib.dlt import DegenerateTargetError, decompose_pcata, estimate_pcata
+from calib.dlt import MIN_POINTS, DegenerateTargetError, decompose_pcata, estimate_pcata
+from calib.planar_init import initialise_planar, plane_frame, planar_pose_from_rays
 from calib.pinhole_dlt import estimate_pinhole
 
 log = logging.getLogger(__name__)
@@ -199,6 +200,61 @@ def refine(views: list[_View], camera: SphereCamera, poses, free: np.ndarray, *,
     return camera.with_params(params), new_poses, res, prob
 
 
+MIN_PLANAR_VIEWS = 3
+
+
+def _is_planar(points: np.ndarray) -> bool:
+    c = points - points.mean(axis=0)
+    sv = np.linalg.svd(c, compute_uv=False)
+    return len(sv) < 3 or sv[2] <= 1e-9 * max(sv[0], 1e-300)
+
+
+def _initialise(views: list[_View], width: int, height: int):
+    """Shared initial intrinsics and one pose per view.
+
+    Views of a 3D target: the lifted DLT per view (initialise_view), the intrinsics being the
+    per-parameter median over views (robust to one bad view). Views of one plane: when there are
+    no 3D views, calib.planar_init from all of them (at least MIN_PLANAR_VIEWS); otherwise their
+    poses from rays with the 3D views' intrinsics."""
+    inits: dict[int, tuple] = {}
+    planar = []
+    for i, v in enumerate(views):
+        if len(v.points) < MIN_POINTS:
+            raise ValueError(f"image {v.image}: the calibration needs at least {MIN_POINTS} correspondences, "
+                             f"got {len(v.points)}")
+        if _is_planar(v.points):
+            planar.append(i)
+            continue
+        try:
+            d, _ = initialise_view(v, width, height)
+        except (ValueError, DegenerateTargetError) as e:
+            raise type(e)(f"image {v.image}: {e}") from None
+        inits[i] = (d.camera, (d.R_cam_from_world, d.t_cam_from_world))
+    if inits:
+        cam0 = SphereCamera.from_params(np.median([c.params for c, _ in inits.values()], axis=0), width, height)
+        planar_cam = cam0
+    elif len(planar) >= MIN_PLANAR_VIEWS:
+        best = initialise_planar([(views[i].points, views[i].pixels) for i in planar], width, height)
+        if best is None:
+            raise DegenerateTargetError("planar initialisation failed: no focal length gives valid poses for all "
+                                        "views (are the detections right?)")
+        cam0, planar_poses, _ = best
+        return cam0, planar_poses
+    else:
+        raise DegenerateTargetError(
+            f"image {views[planar[0]].image}: degenerate target: all target points lie on one plane (seed 000 Sect. 4.1); "
+            f"planar boards need at least {MIN_PLANAR_VIEWS} images, got {len(planar)}")
+    for i in planar:
+        xy, R_tp, o = plane_frame(views[i].points)
+        rays, ok = planar_cam.unproject(views[i].pixels)
+        pose = planar_pose_from_rays(rays[ok], xy[ok])
+        if pose is None:
+            raise DegenerateTargetError(f"image {views[i].image}: cannot estimate the board pose")
+        R = pose[0] @ R_tp.T
+        inits[i] = (cam0, (R, pose[1] - R @ o))
+    return cam0, [inits[i][1] for i in range(len(views))]
+
+
 def _views(corr: Correspondences) -> list[_View]:
     return [_View(img, corr.points[idx], corr.pixels[idx]) for img, idx in corr.by_image().items()]
 
@@ -206,30 +262,20 @@ def _views(corr: Correspondences) -> list[_View]:
 @single_threaded_blas
 def run(options: CalibrationOptions, correspondences: Correspondences,
         progress: Callable[[int, float], None] | None = None) -> CalibrationResult:
-    """Calibrate one camera from the correspondences of one or more images of a 3D target.
+    """Calibrate one camera from the correspondences of one or more images.
 
-    Every image needs >= 20 points not on one quadric (three planes or more). progress(iteration,
+    Every image needs >= 20 points; images of a 3D target need points not on one quadric (three
+    planes or more); images of a single plane are accepted when there are at least
+    MIN_PLANAR_VIEWS of them (see _initialise). progress(iteration,
     cost) is called during the refinement. Raises ValueError / DegenerateTargetError naming the
     image for unusable input.
     """
     views = _views(correspondences)
-    inits = []
-    for v in views:
-        try:
-            inits.append(initialise_view(v, options.width, options.height))
-        except (ValueError, DegenerateTargetError) as e:
-            raise type(e)(f"image {v.image}: {e}") from None
-    init_cams = [d.camera for d, _ in inits]
-    # Shared initial intrinsics: the per-parameter median over images (robust to one bad view).
-    cam0 = SphereCamera.from_params(np.median([c.params for c in init_cams], axis=0), options.width, options.height)
-    log.info("linear initialisation: xi=%.4f fx=%.2f fy=%.2f cx=%.2f cy=%.2f", cam0.xi, cam0.fx, cam0.fy, cam0.cx, cam0.cy)
-    free_pose_only = np.zeros(N_INTRINSICS, dtype=bool)
-    poses = []
-    for v, (d, _) in zip(views, inits):
-        pose = (d.R_cam_from_world, d.t_cam_from_world)
-        if len(views) > 1:  # align each pose to the shared intrinsics first
-            _, (pose,), _, _ = refine([v], cam0, [pose], free_pose_only, max_iterations=50)
-        poses.append(pose)
+    cam0, poses = _initialise(views, options.width, options.height)
+    log.info("initialisation: xi=%.4f fx=%.2f fy=%.2f cx=%.2f cy=%.2f", cam0.xi, cam0.fx, cam0.fy, cam0.cx, cam0.cy)
+    if len(views) > 1:  # align each pose to the shared intrinsics first
+        free_pose_only = np.zeros(N_INTRINSICS, dtype=bool)
+        poses = [refine([v], cam0, [pose], free_pose_only, max_iterations=50)[1][0] for v, pose in zip(views, poses)]
 
     free = options.free_mask()
     camera, poses, res, prob = refine(views, cam0, poses, free, loss=options.loss, loss_scale_px=options.loss_scale_px,

@@ -117,3 +117,54 @@ def test_real_system_relations():
     assert real_focal_length(300.0, 0.6) == pytest.approx(375.0)
     assert real_focal_length(300.0, 1.0) == float("inf")
     assert real_focal_length(300.0, 0.0) == 300.0
+
+
+def _board_views(cam, n_views, seed, noise=0.5):
+    from calib import so3
+
+    rng = np.random.default_rng(seed)
+    g = np.arange(9) * 0.04
+    X, Y = np.meshgrid(g, np.arange(7) * 0.04)
+    board = np.c_[X.ravel(), Y.ravel(), np.zeros(X.size)]
+    img, pts, px = [], [], []
+    poses = {}
+    while len(poses) < n_views:
+        R = so3.exp(rng.normal(size=3) * 0.8)
+        t = R @ (-board.mean(0)) + rng.normal(size=3) * 0.15
+        p, v = cam.project_world(board, R, t)
+        v &= cam.in_image(p)
+        if v.sum() < 40:
+            continue
+        name = f"v{len(poses)}"
+        poses[name] = (R, t)
+        img += [name] * int(v.sum())
+        pts.append(board[v])
+        px.append(p[v] + rng.normal(scale=noise, size=(int(v.sum()), 2)))
+    from calib.correspondences import Correspondences
+
+    return Correspondences(np.array(img, dtype=object), np.full(len(img), "", dtype=object), np.vstack(pts),
+                           np.vstack(px)), poses
+
+
+@pytest.mark.parametrize("xi", [0.85, 1.0, 0.3])
+def test_planar_boards_calibrate(xi):
+    from calib.camera import SphereCamera
+
+    cam = SphereCamera(width=1280, height=1024, xi=xi, fx=330, fy=332, cx=650, cy=500)
+    corr, poses = _board_views(cam, 8, seed=12)
+    res = C.run(C.CalibrationOptions(width=1280, height=1024), corr)
+    for name in ("xi", "fx", "fy", "cx", "cy"):
+        err = getattr(res.camera, name) - getattr(cam, name)
+        assert abs(err) < 4 * res.std[name], (name, err, res.std[name])
+    assert 0.6 < res.rms_px < 0.8
+    for name, (R, t) in poses.items():
+        assert np.linalg.norm(res.images[name].t_cam_from_world - t) < 0.01
+
+
+def test_too_few_planar_views_refused():
+    from calib.camera import SphereCamera
+
+    cam = SphereCamera(width=1280, height=1024, xi=0.9, fx=330, fy=330, cx=640, cy=512)
+    corr, _ = _board_views(cam, 2, seed=3)
+    with pytest.raises(ValueError, match="one plane.*at least 3 images"):
+        C.run(C.CalibrationOptions(width=1280, height=1024), corr)
