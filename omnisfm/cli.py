@@ -163,9 +163,13 @@ def _stage_progress(label: str):
 @click.option("--sigma-px", default=1.0, show_default=True, type=float, help="Pixel noise (sets the thresholds).")
 @click.option("--threshold-deg", type=float, help="Angular inlier threshold (default: from --sigma-px).")
 @click.option("--min-angle-deg", default=1.0, show_default=True, type=float, help="Minimum triangulation angle.")
+@click.option("--no-refine", is_flag=True, help="Skip the joint refinement at the end.")
+@click.option("--refine-intrinsics", default="xi,fx,fy,cx,cy", show_default=True,
+              help="Intrinsics the refinement may move (comma separated; empty: none).")
 @click.option("--rerun", "rrd_path", type=click.Path(dir_okay=False), help="Write a rerun recording.")
 @click.option("--seed", default=0, show_default=True, type=int)
-def reconstruct(calib_path, tracks_path, images_dir, out_dir, sigma_px, threshold_deg, min_angle_deg, rrd_path, seed):
+def reconstruct(calib_path, tracks_path, images_dir, out_dir, sigma_px, threshold_deg, min_angle_deg, no_refine,
+                refine_intrinsics, rrd_path, seed):
     """Reconstruct cameras and points from 2D tracks or from images."""
     from calib.fileio import read_calibration
     from omnisfm import reconstruct as RC
@@ -199,13 +203,81 @@ def reconstruct(calib_path, tracks_path, images_dir, out_dir, sigma_px, threshol
     if not result.success:
         _fail(f"reconstruction failed: {result.message}")
     rec = result.reconstruction
+    refined = None
+    if not no_refine:
+        refined = _refine(rec, _refine_options(refine_intrinsics, None, 2.0, 4.0, sigma_px))
     if rrd_path:
         from omnisfm import viz
 
         with viz.recording(rrd_path) as rr_rec:
             viz.log_reconstruction(rr_rec, rec, images=images, registration_order=result.registration_order)
-    recon_io.write(out_dir, rec)
-    _print_reconstruction(rec, result.message)
+            if refined is not None:
+                viz.log_refinement(rr_rec, rec, refined)
+    final = rec if refined is None else refined.reconstruction
+    recon_io.write(out_dir, final)
+    _print_reconstruction(final, result.message)
+    if refined is not None:
+        _print_refinement(refined)
+    click.echo(f"wrote {out_dir}" + (f" and {rrd_path}" if rrd_path else ""))
+
+
+def _refine_options(free: str, robust: str | None, robust_scale: float, outlier_px: float | None, sigma_px: float):
+    from omnisfm import bundle as B
+    from omnisfm import refine as RF
+
+    names = tuple(n.strip() for n in free.split(",") if n.strip())
+    return RF.RefineOptions(free_intrinsics=names, loss=B.Loss(robust) if robust else B.Loss.NONE,
+                            loss_scale_px=robust_scale, outlier_threshold_px=outlier_px, pixel_sigma=sigma_px)
+
+
+def _refine(rec, options):
+    from omnisfm import refine as RF
+
+    progress = _iteration_progress("refine")
+    res = RF.run(options, rec, progress=progress)
+    _end_progress(progress)
+    if not res.success:
+        _fail(f"refinement failed: {res.message}")
+    for w in res.warnings:
+        log.warning(w)
+    return res
+
+
+def _print_refinement(res) -> None:
+    click.echo(res.message)
+    rec = res.reconstruction
+    for cid, cam in rec.cameras.items():
+        std = rec.camera_std.get(cid, {})
+        if std:
+            click.echo(f"  camera {cid}: " + ", ".join(f"{n} {getattr(cam, n):.6g} +- {s:.2g}" for n, s in std.items()))
+
+
+@cli.command()
+@click.argument("recon_dir", type=click.Path(file_okay=False))
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Refined reconstruction.")
+@click.option("--refine-intrinsics", default="xi,fx,fy,cx,cy", show_default=True,
+              help="Intrinsics to refine (comma separated names; empty: none).")
+@click.option("--robust", type=click.Choice(["huber", "cauchy"]), help="Robust loss.")
+@click.option("--robust-scale", default=2.0, show_default=True, type=float, help="Robust loss scale (px).")
+@click.option("--outlier-px", default=4.0, show_default=True, type=float,
+              help="Remove observations above this error after convergence and refine again (0: off).")
+@click.option("--sigma-px", default=1.0, show_default=True, type=float, help="Pixel noise sigma for covariances.")
+@click.option("--rerun", "rrd_path", type=click.Path(dir_okay=False), help="Write a rerun recording.")
+def refine(recon_dir, out_dir, refine_intrinsics, robust, robust_scale, outlier_px, sigma_px, rrd_path):
+    """Jointly refine poses, points and intrinsics (GTSAM factor graph, full field of view)."""
+    from omnisfm import reconstruction as recon_io
+
+    if robust_scale <= 0 or sigma_px <= 0 or outlier_px < 0:
+        _fail("--robust-scale and --sigma-px must be positive, --outlier-px not negative")
+    rec = recon_io.read(recon_dir)
+    res = _refine(rec, _refine_options(refine_intrinsics, robust, robust_scale, outlier_px or None, sigma_px))
+    if rrd_path:
+        from omnisfm import viz
+
+        with viz.recording(rrd_path) as rr_rec:
+            viz.log_refinement(rr_rec, rec, res)
+    recon_io.write(out_dir, res.reconstruction)
+    _print_refinement(res)
     click.echo(f"wrote {out_dir}" + (f" and {rrd_path}" if rrd_path else ""))
 
 

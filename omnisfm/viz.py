@@ -133,6 +133,43 @@ def log_reconstruction(rec, recon, *, images: dict | None = None, registration_o
                 static=True)
 
 
+def log_refinement(rec, before, refined, n_ellipsoids: int = 50) -> None:
+    """Log a refinement: the scene before (world/before) and after (world/points, cameras), the
+    cost per iteration (plots/refinement/cost on the `refinement_iteration` timeline), per-point
+    residual colours (world/residuals: green 0 to red >= 1 deg) and covariance ellipsoids
+    (3 sigma) for a sample of points."""
+    import rerun as rr
+
+    after = refined.reconstruction
+    rec.log("world/before/points", rr.Points3D(before.points_in_world, colors=[150, 150, 150], radii=0.006), static=True)
+    for name, im in before.images.items():
+        log_camera_pose(rec, f"world/before/cameras/{entity_name(name)}", im.R_cam_from_world, im.t_cam_from_world,
+                        axis_length=0.05)
+    log_reconstruction(rec, after, n_ray_tracks=0)
+    e = np.clip(after.error_deg / 1.0, 0, 1)
+    colors = np.c_[255 * e, 255 * (1 - e), np.full(len(e), 40)].astype(np.uint8)
+    rec.log("world/residuals", rr.Points3D(after.points_in_world, colors=colors, radii=0.008), static=True)
+    hist = after.summary.get("refinement", {}).get("cost_history", [])
+    for i, c in enumerate(hist):
+        rec.set_time("refinement_iteration", sequence=i)
+        rec.log("plots/refinement/cost", rr.Scalars([c]))
+    rec.reset_time()
+    cov = refined.point_covariances
+    if cov is not None and len(cov):
+        idx = np.linspace(0, len(cov) - 1, min(n_ellipsoids, len(cov))).astype(int)
+        half, quats = [], []
+        for c in cov[idx]:
+            w, V = np.linalg.eigh(0.5 * (c + c.T))
+            if np.linalg.det(V) < 0:
+                V[:, 0] *= -1
+            from scipy.spatial.transform import Rotation
+
+            half.append(3 * np.sqrt(np.clip(w, 0, None)))
+            quats.append(Rotation.from_matrix(V).as_quat())
+        rec.log("world/covariance", rr.Ellipsoids3D(centers=after.points_in_world[idx], half_sizes=half,
+                                                    quaternions=quats, colors=[90, 160, 255]), static=True)
+
+
 def read_entities(path) -> dict[str, int]:
     """Entity paths of a recording with the number of rows (log calls) of each; for tests and the
     `view` command's summary."""
