@@ -92,9 +92,13 @@ def simulate(out_dir, xi, focal, distance, rotation, noise, n_images, size, k1, 
 
 
 @cli.command()
-@click.option("--correspondences", "corr_path", required=True, type=click.Path(dir_okay=False),
+@click.option("--correspondences", "corr_path", type=click.Path(dir_okay=False),
               help="CSV with header image,plane,X,Y,Z,u,v.")
-@click.option("--image-size", nargs=2, type=int, required=True, metavar="W H")
+@click.option("--image-size", nargs=2, type=int, metavar="W H", help="Image size (with --correspondences).")
+@click.option("--images", "images_dir", type=click.Path(file_okay=False), help="Folder of images of the target.")
+@click.option("--target", "target_spec", default=None,
+              help="Target name, YAML file or inline spec (with --images; default corner-charuco).")
+@click.option("--mask", "mask_path", type=click.Path(dir_okay=False), help="Mirror mask image (with --images).")
 @click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False), help="calib.yaml to write.")
 @click.option("--distortion", type=click.Choice(["none", "radial", "radtan"]), default="none", show_default=True)
 @click.option("--tilt", is_flag=True, help="Estimate the tilt R_p (not with radtan).")
@@ -103,23 +107,45 @@ def simulate(out_dir, xi, focal, distance, rotation, noise, n_images, size, k1, 
 @click.option("--robust-loss", type=click.Choice(["huber", "cauchy"]), default="huber", show_default=True)
 @click.option("--robust-scale", type=float, default=2.0, show_default=True, help="Robust loss scale (px).")
 @click.option("--rerun", "rrd_path", type=click.Path(dir_okay=False), help="Write a rerun recording.")
-def calibrate(corr_path, image_size, out_path, distortion, tilt, est_skew, robust, robust_loss, robust_scale, rrd_path):
-    """Calibrate from 3D-2D correspondences of a target on three or more planes."""
+def calibrate(corr_path, image_size, images_dir, target_spec, mask_path, out_path, distortion, tilt, est_skew, robust,
+              robust_loss, robust_scale, rrd_path):
+    """Calibrate from 3D-2D correspondences, or from images of a target."""
     from calib import calibrate as C
     from calib.correspondences import read_csv
     from calib.fileio import write_calibration
 
-    w, h = image_size
-    if w <= 0 or h <= 0:
-        _fail(f"image size must be positive, got {w} x {h}")
+    if (corr_path is None) == (images_dir is None):
+        _fail("give exactly one of --correspondences and --images")
     if robust_scale <= 0:
         _fail("--robust-scale must be positive")
-    corr = read_csv(corr_path)
-    corr.validate(w, h)
-    options = C.CalibrationOptions(width=w, height=h, distortion=C.Distortion(distortion), tilt=tilt, skew=est_skew,
-                                   loss=C.Loss(robust_loss) if robust else C.Loss.LINEAR, loss_scale_px=robust_scale)
+    loss = C.Loss(robust_loss) if robust else C.Loss.LINEAR
     progress = _iteration_progress("calibrate")
-    result = C.run(options, corr, progress=progress)
+    detection = None
+    if corr_path:
+        if image_size is None:
+            _fail("--image-size W H is needed with --correspondences")
+        if target_spec or mask_path:
+            _fail("--target and --mask go with --images")
+        w, h = image_size
+        if w <= 0 or h <= 0:
+            _fail(f"image size must be positive, got {w} x {h}")
+        corr = read_csv(corr_path)
+        corr.validate(w, h)
+        options = C.CalibrationOptions(width=w, height=h, distortion=C.Distortion(distortion), tilt=tilt,
+                                       skew=est_skew, loss=loss, loss_scale_px=robust_scale)
+        result = C.run(options, corr, progress=progress)
+    else:
+        from calib import image_calibration as IC
+        from calib.targets import DEFAULT_TARGET, load_target
+
+        target = load_target(target_spec or DEFAULT_TARGET)
+        mask = _read_mask(mask_path) if mask_path else None
+        sizes = _first_image_size(images_dir)
+        options = C.CalibrationOptions(width=sizes[0], height=sizes[1], distortion=C.Distortion(distortion),
+                                       tilt=tilt, skew=est_skew, loss=loss, loss_scale_px=robust_scale)
+        detection = IC.run(IC.ImageCalibrationOptions(calibration=options), images_dir, target, mask=mask,
+                           progress=_stage_progress("calibrate"))
+        result, corr = detection.result, detection.correspondences
     _end_progress(progress)
     if rrd_path:
         from omnisfm import viz
@@ -127,8 +153,106 @@ def calibrate(corr_path, image_size, out_path, distortion, tilt, est_skew, robus
         with viz.recording(rrd_path) as rec:
             viz.log_calibration(rec, result, corr)
     write_calibration(out_path, result)
+    if detection is not None:
+        for name, why in detection.unusable.items():
+            click.echo(f"  image {name} not used: {why}")
+        for r in detection.rejected:
+            click.echo(f"  rejected corner {r.corner_id} of image {r.image}: {r.error_px:.2f} px")
     _print_calibration(result)
     click.echo(f"wrote {out_path}" + (f" and {rrd_path}" if rrd_path else ""))
+
+
+def _read_mask(path):
+    import cv2
+
+    m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if m is None:
+        _fail(f"cannot read mask image {path}")
+    return m > 127
+
+
+def _first_image_size(folder) -> tuple[int, int]:
+    """(W, H) of the images of a folder (the detector checks that they all agree)."""
+    import cv2
+
+    from omnisfm.features import IMAGE_SUFFIXES
+
+    p = Path(folder)
+    if not p.is_dir():
+        _fail(f"image folder {folder} does not exist")
+    for f in sorted(p.iterdir()):
+        if f.suffix.lower() in IMAGE_SUFFIXES:
+            img = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
+            if img is not None:
+                return img.shape[1], img.shape[0]
+    _fail(f"no readable image in {folder}")
+
+
+@cli.command()
+@click.option("--images", "images_dir", required=True, type=click.Path(file_okay=False))
+@click.option("--target", "target_spec", default=None, help="Target name, YAML file or inline spec.")
+@click.option("--mask", "mask_path", type=click.Path(dir_okay=False), help="Mirror mask image.")
+@click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False), help="Correspondence CSV.")
+@click.option("--pictures", "pictures_dir", type=click.Path(file_okay=False),
+              help="Folder for one picture per image of what was detected (default: next to --out).")
+def detect(images_dir, target_spec, mask_path, out_path, pictures_dir):
+    """Detect the target's corners in images and write the correspondence CSV."""
+    import shutil
+    import tempfile
+
+    import cv2
+
+    from calib.correspondences import write_csv
+    from calib.detect import detect_images, draw_detections
+    from calib.targets import DEFAULT_TARGET, load_target
+
+    target = load_target(target_spec or DEFAULT_TARGET)
+    corr, report = detect_images(images_dir, target, mask=_read_mask(mask_path) if mask_path else None)
+    if len(corr) == 0:
+        _fail(f"nothing detected in {images_dir} ({'; '.join(report.lines()[:3])})")
+    pics = Path(pictures_dir) if pictures_dir else Path(out_path).with_name(Path(out_path).stem + "_detections")
+    pics.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=pics.parent, prefix=f".{pics.name}."))
+    try:
+        for d in report.images:
+            if d.status == "ok":
+                img = cv2.imread(d.path, cv2.IMREAD_COLOR)
+                cv2.imwrite(str(tmp / (Path(d.name).stem + ".png")), draw_detections(img, d))
+        write_csv(out_path, corr)
+        if pics.exists():
+            shutil.rmtree(pics)
+        tmp.rename(pics)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    click.echo(str(report))
+    click.echo(f"wrote {out_path} ({len(corr)} corners) and {pics}")
+
+
+@cli.group()
+def target():
+    """Calibration targets."""
+
+
+@target.command("render")
+@click.argument("name", required=False)
+@click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False), help="PNG to write.")
+@click.option("--dpi", default=150, show_default=True, type=click.IntRange(30, 1200))
+def target_render(name, out_path, dpi):
+    """Write a printable image of a target's boards (with the face layout)."""
+    from calib.targets import DEFAULT_TARGET, load_target, render_printable
+
+    t = load_target(name or DEFAULT_TARGET)
+    path = render_printable(t, out_path, dpi)
+    click.echo(f"wrote {path}")
+
+
+@target.command("list")
+def target_list():
+    """The targets shipped with omnisfm."""
+    from calib.targets import shipped_targets
+
+    for n in shipped_targets():
+        click.echo(n)
 
 
 def _print_calibration(result) -> None:
