@@ -441,6 +441,59 @@ def export_colmap(recon_dir, out_dir, text):
     click.echo(f"wrote {out}")
 
 
+@cli.command("measure-planes")
+@click.argument("recon_dir", type=click.Path(file_okay=False))
+@click.option("--target", "target_spec", help="Known target (name, YAML file or inline spec): track ids = corner ids.")
+@click.option("--out", "out_path", type=click.Path(dir_okay=False), help="measurements.yaml to write.")
+@click.option("--distance", "distances", multiple=True, metavar="TRACK_A,TRACK_B", help="Distance between two tracks.")
+@click.option("--rerun", "rrd_path", type=click.Path(dir_okay=False), help="Write a rerun recording.")
+def measure_planes(recon_dir, target_spec, out_path, distances, rrd_path):
+    """Fit the planes of a reconstructed target or scene and measure the angles between them."""
+    import yaml
+
+    from calib.fileio import atomic_write_text
+    from omnisfm import measure as M
+    from omnisfm import reconstruction as recon_io
+
+    rec = recon_io.read(recon_dir)
+    pairs = []
+    for d in distances:
+        try:
+            a, b = (int(v) for v in d.split(","))
+        except ValueError:
+            _fail(f"--distance takes TRACK_A,TRACK_B (integers), got {d!r}")
+        pairs.append((a, b))
+    target_points = target_labels = None
+    if target_spec:
+        from calib.targets import load_target
+
+        tg = load_target(target_spec)
+        target_points = {int(i): p for i, p in zip(tg.ids, tg.points)}
+        target_labels = {int(i): str(lab) for i, lab in zip(tg.ids, tg.labels)}
+    res = M.run(M.MeasureOptions(distances=tuple(pairs)), rec, target_points, target_labels)
+    if rrd_path:
+        from omnisfm import viz
+
+        with viz.recording(rrd_path) as rr_rec:
+            viz.log_reconstruction(rr_rec, rec, n_ray_tracks=0)
+            viz.log_measurements(rr_rec, rec, res)
+    if out_path:
+        atomic_write_text(out_path, yaml.safe_dump(res.as_dict(), sort_keys=False))
+    unit = "mm" if res.alignment else "units"
+    click.echo(f"{len(res.planes)} planes ({res.scale})")
+    for p in res.planes:
+        click.echo(f"  {p.label}: {p.n_points} points, planarity RMS {p.rms:.4g} {unit}")
+    for a in res.angles:
+        click.echo(f"  angle {a['planes'][0]}-{a['planes'][1]}: {a['deg']:.3f} +- {a['sigma_deg']:.3f} deg")
+    if res.point_errors_mm is not None:
+        e = res.point_errors_mm
+        click.echo(f"  point errors after similarity alignment: mean {e.mean():.3f} mm, max {e.max():.3f} mm")
+    for d in res.distances:
+        click.echo(f"  distance {d['tracks'][0]}-{d['tracks'][1]}: {next(v for k, v in d.items() if k != 'tracks'):.4g} {unit}")
+    if out_path:
+        click.echo(f"wrote {out_path}")
+
+
 def main(argv=None) -> int:
     """Entry point: run the command, turning bad input into one line and exit status 2."""
     from calib.correspondences import InputError

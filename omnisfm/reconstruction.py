@@ -7,9 +7,10 @@ Folder layout (all text; every file written atomically; the folder is replaced a
     images.csv         image,qw,qx,qy,qz,tx,ty,tz,camera
                        cam_from_world as a Hamilton unit quaternion (qw >= 0) and translation in
                        metres, as in COLMAP's images.txt; registered images only
-    points.csv         track,X,Y,Z,n_obs,error_deg,r,g,b,plane
+    points.csv         track,X,Y,Z,n_obs,error_deg,r,g,b,plane[,cxx,cxy,cxz,cyy,cyz,czz]
                        world-frame point (metres), number of observations, RMS angular error of
-                       its rays in degrees, colour, face label ('' when none)
+                       its rays in degrees, colour, face label ('' when none), and after a
+                       refinement the point's covariance (world units^2)
     observations.csv   image,track,u,v   the pixels of every track in registered images
     summary.yaml       counts, order of registration and stage-specific figures (optional)
 
@@ -36,6 +37,7 @@ from calib.fileio import camera_from_dict, camera_to_dict
 IMAGES_HEADER = ("image", "qw", "qx", "qy", "qz", "tx", "ty", "tz", "camera")
 POINTS_HEADER = ("track", "X", "Y", "Z", "n_obs", "error_deg", "r", "g", "b", "plane")
 OBS_HEADER = ("image", "track", "u", "v")
+COV_COLUMNS = ("cxx", "cxy", "cxz", "cyy", "cyz", "czz")
 
 
 @dataclass(frozen=True)
@@ -63,6 +65,7 @@ class Reconstruction:
     obs_pixels: np.ndarray  # (M, 2)
     summary: dict = field(default_factory=dict)
     camera_std: dict[int, dict[str, float]] = field(default_factory=dict)
+    point_covariances: np.ndarray | None = None  # (P, 3, 3) when known
 
     def __post_init__(self):
         P, M = len(self.track_ids), len(self.obs_track)
@@ -125,7 +128,12 @@ def write(path, recon: Reconstruction) -> None:
         rows = [[int(t), *(repr(float(v)) for v in X), int(n), f"{float(e):.6g}", *(int(c) for c in col), pl]
                 for t, X, n, e, col, pl in zip(recon.track_ids, recon.points_in_world, n_obs, recon.error_deg,
                                                recon.colors, recon.plane)]
-        (tmp / "points.csv").write_text(_csv_text(POINTS_HEADER, rows))
+        header = POINTS_HEADER
+        if recon.point_covariances is not None:
+            header = POINTS_HEADER + COV_COLUMNS
+            iu = np.triu_indices(3)
+            rows = [row + [f"{float(v):.9g}" for v in c[iu]] for row, c in zip(rows, recon.point_covariances)]
+        (tmp / "points.csv").write_text(_csv_text(header, rows))
         rows = [[im, int(t), repr(float(uv[0])), repr(float(uv[1]))]
                 for im, t, uv in zip(recon.obs_image, recon.obs_track, recon.obs_pixels)]
         (tmp / "observations.csv").write_text(_csv_text(OBS_HEADER, rows))
@@ -199,6 +207,13 @@ def read(path) -> Reconstruction:
         colors = np.array([[int(r.get(k) or 128) for k in ("r", "g", "b")] for r in prow], dtype=np.uint8).reshape(-1, 3)
         err = np.array([float(r["error_deg"]) for r in prow])
         plane = np.array([r.get("plane") or "" for r in prow], dtype=object)
+        cov = None
+        if prow and all(c in prow[0] for c in COV_COLUMNS):
+            cov = np.zeros((len(prow), 3, 3))
+            iu = np.triu_indices(3)
+            for i, r in enumerate(prow):
+                cov[i][iu] = [float(r[c]) for c in COV_COLUMNS]
+                cov[i] = cov[i] + np.triu(cov[i], 1).T
         obs_image = np.array([r["image"] for r in orow], dtype=object)
         obs_track = np.array([int(r["track"]) for r in orow], dtype=int)
         obs_px = np.array([[float(r["u"]), float(r["v"])] for r in orow]).reshape(-1, 2)
@@ -208,4 +223,4 @@ def read(path) -> Reconstruction:
     if (path / "summary.yaml").exists():
         summary = yaml.safe_load((path / "summary.yaml").read_text()) or {}
     return Reconstruction(cameras, images, track_ids, pts, colors, err, plane, obs_image, obs_track, obs_px,
-                          summary, stds)
+                          summary, stds, cov)

@@ -114,6 +114,7 @@ def run(options: RefineOptions, recon: Reconstruction,
                       obs_image=recon.obs_image[keep_obs], obs_track=recon.obs_track[keep_obs],
                       obs_pixels=recon.obs_pixels[keep_obs], summary=summary, camera_std=std)
     pcov = None if res.point_covariances is None else np.asarray(res.point_covariances)[keep_pts]
+    refined = replace(refined, point_covariances=pcov)
     msg = (f"refined: RMS {res.initial_rms_px:.3f} -> {res.final_rms_px:.3f} px in {res.iterations} iterations, "
            f"{res.n_outliers_removed} observations removed as outliers")
     return RefineResult(True, msg, refined, res, pcov, list(res.warnings))

@@ -170,6 +170,39 @@ def log_refinement(rec, before, refined, n_ellipsoids: int = 50) -> None:
                                                     quaternions=quats, colors=[90, 160, 255]), static=True)
 
 
+def log_measurements(rec, recon, meas) -> None:
+    """Log fitted planes as meshes (world/planes/<label>) with their angles as labels, and the
+    points coloured by plane (world/planes/points). Planes are drawn in the reconstruction frame."""
+    import rerun as rr
+
+    X = recon.points_in_world
+    index = recon.point_index()
+    colours = np.full((len(X), 3), 170, dtype=np.uint8)
+    if meas.alignment:  # the measurement frame is the target's; draw in the reconstruction's
+        pass
+    for k, p in enumerate(meas.planes):
+        idx = np.array([index[int(t)] for t in p.track_ids])
+        colours[idx] = FACE_COLOURS[k % len(FACE_COLOURS)]
+        P = X[idx]
+        c = P.mean(axis=0)
+        _, _, Vt = np.linalg.svd(P - c)
+        u, v = Vt[0], Vt[1]
+        a = np.abs((P - c) @ u).max()
+        b = np.abs((P - c) @ v).max()
+        corners = np.array([c - a * u - b * v, c + a * u - b * v, c + a * u + b * v, c - a * u + b * v])
+        text = ", ".join(f"{an['planes'][1] if an['planes'][0] == p.label else an['planes'][0]} "
+                         f"{an['deg']:.2f}+-{an['sigma_deg']:.2f} deg" for an in meas.angles if p.label in an["planes"])
+        rec.log(f"world/planes/{entity_name(p.label)}",
+                rr.Mesh3D(vertex_positions=corners, triangle_indices=[[0, 1, 2], [0, 2, 3]],
+                          vertex_colors=np.repeat(FACE_COLOURS[k % len(FACE_COLOURS)][None], 4, axis=0)),
+                static=True)
+        rec.log(f"world/planes/{entity_name(p.label)}/label",
+                rr.Points3D([c], labels=[f"{p.label}: {text}"], radii=0.001), static=True)
+    rec.log("world/planes/points", rr.Points3D(X, colors=colours, radii=0.006), static=True)
+    if meas.point_errors_mm is not None:
+        rec.log("plots/measurement/point_error_mm", rr.Scalars([float(meas.point_errors_mm.mean())]), static=True)
+
+
 def read_entities(path) -> dict[str, int]:
     """Entity paths of a recording with the number of rows (log calls) of each; for tests and the
     `view` command's summary."""

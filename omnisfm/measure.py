@@ -1,0 +1,218 @@
+"""Measurement stage: planes, angles between them and point errors on a reconstructed scene.
+
+`run(options, recon, target_points=None) -> Measurements`
+
+Planes come from the points' face labels (the tracks' `plane` column, or the faces of a known
+target) or, when no labels exist, from sequential RANSAC plane fitting (labels plane0, plane1...).
+Each plane is fitted by total least squares (the normal is the smallest principal axis). With
+per-point covariances C_i (from the refinement) the noise along the normal is s_i^2 = n^T C_i n;
+otherwise one s^2 is estimated from the residuals. The normal's covariance is then
+    Cov(n) = (sum_i (p_i - c)(p_i - c)^T / s_i^2)^+   (pseudo-inverse on the plane's tangent space)
+and the angle between two planes, theta = acos(n_a . n_b), has to first order
+    sigma_theta^2 = (n_b^T Cov(n_a) n_b + n_a^T Cov(n_b) n_a) / sin^2(theta)
+(planes treated as independent). Angles are reported in [0, 180) using the normals as oriented by
+the target or, without one, towards the cameras.
+
+With the target's geometry (track id -> point in the target frame, metres) the reconstruction is
+aligned to it by a similarity (Umeyama), so the point errors and plane residuals are in mm; without
+it, lengths are in reconstruction units and `scale` says so.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from calib.correspondences import InputError
+from omnisfm.reconstruction import Reconstruction
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, kw_only=True)
+class MeasureOptions:
+    min_points: int = 3
+    ransac_threshold: float | None = None  # plane inlier distance (recon units); None: 1 % of the scene size
+    ransac_iterations: int = 500
+    max_planes: int = 6
+    seed: int = 0
+    distances: tuple[tuple[int, int], ...] = ()  # track id pairs to measure
+
+
+@dataclass(frozen=True)
+class Plane:
+    label: str
+    normal: np.ndarray  # (3,) unit, in the output frame
+    offset: float  # n . x = offset
+    n_points: int
+    rms: float  # planarity residual (mm with a target, recon units otherwise)
+    normal_cov: np.ndarray  # (3, 3)
+    track_ids: np.ndarray
+
+
+@dataclass(frozen=True)
+class Measurements:
+    planes: list[Plane]
+    angles: list[dict]  # {"planes": [a, b], "deg": float, "sigma_deg": float}
+    scale: str  # "metric (aligned to the target)" or "arbitrary (reconstruction units)"
+    point_errors_mm: np.ndarray | None = None  # per matched point after alignment
+    distances: list[dict] = field(default_factory=list)
+    alignment: dict | None = None
+
+    def as_dict(self) -> dict:
+        d = {"scale": self.scale,
+             "planes": [{"label": str(p.label), "normal": [float(v) for v in p.normal], "n_points": int(p.n_points),
+                         ("rms_mm" if self.alignment else "rms"): float(p.rms)} for p in self.planes],
+             "angles": [{"planes": [str(v) for v in a["planes"]], "deg": float(a["deg"]), "sigma_deg": float(a["sigma_deg"])}
+                        for a in self.angles]}
+        # rms_mm is the documented key; without a target it holds recon units x 1000 and scale says so
+        if not self.alignment:
+            for p, q in zip(d["planes"], self.planes):
+                p["rms_mm"] = float(q.rms * 1000.0)
+        if self.point_errors_mm is not None:
+            e = self.point_errors_mm
+            d["point_errors_mm"] = {"n": int(len(e)), "mean": float(e.mean()), "rms": float(np.sqrt(np.mean(e**2))),
+                                    "max": float(e.max())}
+        if self.distances:
+            d["distances"] = self.distances
+        if self.alignment:
+            d["alignment"] = self.alignment
+        return d
+
+
+def fit_plane(points: np.ndarray, covs: np.ndarray | None = None):
+    """TLS plane: (normal, offset, rms, normal covariance) of (N, 3) points."""
+    c = points.mean(axis=0)
+    A = points - c
+    _, _, Vt = np.linalg.svd(A, full_matrices=False)
+    n = Vt[2]
+    r = A @ n
+    rms = float(np.sqrt(np.mean(r**2)))
+    if covs is not None:
+        s2 = np.einsum("i,nij,j->n", n, covs, n)
+    else:
+        s2 = np.full(len(points), max(np.sum(r**2) / max(len(points) - 3, 1), 1e-300))
+    M = np.einsum("ni,nj->ij", A / s2[:, None], A)
+    T = Vt[:2].T  # tangent basis
+    cov = T @ np.linalg.inv(T.T @ M @ T) @ T.T
+    return n, float(n @ c), rms, cov
+
+
+def _ransac_planes(X: np.ndarray, options: MeasureOptions) -> list[np.ndarray]:
+    rng = np.random.default_rng(options.seed)
+    thr = options.ransac_threshold or 0.01 * float(np.linalg.norm(X.max(0) - X.min(0)))
+    remaining = np.arange(len(X))
+    out = []
+    while len(remaining) >= max(options.min_points, 3) and len(out) < options.max_planes:
+        best = None
+        P = X[remaining]
+        for _ in range(options.ransac_iterations):
+            s = P[rng.choice(len(P), 3, replace=False)]
+            n = np.cross(s[1] - s[0], s[2] - s[0])
+            if np.linalg.norm(n) < 1e-12:
+                continue
+            n /= np.linalg.norm(n)
+            inl = np.abs((P - s[0]) @ n) < thr
+            if best is None or inl.sum() > best.sum():
+                best = inl
+        if best is None or best.sum() < max(options.min_points, 0.05 * len(X)):
+            break
+        # refit and take the inliers of the refined plane
+        n, d, _, _ = fit_plane(P[best])
+        best = np.abs(P @ n - d) < thr
+        out.append(remaining[best])
+        remaining = remaining[~best]
+    return _reassign(X, out)
+
+
+def _reassign(X: np.ndarray, groups: list[np.ndarray], rounds: int = 3) -> list[np.ndarray]:
+    """Refine a plane segmentation: each point goes to the plane it is nearest to when it lies
+    within 3 robust sigmas of it and not within 3 sigmas of another (points near the intersection
+    of two planes are left out)."""
+    for _ in range(rounds):
+        if not groups:
+            return groups
+        fits = [fit_plane(X[g])[:2] for g in groups]
+        D = np.abs(np.stack([X @ n - d for n, d in fits], axis=1))  # (N, k)
+        sig = np.array([1.4826 * np.median(D[g, k]) + 1e-12 for k, g in enumerate(groups)])
+        Z = D / sig
+        near = np.argmin(Z, axis=1)
+        zs = np.sort(Z, axis=1)
+        ok = (zs[:, 0] < 3) & ((zs[:, 1] > 3) if Z.shape[1] > 1 else True)
+        new = [np.flatnonzero(ok & (near == k)) for k in range(len(groups))]
+        if any(len(g) < 3 for g in new):
+            return groups
+        groups = new
+    return groups
+
+
+def run(options: MeasureOptions, recon: Reconstruction, target_points: dict[int, np.ndarray] | None = None,
+        target_labels: dict[int, str] | None = None) -> Measurements:
+    X = recon.points_in_world
+    covs = recon.point_covariances
+    ids = recon.track_ids
+    alignment = None
+    errors = None
+    if target_points:
+        common = [i for i, t in enumerate(ids) if int(t) in target_points]
+        if len(common) < 4:
+            raise InputError(f"the target matches only {len(common)} reconstructed points (need 4): "
+                             "do the track ids follow the target's corner ids?")
+        from datasets.scenes import similarity_align
+
+        T = np.array([target_points[int(ids[i])] for i in common])
+        s, R, t = similarity_align(X[common], T)
+        X = s * X @ R.T + t
+        if covs is not None:
+            covs = (s * s) * np.einsum("ij,njk,lk->nil", R, covs, R)
+        errors = 1000.0 * np.linalg.norm(X[common] - T, axis=1)
+        alignment = {"scale": float(s), "n_points": len(common)}
+        to_mm = 1000.0
+    else:
+        to_mm = 1.0
+    labels = recon.plane.astype(str)
+    if target_labels:
+        labels = np.array([target_labels.get(int(t), lab) for t, lab in zip(ids, labels)], dtype=object)
+    groups: dict[str, np.ndarray] = {}
+    if any(labels):
+        for lab in sorted({l for l in labels if l}):
+            groups[lab] = np.flatnonzero(labels == lab)
+    else:
+        for k, idx in enumerate(_ransac_planes(X, options)):
+            groups[f"plane{k}"] = idx
+    planes = []
+    centre = np.mean([im.center_in_world for im in recon.images.values()], axis=0) if not target_points else None
+    if target_points:
+        centre = None
+    for lab, idx in groups.items():
+        if len(idx) < options.min_points:
+            raise InputError(f"plane {lab} has only {len(idx)} reconstructed points (need {options.min_points})")
+        n, d, rms, ncov = fit_plane(X[idx], None if covs is None else covs[idx])
+        if centre is not None:
+            if n @ centre - d < 0:  # orient towards the cameras
+                n, d = -n, -d
+        elif target_points:
+            # orient along the target's own plane normal (fit to the target points of this face)
+            Tn, _, _, _ = fit_plane(np.array([target_points[int(ids[i])] for i in idx if int(ids[i]) in target_points]))
+            if n @ Tn < 0:
+                n, d = -n, -d
+        planes.append(Plane(str(lab), n, d, len(idx), rms * to_mm, ncov, ids[idx]))
+    angles = []
+    for i in range(len(planes)):
+        for j in range(i + 1, len(planes)):
+            a, b = planes[i], planes[j]
+            c = float(np.clip(a.normal @ b.normal, -1, 1))
+            theta = np.arccos(c)
+            var = (b.normal @ a.normal_cov @ b.normal + a.normal @ b.normal_cov @ a.normal) / max(1 - c * c, 1e-300)
+            angles.append({"planes": [str(a.label), str(b.label)], "deg": float(np.degrees(theta)),
+                           "sigma_deg": float(np.degrees(np.sqrt(max(var, 0))))})
+    dists = []
+    index = recon.point_index()
+    for ta, tb in options.distances:
+        if ta not in index or tb not in index:
+            raise InputError(f"distance between tracks {ta} and {tb}: not both reconstructed")
+        dists.append({"tracks": [int(ta), int(tb)],
+                      ("mm" if target_points else "units"): float(np.linalg.norm(X[index[ta]] - X[index[tb]]) * to_mm)})
+    scale = "metric (aligned to the target, mm)" if target_points else "arbitrary (reconstruction units)"
+    return Measurements(planes, angles, scale, errors, dists, alignment)
