@@ -29,6 +29,8 @@ from omnisfm.reconstruction import Reconstruction
 
 log = logging.getLogger(__name__)
 
+MISMATCH_FRACTION = 0.02  # alignment RMS above this fraction of the target's size: not this target
+
 
 @dataclass(frozen=True, kw_only=True)
 class MeasureOptions:
@@ -167,6 +169,10 @@ def run(options: MeasureOptions, recon: Reconstruction, target_points: dict[int,
         if covs is not None:
             covs = (s * s) * np.einsum("ij,njk,lk->nil", R, covs, R)
         errors = 1000.0 * np.linalg.norm(X[common] - T, axis=1)
+        extent = float(np.linalg.norm(T.max(0) - T.min(0)))
+        if np.sqrt(np.mean(errors**2)) / 1000.0 > MISMATCH_FRACTION * extent:
+            raise InputError(f"the reconstruction does not match the target: after a similarity alignment the RMS "
+                             f"point error is {np.sqrt(np.mean(errors**2)):.1f} mm on a target of {extent * 1000:.0f} mm")
         alignment = {"scale": float(s), "n_points": len(common)}
         to_mm = 1000.0
     else:

@@ -108,4 +108,5 @@ def test_measure_planes_command(tmp_path, capsys):
     assert main(["measure-planes", str(tmp_path / "nope")]) == 2
     assert "does not exist" in capsys.readouterr().err
     assert main(["measure-planes", str(tmp_path / "r"), "--target", "corner-charuco", "--out", str(tmp_path / "x.yaml")]) == 2
+    assert "does not match the target" in capsys.readouterr().err
     assert not (tmp_path / "x.yaml").exists()
