@@ -5,15 +5,23 @@ ChArUco faces: the ArUco markers are found once per image and dictionary
 four) chessboard corners of its square by the homography of its own four corners (a local
 homography, valid over one square even under strong omnidirectional distortion), the
 predictions of a corner (two markers) are averaged, and cv2.cornerSubPix refines them with a
-half window of 0.8 times the white border between the corner and the nearest marker edge. A
-corner is kept when the border is at least MIN_BORDER_PX, the two predictions agree, the
-refinement stays near the prediction, a refinement with a window one pixel smaller agrees to
-STABILITY_PX, and the window lies inside the mask. Corners rejected this way are retried from
-the estimate of cv2.aruco.CharucoDetector (fed the same markers; its homography interpolation
-alone loses corners on omnidirectional images) with a 3 px half window and the same checks.
-On rendered catadioptric images (xi 0.9, tests/calib/test_detect.py) this finds more corners
-than CharucoDetector with default parameters plus cornerSubPix (`detect_charuco_opencv`, kept
-for comparison), at a similar median error (about 0.1 px) and without outliers.
+half window of 0.8 times the white border between the corner and the nearest marker edge
+(markers sit close to the corners, so the window must stay small). A corner is kept when
+  * the border is at least MIN_BORDER_PX in the image,
+  * a second refinement (other window, start 0.7 px away) agrees to STABILITY_PX,
+  * the refinements from both markers' predictions converge to the same point, or, with one
+    prediction, the refined corner stays near it,
+  * the four squares around it have the board's colours (dark where black, bright where white),
+  * its window lies inside the mask.
+Rejected corners are retried from the estimate of cv2.aruco.CharucoDetector (fed the same
+markers) with a 3 px half window; then the grid is grown: missing corners of a face are
+predicted by the homography of accepted neighbouring corners and checked the same way.
+(ArUco marker corners are 0.5-2 px off under omnidirectional distortion since the marker
+edges are curved; the local checks catch the predictions this spoils.) On rendered
+catadioptric images (xi 0.9, fx 300, 1000 x 1000; tests/calib/test_detect.py) this finds
+every corner of the fully visible markers with a border of 3 px or more, median error about
+0.07 px, max below 0.4 px, and more corners than CharucoDetector with default parameters plus
+cornerSubPix (`detect_charuco_opencv`, kept for comparison).
 Marker ids are unique over the target, so a face seen alone identifies itself and ChArUco boards
 have no 180-degree ambiguity.
 
@@ -51,6 +59,7 @@ from calib.targets import Target, dictionary_by_name, load_target
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".pgm", ".ppm", ".pnm", ".bmp", ".tif", ".tiff", ".webp")
 MIN_BORDER_PX = 2.5  # ChArUco: pixels between a corner and the nearest marker edge, at least
+_DEBUG: list | None = None  # set to a list to collect per-corner diagnostics
 STABILITY_PX = 0.25  # ChArUco: refinements with two window sizes must agree to this
 
 
@@ -131,44 +140,56 @@ def estimate_mirror_mask(images) -> tuple[np.ndarray | None, tuple | None]:
     for im in imgs[1:]:
         np.maximum(mx, im, out=mx)
     h, w = mx.shape
-    blur = cv2.GaussianBlur(mx, (0, 0), 2.0)
-    _, th = cv2.threshold(blur, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
-    # A dark outside must exist and be dark: otherwise there is no mirror rim.
-    if np.mean(th == 0) < 0.05 or np.median(blur[th == 0]) > 60:
+    blur = cv2.GaussianBlur(mx, (0, 0), 1.5)
+    k = max(4, min(h, w) // 20)
+    outside = float(np.median(np.concatenate([blur[:k, :k].ravel(), blur[:k, -k:].ravel(),
+                                              blur[-k:, :k].ravel(), blur[-k:, -k:].ravel()])))
+    inside = float(np.median(blur[h // 4:3 * h // 4, w // 4:3 * w // 4]))
+    # A dark outside must exist: the image corners, well below the inside.
+    if outside > 60 or inside - outside < 40:
         return None, None
-    th = cv2.morphologyEx(th, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (15, 15)))
+    th = np.where(blur > outside + 0.25 * (inside - outside), 255, 0).astype(np.uint8)
     contours, _ = cv2.findContours(th, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     if not contours:
         return None, None
     c = max(contours, key=cv2.contourArea)
-    area = cv2.contourArea(c)
-    (cx, cy), r = cv2.minEnclosingCircle(c)
-    hull_area = cv2.contourArea(cv2.convexHull(c))
-    if r < 0.1 * min(h, w) or hull_area < 0.6 * np.pi * r * r or area > 0.97 * h * w:
+    hull = cv2.convexHull(c)
+    (cx, cy), r = cv2.minEnclosingCircle(hull)
+    if r < 0.1 * min(h, w) or cv2.contourArea(hull) < 0.6 * np.pi * r * r or cv2.contourArea(hull) > 0.97 * h * w:
         return None, None
-    # The enclosing circle may leave the frame; the rim is the part of it inside the image.
-    # Refit with the contour points that are not on the image border.
-    pts = c[:, 0, :].astype(float)
-    inner = (pts[:, 0] > 1) & (pts[:, 0] < w - 2) & (pts[:, 1] > 1) & (pts[:, 1] < h - 2)
-    if inner.sum() > 20:
-        P = pts[inner]
-        A = np.c_[2 * P, np.ones(len(P))]
-        sol, *_ = np.linalg.lstsq(A, (P ** 2).sum(1), rcond=None)
-        cx2, cy2 = sol[0], sol[1]
-        r2 = np.sqrt(max(sol[2] + cx2 ** 2 + cy2 ** 2, 0.0))
-        res = np.abs(np.hypot(P[:, 0] - cx2, P[:, 1] - cy2) - r2)
-        if np.median(res) < 0.02 * r2:
+    # The rim: a circle through the hull's points (dark things touching the rim only dent the
+    # contour, not its hull), leaving out points on the image border; robust least squares.
+    pts = cv2.convexHull(c, returnPoints=True)[:, 0, :].astype(float)
+    P = pts[(pts[:, 0] > 1) & (pts[:, 0] < w - 2) & (pts[:, 1] > 1) & (pts[:, 1] < h - 2)]
+    if len(P) >= 8:
+        keep = np.ones(len(P), bool)
+        for _ in range(5):
+            A = np.c_[2 * P[keep], np.ones(keep.sum())]
+            sol, *_ = np.linalg.lstsq(A, (P[keep] ** 2).sum(1), rcond=None)
+            cx2, cy2 = sol[0], sol[1]
+            r2 = np.sqrt(max(sol[2] + cx2 ** 2 + cy2 ** 2, 0.0))
+            res = np.abs(np.hypot(P[:, 0] - cx2, P[:, 1] - cy2) - r2)
+            new = res < max(1.5, 3 * np.median(res))
+            if new.sum() < 8 or np.array_equal(new, keep):
+                break
+            keep = new
+        if np.median(res[keep]) < 0.02 * r2:
             cx, cy, r = cx2, cy2, r2
     mask = np.zeros((h, w), np.uint8)
     cv2.circle(mask, (int(round(cx)), int(round(cy))), int(round(r)), 255, -1)
-    # The central blind spot: a dark, round hole near the centre of the disc.
-    holes, _ = cv2.findContours(np.where((th == 0) & (mask > 0), 255, 0).astype(np.uint8), cv2.RETR_EXTERNAL,
-                                cv2.CHAIN_APPROX_NONE)
-    for hc in holes:
-        (hx, hy), hr = cv2.minEnclosingCircle(hc)
-        if (hr > 3 and hr < 0.5 * r and np.hypot(hx - cx, hy - cy) < 0.15 * r
-                and cv2.contourArea(hc) > 0.8 * np.pi * hr * hr):
-            cv2.circle(mask, (int(round(hx)), int(round(hy))), int(np.ceil(hr)) + 1, 0, -1)
+    # The central blind spot (the camera's own reflection): the rings around the centre that
+    # are dark all round (dark target squares cover only part of a ring).
+    yy, xx = np.mgrid[0:h, 0:w]
+    rr = np.hypot(xx - cx, yy - cy).astype(int).ravel()
+    near = rr < int(0.5 * r)
+    n_all = np.bincount(rr[near], minlength=int(0.5 * r))
+    n_dark = np.bincount(rr[near], weights=(th.ravel()[near] == 0).astype(float), minlength=int(0.5 * r))
+    with np.errstate(all="ignore"):
+        frac = n_dark / n_all
+    not_dark = np.flatnonzero(~(frac > 0.9))
+    r_blind = int(not_dark[0]) if len(not_dark) else 0
+    if r_blind > 3:
+        cv2.circle(mask, (int(round(cx)), int(round(cy))), r_blind + 2, 0, -1)
     return mask, (float(cx), float(cy), float(r))
 
 
@@ -283,6 +304,8 @@ def _detect_charuco_faces(gray, faces, dist, det: ImageDetection):
             border = 0.5 * (f.square - f.marker)
             preds: dict[int, list] = {}
             scales: dict[int, list] = {}
+            axes: dict[int, list] = {}
+            quad = _quadrant_colours(f)
             seen = set()
             for c, mid in zip(corners, mids):
                 mid = int(mid)
@@ -299,6 +322,7 @@ def _detect_charuco_faces(gray, faces, dist, det: ImageDetection):
                     im = cv2.perspectiveTransform(pp.reshape(-1, 1, 2), H).reshape(-1, 2)
                     preds.setdefault(j, []).append(im[0])
                     scales.setdefault(j, []).append(np.min(np.linalg.norm(im[1:] - im[0], axis=1)))
+                    axes.setdefault(j, []).append(np.array([im[1] - im[0], im[2] - im[0]]))
             # Also the corners cv2.aruco.CharucoDetector interpolates from the same markers: they
             # add candidates (checked like ours) where our single-square predictions are rejected.
             ocv = {}
@@ -321,13 +345,31 @@ def _detect_charuco_faces(gray, faces, dist, det: ImageDetection):
             # Half window: inside the white border (cornerSubPix also skips the central pixel).
             hw = np.clip(np.floor(0.8 * b), 2, 12).astype(int)
             R = _refine(gray, P, hw)
-            # Stability: a smaller window must agree (marker edges or a mask rim inside the window
-            # pull the corner, by different amounts for different windows).
-            R2 = _refine(gray, P, np.maximum(hw - 1, 2))
+            # Stability: another window (one pixel smaller, or 3 for the smallest) from a start
+            # 0.7 px away must agree (marker edges or a mask rim inside the window pull the corner
+            # by different amounts for different windows; a flat window does not move it) ...
+            R2 = _refine(gray, P + [0.6, -0.4], np.where(hw > 2, hw - 1, 3))
+            stable = np.linalg.norm(R - R2, axis=1) < STABILITY_PX
+            # ... and where two markers predict the corner, refinements from each prediction must
+            # converge to the same point (then the predictions may differ by a few pixels).
+            n_pred = np.array([len(preds[j]) for j in js])
+            two = np.flatnonzero(n_pred >= 2)
+            agree = np.zeros(len(js), bool)
+            if len(two):
+                A = _refine(gray, np.array([preds[js[k]][0] for k in two]), hw[two])
+                B = _refine(gray, np.array([preds[js[k]][1] for k in two]), hw[two])
+                agree[two] = ((np.linalg.norm(A - R[two], axis=1) < STABILITY_PX)
+                              & (np.linalg.norm(B - R[two], axis=1) < STABILITY_PX))
             moved = np.linalg.norm(R - P, axis=1)
-            keep = ((b >= MIN_BORDER_PX) & (moved < np.maximum(1.0, 0.4 * b)) & (spread < np.maximum(1.0, 0.3 * b))
-                    & (np.linalg.norm(R - R2, axis=1) < STABILITY_PX))
+            close = moved < np.maximum(1.0, 0.4 * b)
+            keep = (b >= MIN_BORDER_PX) & stable & np.where(agree, moved < np.maximum(2.0, b), close
+                                                            & (spread < np.maximum(1.0, 0.3 * b)))
             keep &= _window_inside(R, hw, dist)
+            ax = np.array([np.mean(axes[j], axis=0) for j in js])
+            keep &= _saddle_ok(gray, R, ax, quad[js])
+            if _DEBUG is not None:
+                _DEBUG.append(dict(face=f.label, ids=f.corner_ids[js], P=P, R=R, R2=R2, b=b, spread=spread,
+                                   n_pred=n_pred, agree=agree, keep=keep.copy()))
             # Rejected corners: retry from OpenCV's estimate, with its 3 px half window.
             retry = np.flatnonzero(~keep & (b >= 1.5) & np.isin(js, list(ocv)))
             if len(retry):
@@ -336,13 +378,109 @@ def _detect_charuco_faces(gray, faces, dist, det: ImageDetection):
                 Q2 = _refine(gray, P0, np.full(len(retry), 2))
                 good = ((np.linalg.norm(Q - Q2, axis=1) < 0.5 * STABILITY_PX)
                         & (np.linalg.norm(Q - P[retry], axis=1) < np.maximum(1.0, 0.4 * b[retry]))
-                        & _window_inside(Q, np.full(len(retry), 3), dist))
+                        & _window_inside(Q, np.full(len(retry), 3), dist)
+                        & _saddle_ok(gray, Q, ax[retry], quad[js[retry]]))
                 R[retry[good]] = Q[good]
                 keep[retry[good]] = True
-            ids_all.append(f.corner_ids[js[keep]])
-            px_all.append(R[keep])
-            lab_all.append(np.full(int(keep.sum()), f.label, dtype=object))
+            acc = {int(j): R[k] for k, j in enumerate(js) if keep[k]}
+            _grow_grid(gray, inner, border, f.square, acc, dist, quad)
+            order = sorted(acc)
+            ids_all.append(f.corner_ids[order])
+            px_all.append(np.array([acc[j] for j in order]).reshape(-1, 2))
+            lab_all.append(np.full(len(order), f.label, dtype=object))
     return ids_all, px_all, lab_all
+
+
+def _quadrant_colours(face) -> np.ndarray:
+    """(n, 4) bool: True where the square at (-x -y, +x -y, -x +y, +x +y) of each inner corner
+    (board axes) is white near the corner (checked on the face's own pattern image)."""
+    pps = 20
+    pat = face.pattern_image(pps)
+    nc, nr = face.corner_grid
+    out = np.zeros((nc * nr, 4), bool)
+    for k in range(nc * nr):
+        i, j = k % nc, k // nc
+        x, y = (i + 1) * pps, (j + 1) * pps
+        out[k] = [pat[y - 2, x - 2] > 127, pat[y - 2, x + 1] > 127, pat[y + 1, x - 2] > 127, pat[y + 1, x + 1] > 127]
+    return out
+
+
+def _bilinear(gray, pts: np.ndarray) -> np.ndarray:
+    h, w = gray.shape
+    x = np.clip(pts[..., 0], 0, w - 1.001)
+    y = np.clip(pts[..., 1], 0, h - 1.001)
+    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+    fx, fy = x - x0, y - y0
+    g = gray.astype(float)
+    return ((1 - fx) * (1 - fy) * g[y0, x0] + fx * (1 - fy) * g[y0, x0 + 1]
+            + (1 - fx) * fy * g[y0 + 1, x0] + fx * fy * g[y0 + 1, x0 + 1])
+
+
+def _saddle_ok(gray, pts: np.ndarray, axes: np.ndarray, white: np.ndarray, min_contrast: float = 12.0):
+    """The four squares around each corner have the board's colours: samples at 0.6 of the white
+    border along both board axes (axes (n, 2, 2): image offsets of +border along x and y) are
+    bright where the board is white and dark where it is black."""
+    if len(pts) == 0:
+        return np.zeros(0, bool)
+    signs = np.array([[-1, -1], [1, -1], [-1, 1], [1, 1]], float)
+    off = 0.6 * (signs[None, :, 0:1] * axes[:, None, 0, :] + signs[None, :, 1:2] * axes[:, None, 1, :])
+    v = _bilinear(gray, pts[:, None, :] + off)
+    big = np.where(white, v, np.inf).min(axis=1)
+    small = np.where(white, -np.inf, v).max(axis=1)
+    return big - small > min_contrast
+
+
+def _grow_grid(gray, inner: np.ndarray, border: float, square: float, acc: dict, dist, quad, rounds: int = 3):
+    """Add the face's missing corners (rejected ones, or without a detected marker) predicted by
+    the homography of accepted neighbours (within two squares; the grid of refined corners
+    predicts far better than a marker's four corners), with the same refinement checks."""
+    h, w = gray.shape
+    for _ in range(rounds):
+        cand = [j for j in range(len(inner)) if j not in acc]
+        if len(acc) < 4 or not cand:
+            return
+        A_j = np.array(sorted(acc))
+        A_obj = inner[A_j]
+        A_px = np.array([acc[j] for j in A_j])
+        P, J, B, AX = [], [], [], []
+        for j in cand:
+            d = np.max(np.abs(A_obj - inner[j]), axis=1)
+            near = np.flatnonzero(d <= 1.01 * square)
+            if len(near) < 5:
+                near = np.flatnonzero(d <= 2.01 * square)
+            if len(near) < 4 or np.linalg.eigvalsh(np.cov(A_obj[near].T))[0] < 0.05 * square ** 2:
+                continue  # too few or collinear neighbours
+            H, _ = cv2.findHomography(A_obj[near].astype(np.float32), A_px[near].astype(np.float32), 0)
+            if H is None:
+                continue
+            q = inner[j]
+            pp = np.array([q, q + [border, 0], q + [0, border], q - [border, 0], q - [0, border]])
+            im = cv2.perspectiveTransform(pp.reshape(-1, 1, 2), H).reshape(-1, 2)
+            if not (np.all(np.isfinite(im)) and 10 <= im[0, 0] < w - 10 and 10 <= im[0, 1] < h - 10):
+                continue
+            P.append(im[0])
+            AX.append(np.array([im[1] - im[0], im[2] - im[0]]))
+            J.append(j)
+            B.append(np.min(np.linalg.norm(im[1:] - im[0], axis=1)))
+        if not P:
+            return
+        P, J, B, AX = np.array(P), np.array(J), np.array(B), np.array(AX)
+        ok = (B >= MIN_BORDER_PX) & _window_inside(P, np.clip(np.floor(0.8 * B), 2, 12), dist)
+        P, J, B, AX = P[ok], J[ok], B[ok], AX[ok]
+        if not len(P):
+            return
+        hw = np.clip(np.floor(0.8 * B), 2, 12).astype(int)
+        R = _refine(gray, P, hw)
+        R2 = _refine(gray, P + [0.6, -0.4], np.where(hw > 2, hw - 1, 3))
+        good = ((np.linalg.norm(R - R2, axis=1) < STABILITY_PX)
+                & (np.linalg.norm(R - P, axis=1) < np.maximum(1.0, 0.3 * B)) & _window_inside(R, hw, dist)
+                & _saddle_ok(gray, R, AX, quad[J]))
+        if _DEBUG is not None:
+            _DEBUG.append(dict(grow=True, j=J, P=P, R=R, R2=R2, b=B, good=good.copy()))
+        if not good.any():
+            return
+        for k in np.flatnonzero(good):
+            acc[int(J[k])] = R[k]
 
 
 def detect_charuco_opencv(gray: np.ndarray, face) -> tuple[np.ndarray, np.ndarray]:
