@@ -36,12 +36,15 @@ to that flip, which single-board calibration tolerates (the pose absorbs it) but
 targets do not. Faces with the same grid size cannot be told apart: a board is assigned to the
 first face of its size that is still unassigned.
 
-Mirror mask: None (default) estimates it from the images (the bright disc of a catadioptric
-image: Otsu threshold of the per-pixel maximum over the images, the largest outer contour, its
-enclosing circle, used when the contour fills it well and does not fill the whole frame);
-False: no mask; an (H, W) array: nonzero = usable; a tuple (cx, cy, radius): a disc. Corners
-outside the mask (shrunk by a few pixels) are dropped, and the outside is painted mid-grey
-before detection.
+Mirror mask: None or "auto" (default) estimates it from the images (estimate_mirror_mask): on
+the per-pixel maximum over the images, the image corners must be dark; the bright region
+(threshold a quarter of the way from the corners' to the centre's grey level) gives the rim as
+the circle through its convex hull (robust least squares, points on the image border left
+out), and the central blind spot as the rings around the centre that are dark all round. No
+mask when there is no dark outside (perspective or full-frame fisheye images). False or "none":
+no mask; an (H, W) array or an image file: nonzero = usable; a tuple (cx, cy, radius): a disc.
+The outside is painted with the median grey of the inside before detection, and corners whose
+refinement window does not lie inside the mask are dropped.
 
 Image ids in the Correspondences are the file names (without folders).
 """
