@@ -49,6 +49,19 @@ def camera_pose(distance: float, rotation_deg: float = 0.0, azimuth_deg: float =
     return R, -R @ C
 
 
+def look_at(center, target=(0.0, 0.0, 0.0), up=(0.0, 0.0, 1.0)) -> tuple[np.ndarray, np.ndarray]:
+    """cam_from_world (R, t) of a camera at `center` whose optical axis (z) points at `target`."""
+    C = np.asarray(center, float)
+    z = np.asarray(target, float) - C
+    z /= np.linalg.norm(z)
+    x = np.cross(up, z)
+    if np.linalg.norm(x) < 1e-9:
+        x = np.cross([1.0, 0.0, 0.0], z)
+    x /= np.linalg.norm(x)
+    R = np.vstack([x, np.cross(z, x), z])
+    return R, -R @ C
+
+
 @dataclass(frozen=True)
 class Simulation:
     correspondences: Correspondences
