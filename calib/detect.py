@@ -545,14 +545,20 @@ def _find_checkerboard(gray, cols: int, rows: int):
     return _refine(gray, P, hw)
 
 
-def _detect_checkerboard_faces(gray, faces, dist, det: ImageDetection):
+def _detect_checkerboard_faces(gray, faces, dist, det: ImageDetection, original=None):
+    """`gray` has the outside of the mask painted over; `original` (the unpainted image) is
+    searched too when the board is not found in `gray` (the painted rim can change OpenCV's
+    normalisation); corners outside the mask are dropped either way."""
     work = gray.copy()
+    work2 = original.copy() if original is not None and original is not gray else None
     ids_all, px_all, lab_all = [], [], []
     fill = np.uint8(np.median(gray))
     sizes = [f.corner_grid for f in faces]
     for f in sorted(faces, key=lambda f: -f.corner_grid[0] * f.corner_grid[1]):
         cols, rows = f.corner_grid
         P = _find_checkerboard(work, cols, rows)
+        if P is None and work2 is not None:
+            P = _find_checkerboard(work2, cols, rows)
         if P is None:
             continue
         if sizes.count((cols, rows)) > 1:
@@ -567,6 +573,8 @@ def _detect_checkerboard_faces(gray, faces, dist, det: ImageDetection):
         cv2.fillConvexPoly(m, hull, 255)
         m = cv2.dilate(m, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * pad + 1,) * 2))
         work[m > 0] = fill
+        if work2 is not None:
+            work2[m > 0] = fill
         G = P.reshape(rows, cols, 2)
         keep = _window_inside(P, np.full(len(P), 2), dist)
         ids_all.append(f.corner_ids[keep])
@@ -599,7 +607,7 @@ def _detect(gray, target: Target, mask, circle, name, path) -> ImageDetection:
         for a, b in zip(parts, _detect_charuco_faces(work, ch, dist, det)):
             a += b
     if cb:
-        for a, b in zip(parts, _detect_checkerboard_faces(work, cb, dist, det)):
+        for a, b in zip(parts, _detect_checkerboard_faces(work, cb, dist, det, original=gray)):
             a += b
     if parts[0] and sum(len(x) for x in parts[0]):
         det.ids = np.concatenate(parts[0]).astype(int)
