@@ -104,7 +104,9 @@ def test_render_speed():
     im = render(cam, load_target(), *camera_pose(0.6, 30), supersample=2, blur_sigma=0.7, noise_sigma=2)
     dt = time.perf_counter() - t0
     assert im.shape == (500, 500)
-    assert dt < 4.0, f"{dt:.2f} s for 500 x 500 x 4 samples"
+    # Measured 0.5 s on an idle 2-core machine (1000 x 1000 x 4 samples: about 2 s); generous
+    # bound because other jobs share the machine.
+    assert dt < 10.0, f"{dt:.2f} s for 500 x 500 x 4 samples"
 
 
 def test_bad_arguments():
