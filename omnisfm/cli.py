@@ -494,6 +494,88 @@ def measure_planes(recon_dir, target_spec, out_path, distances, rrd_path):
         click.echo(f"wrote {out_path}")
 
 
+@cli.command()
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
+@click.option("--quick", is_flag=True, help="A reduced setting (fewer views, smaller images).")
+@click.option("--seed", default=0, show_default=True, type=int)
+def demo(out_dir, quick, seed):
+    """Render the default target through a catadioptric and a fisheye camera, calibrate,
+    reconstruct, refine, measure, and compare every estimate with the truth."""
+    import time
+
+    import yaml
+
+    from calib.fileio import atomic_write_text, write_calibration
+    from omnisfm import demo as D
+    from omnisfm import reconstruction as recon_io
+    from omnisfm import viz
+
+    t0 = time.perf_counter()
+    out = Path(out_dir)
+    results = D.run(D.DemoOptions(quick=quick, seed=seed), out, progress=_stage_progress("demo"))
+    _end_progress(_stage_progress("demo"))
+    rrd = out / "demo.rrd"
+    with viz.recording(rrd) as rec:
+        for r in results:
+            with viz.namespace(rec, r.case.name):
+                viz.log_calibration(rec, r.calibration.result, r.calibration.correspondences)
+                viz.log_reconstruction(rec, r.refined.reconstruction, images=r.images)
+                viz.log_measurements(rec, r.refined.reconstruction, r.measurements)
+    table = {}
+    for r in results:
+        write_calibration(out / r.case.name / "calib.yaml", r.calibration.result)
+        recon_io.write(out / r.case.name / "recon", r.refined.reconstruction)
+        atomic_write_text(out / r.case.name / "measurements.yaml", yaml.safe_dump(r.measurements.as_dict(), sort_keys=False))
+        click.echo(f"\n{r.case.name} ({len(r.images)} rendered views, {len(r.calibration.correspondences)} corners)")
+        click.echo(f"  {'quantity':30s} {'truth':>10s} {'estimate':>12s} {'error':>10s}")
+        for q, truth, est in r.rows:
+            click.echo(f"  {q:30s} {truth:10.4f} {est:12.4f} {est - truth:+10.4f}")
+        table[r.case.name] = [{"quantity": q, "truth": float(t), "estimate": float(e)} for q, t, e in r.rows]
+    atomic_write_text(out / "demo_table.yaml", yaml.safe_dump(table, sort_keys=False))
+    click.echo(f"\nwrote {out} (recording {rrd}; open it with `omnisfm view {rrd}`) in {time.perf_counter() - t0:.0f} s")
+
+
+@cli.command()
+@click.argument("path", type=click.Path())
+@click.option("--save", "save_path", type=click.Path(dir_okay=False), help="Write the recording instead of opening it.")
+def view(path, save_path):
+    """Open a recording (.rrd), or log a calibration (calib.yaml) or reconstruction folder and open it."""
+    import os
+    import shutil
+    import subprocess
+    import tempfile
+
+    from omnisfm import viz
+
+    p = Path(path)
+    if not p.exists():
+        _fail(f"{path} does not exist")
+    if p.is_file() and p.suffix == ".rrd":
+        rrd = p
+    else:
+        rrd = Path(save_path) if save_path else Path(tempfile.mkdtemp(prefix="omnisfm_view_")) / "view.rrd"
+        with viz.recording(rrd) as rec:
+            if p.is_dir():
+                from omnisfm import reconstruction as recon_io
+
+                viz.log_reconstruction(rec, recon_io.read(p))
+            else:
+                from calib.fileio import read_calibration
+
+                cam, d = read_calibration(p)
+                viz.log_calibration_file(rec, cam, d)
+    if save_path:
+        click.echo(f"wrote {rrd}")
+        return
+    viewer = shutil.which("rerun")
+    if viewer is None:
+        _fail("the rerun viewer is not installed (it comes with rerun-sdk)")
+    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY") or sys.platform in ("darwin", "win32")):
+        _fail(f"no display to open the viewer on; copy {rrd} to a machine with one and run `rerun {rrd}`")
+    subprocess.Popen([viewer, str(rrd)])
+    click.echo(f"opened {rrd} in the rerun viewer")
+
+
 def main(argv=None) -> int:
     """Entry point: run the command, turning bad input into one line and exit status 2."""
     from calib.correspondences import InputError

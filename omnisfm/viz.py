@@ -46,7 +46,7 @@ def recording(path, application_id: str = "omnisfm"):
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)
     rec = rr.RecordingStream(application_id)
-    rec.save(tmp)
+    rec.save(tmp, default_blueprint=default_blueprint())
     try:
         rec.log("world", rr.ViewCoordinates.RDF, static=True)
         yield rec
@@ -56,6 +56,48 @@ def recording(path, application_id: str = "omnisfm"):
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
+
+
+@contextmanager
+def namespace(rec, name: str):
+    """Log under `name/` (several cases in one recording): wraps rec.log for the block."""
+    original = rec.log
+    prefix = entity_name(name)
+
+    def log(path, *args, **kwargs):
+        return original(f"{prefix}/{path}", *args, **kwargs)
+
+    rec.log = log
+    try:
+        yield rec
+    finally:
+        rec.log = original
+
+
+def default_blueprint():
+    """3D view on the left; the images and the plots stacked on the right."""
+    import rerun.blueprint as rrb
+
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(name="3D", origin="/"),
+            rrb.Vertical(rrb.Spatial2DView(name="images", origin="/", contents=["+ /**/images/**"]),
+                         rrb.TimeSeriesView(name="plots", origin="/", contents=["+ /**/plots/**"]),
+                         row_shares=[2, 1]),
+            column_shares=[3, 2]),
+        collapse_panels=True)
+
+
+def log_calibration_file(rec, camera, doc: dict) -> None:
+    """Log a calib.yaml: each image's camera pose and the camera's ray bundle over a pixel grid."""
+    import rerun as rr
+
+    for name, im in (doc.get("images") or {}).items():
+        log_camera_pose(rec, f"world/cameras/{entity_name(name)}", np.array(im["R_cam_from_world"]),
+                        np.array(im["t_cam_from_world"]))
+    u, v = np.meshgrid(np.linspace(0, camera.width - 1, 25), np.linspace(0, camera.height - 1, 25))
+    rays, ok = camera.unproject(np.c_[u.ravel(), v.ravel()])
+    rec.log("camera/rays", rr.Arrows3D(vectors=0.2 * rays[ok], colors=[90, 160, 255]), static=True)
 
 
 def face_colours(labels) -> np.ndarray:
