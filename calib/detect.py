@@ -280,11 +280,20 @@ def _charuco_geometry(face):
 
 
 def _refine(gray, pts: np.ndarray, half_windows: np.ndarray) -> np.ndarray:
-    out = pts.astype(np.float32).copy()
+    """cornerSubPix per window size; points whose window does not lie inside the image (or that
+    are not finite) come back NaN, so the callers' agreement checks reject them."""
+    out = np.full(pts.shape, np.nan, dtype=np.float32)
     crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 60, 0.002)
+    h, w_img = gray.shape[:2]
     for w in np.unique(half_windows):
         sel = np.flatnonzero(half_windows == w)
-        c = out[sel].reshape(-1, 1, 2).copy()
+        p = pts[sel]
+        inside = (np.isfinite(p).all(axis=1) & (p[:, 0] >= w + 1) & (p[:, 0] <= w_img - w - 2)
+                  & (p[:, 1] >= w + 1) & (p[:, 1] <= h - w - 2))
+        sel, p = sel[inside], p[inside]
+        if len(sel) == 0:
+            continue
+        c = p.astype(np.float32).reshape(-1, 1, 2).copy()
         cv2.cornerSubPix(gray, c, (int(w), int(w)), (-1, -1), crit)
         out[sel] = c.reshape(-1, 2)
     return out.astype(float)
@@ -409,7 +418,10 @@ def _quadrant_colours(face) -> np.ndarray:
 
 
 def _bilinear(gray, pts: np.ndarray) -> np.ndarray:
+    """Bilinear samples at pts (..., 2); NaN points (unrefined corners) sample the top-left pixel
+    and are rejected by the callers' own finiteness checks."""
     h, w = gray.shape
+    pts = np.nan_to_num(pts, nan=0.0)
     x = np.clip(pts[..., 0], 0, w - 1.001)
     y = np.clip(pts[..., 1], 0, h - 1.001)
     x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
@@ -430,7 +442,7 @@ def _saddle_ok(gray, pts: np.ndarray, axes: np.ndarray, white: np.ndarray, min_c
     v = _bilinear(gray, pts[:, None, :] + off)
     big = np.where(white, v, np.inf).min(axis=1)
     small = np.where(white, -np.inf, v).max(axis=1)
-    return big - small > min_contrast
+    return (big - small > min_contrast) & np.isfinite(pts).all(axis=1)
 
 
 def _grow_grid(gray, inner: np.ndarray, border: float, square: float, acc: dict, dist, quad, rounds: int = 3):
