@@ -238,12 +238,13 @@ def _apply_mask(gray: np.ndarray, mask: np.ndarray | None):
 
 def _window_inside(px: np.ndarray, half_windows: np.ndarray, dist: np.ndarray | None) -> np.ndarray:
     """Corners whose refinement window (plus 2 px) lies inside the mask."""
+    finite = np.isfinite(px).all(axis=1)
     if dist is None:
-        return np.ones(len(px), bool)
+        return finite
     h, w = dist.shape
-    u = np.rint(px[:, 0]).astype(int)
-    v = np.rint(px[:, 1]).astype(int)
-    ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    u = np.rint(np.where(finite, px[:, 0], -1)).astype(int)
+    v = np.rint(np.where(finite, px[:, 1], -1)).astype(int)
+    ok = finite & (u >= 0) & (u < w) & (v >= 0) & (v < h)
     ok[ok] = dist[v[ok], u[ok]] > np.sqrt(2) * (np.asarray(half_windows)[ok] + 2)
     return ok
 
