@@ -26,8 +26,36 @@ Variables (see omnisfm.sphere_factor): Pose3 world_from_cam of every free image 
 Point3 world of every free point (l<j>), and per camera a Vector of its free intrinsics only
 (k<c>), in INTRINSIC_NAMES order.
 
-Uncertainty (gtsam.Marginals at the optimum, Gauss-Newton approximation, relative to the gauge)
+Solving
+-------
+The model is one GTSAM NonlinearFactorGraph per round: one sphere factor per point covering all its
+observations (omnisfm.sphere_factor; sigma and the robust loss are applied PER OBSERVATION inside
+the factor, IRLS rows whitened by sqrt(w_k) when linearising, sum_k rho(e_k) as the error), the
+scale-gauge factor and the intrinsics priors, over a gtsam.Values. Optimizer.LM is
+Levenberg-Marquardt over that graph and those Values: the cost of a candidate is the graph error,
+the step is the damped Gauss-Newton step of the graph's linearisation (GTSAM's IRLS whitening),
+and candidates are Values.retract(delta). How the linear system is solved is `linear_solver`:
+
+- LinearSolver.SCHUR (default): the observation factors' linearisation is taken from the one
+  vectorised pass that also serves their callbacks (the same rows and Jacobians; no callback is
+  made), the points are eliminated in closed form (3x3 blocks, batched in numpy; the elimination
+  GTSAM does with the points ordered first), the reduced camera system (poses, intrinsics, and any
+  point used by the gauge factor) gets the gauge and prior factors from GTSAM's own linearize() and
+  is solved by dense Cholesky; the points are back-substituted. The cost is the same vectorised
+  pass plus GTSAM's error() of the gauge and prior factors (equal to graph.error(), tested).
+- LinearSolver.GTSAM: graph.linearize() through the factor callbacks, damping as JacobianFactors,
+  GaussianFactorGraph.optimize() (multifrontal, points first) and graph.error(). Same steps, about
+  10x slower; kept as the reference.
+
+Optimizer.GTSAM_LM runs gtsam.LevenbergMarquardtOptimizer on the same graph.
+
+Uncertainty (Gauss-Newton approximation at the optimum, relative to the gauge)
 -----------
+The information matrix of the graph's linearisation (with the IRLS weights, as gtsam.Marginals
+has it) is reduced over the points by the same Schur complement S; Cov_c = S^-1 is the joint
+covariance of poses, intrinsics (and gauge points), and a point's covariance is
+Cov(X_j) = H_jj^-1 + H_jj^-1 W_j Cov_c W_j^T H_jj^-1 with H_jj its 3x3 information and W_j its
+coupling to the camera variables (no per-point gtsam.Marginals call; equal to them, tested).
 - intrinsics: (12, 12) per camera in INTRINSIC_NAMES order, zero rows/columns for held parameters;
 - poses: (6, 6) per image in GTSAM's tangent of world_from_cam, xi = (omega [rad], v [m]) with
   T_wc = T_wc_hat Exp(xi) (right perturbation, rotation first); zero for the fixed image;
@@ -43,11 +71,14 @@ from dataclasses import dataclass, field
 
 import gtsam
 import numpy as np
+import scipy.linalg
 import scipy.sparse as sp
 
+from calib._blas import single_threaded_blas
 from calib.camera import INTRINSIC_NAMES, N_INTRINSICS, SphereCamera
 from omnisfm.sphere_factor import (
     FactorLayout,
+    RobustLoss,
     SphereObservationCache,
     cam_from_world_from_pose3,
     distance_factor,
@@ -63,6 +94,7 @@ __all__ = [
     "Loss",
     "ScaleGauge",
     "Optimizer",
+    "LinearSolver",
     "BundleOptions",
     "BundleProblem",
     "BundleResult",
@@ -83,14 +115,24 @@ class Loss(enum.Enum):
 
 
 class Optimizer(enum.Enum):
-    #: Levenberg-Marquardt written here over GTSAM's linearisation and elimination (fast: every
-    #: Values the callbacks see is Python-owned, so pybind11 passes it by reference).
+    #: Levenberg-Marquardt written here over the graph and its Values; the linear system is solved
+    #: as `BundleOptions.linear_solver` says (every Values the callbacks see is Python-owned, so
+    #: pybind11 passes it by reference).
     LM = "lm"
     #: gtsam.LevenbergMarquardtOptimizer with .iterate() called in a loop. pybind11 COPIES the
     #: optimiser's internal Values for every Python callback (O(variables) per factor call), so
     #: it is only practical for small problems. Use diagonal_damping=False with it: GTSAM's
     #: diagonal damping includes the stiff scale-gauge prior and then converges very slowly.
     GTSAM_LM = "gtsam_lm"
+
+
+class LinearSolver(enum.Enum):
+    """How Optimizer.LM solves the damped normal equations of the graph (module docstring)."""
+
+    #: points eliminated in closed form (numpy, batched 3x3 blocks), reduced camera system by Cholesky
+    SCHUR = "schur"
+    #: graph.linearize() through the factor callbacks and GaussianFactorGraph.optimize()
+    GTSAM = "gtsam"
 
 
 class ScaleGauge(enum.Enum):
@@ -105,7 +147,9 @@ class BundleOptions:
     free_intrinsics: names from INTRINSIC_NAMES refined for every camera; the others are held.
     intrinsics_prior_sigmas: {name: sigma} Gaussian priors centred on the initial values of free
         intrinsics (units of the parameter).
-    pixel_sigma: observation noise (pixels); loss, loss_scale_px: robust loss and its scale.
+    pixel_sigma: observation noise (pixels); loss, loss_scale_px: robust loss and its scale,
+        applied per observation (IRLS weights inside the point factors).
+    optimizer, linear_solver: see the module docstring.
     max_iterations, relative_tolerance: stop when (F_prev - F) / F_prev < relative_tolerance.
     outlier_threshold_px: after convergence drop observations with |r_k| above it and refine again
         (outlier_rounds times at most); None disables.
@@ -131,6 +175,7 @@ class BundleOptions:
     loss: Loss = Loss.NONE
     loss_scale_px: float = 1.0
     optimizer: Optimizer = Optimizer.LM
+    linear_solver: LinearSolver = LinearSolver.SCHUR
     max_iterations: int = 100
     relative_tolerance: float = 1e-10
     diagonal_damping: bool = True
@@ -243,14 +288,10 @@ class BundleResult:
 # ------------------------------------------------------------------------------------------------
 
 
-def _noise_model(options: BundleOptions):
-    base = gtsam.noiseModel.Isotropic.Sigma(2, float(options.pixel_sigma))
+def _loss(options: BundleOptions) -> RobustLoss:
+    """The per-observation loss in whitened units (threshold loss_scale_px / pixel_sigma)."""
     k = float(options.loss_scale_px) / float(options.pixel_sigma)
-    if options.loss is Loss.HUBER:
-        return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(k), base)
-    if options.loss is Loss.CAUCHY:
-        return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Cauchy.Create(k), base)
-    return base
+    return RobustLoss(options.loss.value, k)
 
 
 @dataclass
@@ -261,33 +302,351 @@ class _Setup:
     cache: SphereObservationCache
     used: np.ndarray  # (M,) bool over the problem's observations
     gauge: tuple | None  # ("pose", fixed_image, scale_image, d, sigma) or ("point", a, b, d, sigma)
+    _cols: "_Columns | None" = None
+
+    @property
+    def cols(self) -> "_Columns":
+        if self._cols is None:
+            self._cols = _Columns(self.layout, self.gauge, self.cache)
+        return self._cols
 
 
-def _build_graph(setup: _Setup, options: BundleOptions, initial_params: np.ndarray):
-    """Build (graph, values) of one round: the observation factors, the scale gauge and the
-    intrinsics priors. initial_params (n_cameras, 12) centre the priors."""
+def _other_factors(setup: _Setup, options: BundleOptions, initial_params: np.ndarray):
+    """The gauge and intrinsics-prior factors (initial_params (n_cameras, 12) centre the priors)."""
     cache, layout = setup.cache, setup.layout
-    graph = gtsam.NonlinearFactorGraph()
-    for f in cache.make_factors(_noise_model(options)):
-        graph.add(f)
+    out = gtsam.NonlinearFactorGraph()
     if setup.gauge is not None:
         kind, a, b, d, sigma = setup.gauge
         if kind == "pose":
             C_a = -cache.R[a].T @ cache.t[a]
-            graph.add(distance_factor(None, pose_key(b), "pose", d, sigma, constant_a=C_a))
+            out.add(distance_factor(None, pose_key(b), "pose", d, sigma, constant_a=C_a))
         else:
-            graph.add(distance_factor(point_key(a), point_key(b), "point", d, sigma))
+            out.add(distance_factor(point_key(a), point_key(b), "point", d, sigma))
     for c, idx in enumerate(layout.free_index):
         if not len(idx) or not options.intrinsics_prior_sigmas:
             continue
         sig = np.array([options.intrinsics_prior_sigmas.get(INTRINSIC_NAMES[q], 1e12) for q in idx], float)
         if np.all(sig >= 1e12):
             continue
-        graph.add(gtsam.PriorFactorVector(intrinsics_key(c), initial_params[c, idx].copy(),
-                                          gtsam.noiseModel.Diagonal.Sigmas(sig)))
+        out.add(gtsam.PriorFactorVector(intrinsics_key(c), initial_params[c, idx].copy(),
+                                        gtsam.noiseModel.Diagonal.Sigmas(sig)))
+    return out
+
+
+@dataclass
+class _Round:
+    """The factor graph of one round, its parts and the initial Values.
+
+    graph = the point factors of the cache (one CustomFactor per point) + `other` (gauge and priors).
+    The point factors are created on first use of `graph` (LinearSolver.GTSAM, Optimizer.GTSAM_LM,
+    tests); the Schur solver evaluates the same factors through the cache without callbacks."""
+
+    setup: _Setup
+    other: gtsam.NonlinearFactorGraph
+    values: gtsam.Values
+    _graph: gtsam.NonlinearFactorGraph | None = None
+
+    @property
+    def graph(self) -> gtsam.NonlinearFactorGraph:
+        if self._graph is None:
+            g = gtsam.NonlinearFactorGraph()
+            for f in self.setup.cache.make_factors():
+                g.add(f)
+            g.push_back(self.other)
+            self._graph = g
+        return self._graph
+
+    def error(self, values: gtsam.Values) -> float:
+        """graph.error(values), the observation part from one vectorised pass."""
+        self.setup.cache.sync(values, with_jacobians=False)
+        return self.setup.cache.cost() + float(self.other.error(values))
+
+
+def _build_round(setup: _Setup, options: BundleOptions, initial_params: np.ndarray) -> _Round:
     values = gtsam.Values()
-    cache.insert_initial(values)
-    return graph, values
+    setup.cache.insert_initial(values)
+    return _Round(setup, _other_factors(setup, options, initial_params), values)
+
+
+# ------------------------------------------------------------------------------------------------
+# normal equations: points eliminated in closed form (Schur complement)
+# ------------------------------------------------------------------------------------------------
+
+#: Above this many entries of the dense point-camera coupling W (3 P x D) it is kept sparse.
+_DENSE_COUPLING_LIMIT = 4_000_000
+
+
+class _Columns:
+    """Column layout of the reduced ("camera") system and the row maps of one cache.
+
+    Columns, in order: the free poses (6 each, image order), the free intrinsics (camera order),
+    then the free points the gauge factor uses (3 each): they are coupled by that factor, so they
+    are kept in the reduced system. Every other free point is eliminated (3x3 blocks).
+    """
+
+    def __init__(self, layout: FactorLayout, gauge, cache: SphereObservationCache):
+        n_img, P = len(layout.free_image), len(layout.free_point)
+        extra = np.zeros(P, bool)
+        if gauge is not None and gauge[0] == "point":
+            extra[[gauge[1], gauge[2]]] = True
+        extra &= layout.free_point
+        self.keys, self.dims = [], []
+        self.pose_col = -np.ones(n_img, int)
+        self.intr_col = -np.ones(len(layout.free_index), int)
+        self.extra_col = -np.ones(P, int)
+        off = 0
+        for i in np.flatnonzero(layout.free_image):
+            self.pose_col[i] = off
+            self.keys.append(pose_key(i))
+            self.dims.append(6)
+            off += 6
+        for c, idx in enumerate(layout.free_index):
+            if len(idx):
+                self.intr_col[c] = off
+                self.keys.append(intrinsics_key(c))
+                self.dims.append(len(idx))
+                off += len(idx)
+        self.D_cam = off
+        for j in np.flatnonzero(extra):
+            self.extra_col[j] = off
+            self.keys.append(point_key(j))
+            self.dims.append(3)
+            off += 3
+        self.D = off
+        self.offsets = np.r_[0, np.cumsum(self.dims)].astype(int)[:-1]
+        self.key_col = dict(zip(self.keys, self.offsets.tolist()))
+        self.free_index = layout.free_index
+        self.elim = layout.free_point & ~extra
+        self.elim_points = np.flatnonzero(self.elim)
+        self.elim_index = -np.ones(P, int)
+        self.elim_index[self.elim_points] = np.arange(len(self.elim_points))
+        self.elim_keys = [point_key(j) for j in self.elim_points]
+        self.extra_points = np.flatnonzero(extra)
+        # Row maps of the cache (its row order).
+        oi, op, oc = cache.obs_image, cache.obs_point, cache.obs_camera
+        D = self.D
+        self.n_max = max([len(ix) for ix in layout.free_index] + [0])
+        wc = 6 + self.n_max
+        C = np.full((cache.M, wc), D, dtype=int)  # column D: a dummy, dropped
+        pc = self.pose_col[oi]
+        C[:, :6] = np.where(pc[:, None] >= 0, pc[:, None] + np.arange(6), D)
+        for c, idx in enumerate(layout.free_index):
+            rows = cache._cam_groups[c]
+            if len(idx) and len(rows):
+                C[rows, 6:6 + len(idx)] = self.intr_col[c] + np.arange(len(idx))
+        self.C = C
+        self.wc = wc
+        self.cam_groups = [(c, rows) for c, rows in enumerate(cache._cam_groups) if len(rows)]
+        x_row = self.extra_col[op] >= 0
+        self.extra_rows = np.flatnonzero(x_row)
+        self.elim_rows = np.flatnonzero(self.elim[op])
+        self.elim_pt = self.elim_index[op[self.elim_rows]]
+        # per image: rows (not of gauge points) and their common columns
+        self.image_groups = []
+        for i in range(n_img):
+            rows = np.flatnonzero((oi == i) & ~x_row)
+            if len(rows) and np.any(C[rows[0]] < D):
+                self.image_groups.append((rows, C[rows[0]]))
+        self.dense = 3 * len(self.elim_points) * (D + 1) <= _DENSE_COUPLING_LIMIT
+        self.pose_free_row = (pc >= 0).astype(float)
+        self.all_poses_free = bool(np.all(pc >= 0))
+        self.all_rows_elim = len(self.elim_rows) == cache.M
+        ept = self.elim_pt
+        self.elim_seg = np.flatnonzero(np.r_[True, ept[1:] != ept[:-1]]) if len(ept) else np.zeros(0, int)
+        if len(self.elim_seg) != len(self.elim_points):
+            raise ValueError("every free point needs an observation")
+        Ce = C[self.elim_rows]
+        flat = ((ept * 3)[:, None, None] + np.arange(3)[None, :, None]) * (D + 1) + Ce[:, None, :]
+        if self.dense:
+            self.W_flat = flat.ravel()
+        else:
+            keep = (np.broadcast_to(Ce[:, None, :], flat.shape) < D).ravel()
+            self.W_keep = keep
+            self.W_rows = (flat.ravel() // (D + 1))[keep]
+            self.W_cols = (flat.ravel() % (D + 1))[keep]
+
+    def vector_values(self, dc: np.ndarray, dx: np.ndarray) -> gtsam.VectorValues:
+        vv = gtsam.VectorValues()
+        for key, o, d in zip(self.keys, self.offsets.tolist(), self.dims):
+            vv.insert(key, dc[o:o + d])
+        for key, row in zip(self.elim_keys, dx):
+            vv.insert(key, row)
+        return vv
+
+
+def _other_hessian(other: gtsam.NonlinearFactorGraph, values: gtsam.Values, cols: _Columns):
+    """GTSAM's linearisation of the gauge and prior factors as (H (D, D), eta (D,), f) with the
+    linearised cost 1/2 d^T H d - eta^T d + 1/2 f."""
+    D = cols.D
+    H, eta, f = np.zeros((D, D)), np.zeros(D), 0.0
+    if other.size() == 0:
+        return H, eta, f
+    lin = other.linearize(values)
+    present = set(lin.keyVector())
+    keys = [k for k in cols.keys if k in present]
+    order = gtsam.Ordering()
+    idx = []
+    for k in keys:
+        order.push_back(k)
+        o = cols.key_col[k]
+        idx.append(np.arange(o, o + cols.dims[cols.keys.index(k)]))
+    idx = np.concatenate(idx)
+    aug = lin.augmentedHessian(order)
+    n = len(idx)
+    H[np.ix_(idx, idx)] = aug[:n, :n]
+    eta[idx] = aug[:n, n]
+    return H, eta, float(aug[n, n])
+
+
+class _NormalEquations:
+    """The linearisation of the graph at the cache's state, points eliminable in closed form.
+
+    Rows: observation k gives the whitened rows r_k' = s_k r_k and the Jacobian s_k J_k (s_k =
+    sqrt(w_k) / sigma, see SphereObservationCache.whitened), as the point factors' linearize().
+    The Gauss-Newton system is
+
+        [ H_cc  W^T ] [d_c]     [g_c]
+        [ W     H_xx] [d_x] = - [g_x]      (H_xx block diagonal, 3x3 per eliminated point)
+
+    with the gauge and prior factors in H_cc, g_c (GTSAM's linearize of them).
+    """
+
+    def __init__(self, cache: SphereObservationCache, cols: _Columns, s: np.ndarray, rw: np.ndarray,
+                 other: tuple):
+        D, wc = cols.D, cols.wc
+        self.cols, self.s, self.rw = cols, s, rw
+        M = cache.M
+        # camera-side Jacobian rows A (M, 2, wc) in columns cols.C
+        A = np.empty((M, 2, wc))
+        if cols.all_poses_free:
+            np.multiply(cache.J_pose, s[:, None, None], out=A[:, :, :6])
+        else:
+            np.multiply(cache.J_pose, (s * cols.pose_free_row)[:, None, None], out=A[:, :, :6])
+        if cols.n_max:
+            A[:, :, 6:] = 0.0
+            for c, rows in cols.cam_groups:
+                idx = cols.free_index[c]
+                if len(idx):
+                    if len(rows) == M:
+                        A[:, :, 6:6 + len(idx)] = cache.J_intr_full[:, :, idx] * s[:, None, None]
+                    else:
+                        A[rows, :, 6:6 + len(idx)] = cache.J_intr_full[rows][:, :, idx] * s[rows, None, None]
+        self.A = A
+        Hcc = np.zeros((D + 1, D + 1))
+        for rows, cc in cols.image_groups:
+            Ai = A[rows].reshape(-1, wc)
+            Hcc[np.ix_(cc, cc)] += Ai.T @ Ai
+        Ar = A[:, 0] * rw[:, 0:1] + A[:, 1] * rw[:, 1:2]  # A^T r per row (M, wc)
+        gc = np.bincount(cols.C.ravel(), Ar.ravel(), minlength=D + 1)
+        # rows of the gauge points: their point columns are camera-side too
+        xr = cols.extra_rows
+        if len(xr):
+            Jx = cache.J_point[xr] * s[xr, None, None]
+            Ax = np.concatenate([A[xr], Jx], axis=2)
+            Cx = np.concatenate([cols.C[xr], cols.extra_col[cache.obs_point[xr]][:, None] + np.arange(3)], axis=1)
+            Hx = np.einsum("mri,mrj->mij", Ax, Ax)
+            np.add.at(Hcc, (Cx[:, :, None], Cx[:, None, :]), Hx)
+            gc += np.bincount(Cx[:, wc:].ravel(), np.einsum("mri,mr->mi", Jx, rw[xr]).ravel(), minlength=D + 1)
+        self.diag_c = np.clip(np.diag(Hcc)[:D], 1e-6, 1e32)
+        H_o, eta_o, f_o = other
+        self.H_o, self.eta_o, self.f_o = H_o, eta_o, f_o
+        self.Hcc = Hcc[:D, :D] + H_o
+        self.gc = gc[:D] - eta_o
+        # eliminated points (the cache is sorted by point: their rows are contiguous segments)
+        er = cols.elim_rows
+        Pe = len(cols.elim_points)
+        self.Pe = Pe
+        Jx = cache.J_point[er] * s[er, None, None] if not cols.all_rows_elim else cache.J_point * s[:, None, None]
+        self.Jx = Jx
+        Ae = A[er] if not cols.all_rows_elim else A
+        rwe = rw[er] if not cols.all_rows_elim else rw
+        J0, J1 = Jx[:, 0], Jx[:, 1]
+        seg = cols.elim_seg
+        if Pe:
+            self.Hxx = np.add.reduceat(J0[:, :, None] * J0[:, None, :] + J1[:, :, None] * J1[:, None, :], seg, axis=0)
+            self.gx = np.add.reduceat(J0 * rwe[:, 0:1] + J1 * rwe[:, 1:2], seg, axis=0)
+        else:
+            self.Hxx, self.gx = np.zeros((0, 3, 3)), np.zeros((0, 3))
+        self.diag_x = np.clip(np.diagonal(self.Hxx, axis1=1, axis2=2), 1e-6, 1e32)
+        G = J0[:, :, None] * Ae[:, 0, None, :] + J1[:, :, None] * Ae[:, 1, None, :]  # (n_e, 3, wc)
+        if cols.dense:
+            W = np.bincount(cols.W_flat, G.ravel(), minlength=3 * Pe * (D + 1)).reshape(3 * Pe, D + 1)
+            self.W = np.ascontiguousarray(W[:, :D])
+        else:
+            keep = cols.W_keep
+            self.W = sp.csr_matrix((G.ravel()[keep], (cols.W_rows, cols.W_cols)), shape=(3 * Pe, D))
+        self.L0 = 0.5 * float(np.sum(rw * rw)) + 0.5 * f_o
+
+    def _block_diag(self, B: np.ndarray):
+        Pe = len(B)
+        indptr = np.arange(0, 9 * Pe + 1, 3)
+        indices = (np.repeat(3 * np.arange(Pe), 9) + np.tile(np.arange(3), 3 * Pe))
+        return sp.csr_matrix((B.reshape(-1), indices, indptr), shape=(3 * Pe, 3 * Pe))
+
+    def reduce(self, lam: float, diag_c=None, diag_x=None):
+        """Damped reduced system: (S (D, D), rhs (D,), Hinv (Pe, 3, 3), V, u) with
+        S = H_cc + lam diag_c - W^T Hxx_d^-1 W, rhs = g_c - W^T Hxx_d^-1 g_x, V = Hxx_d^-1 W,
+        u = Hxx_d^-1 g_x (Hxx_d = Hxx + lam diag_x)."""
+        D, Pe = self.cols.D, self.Pe
+        S = self.Hcc.copy()
+        Hd = self.Hxx
+        if lam:
+            S[np.diag_indices(D)] += lam * (self.diag_c if diag_c is None else diag_c)
+            Hd = Hd.copy()
+            Hd[:, np.arange(3), np.arange(3)] += lam * (self.diag_x if diag_x is None else diag_x)
+        Hinv = np.linalg.inv(Hd) if Pe else Hd
+        u = np.einsum("pij,pj->pi", Hinv, self.gx)
+        rhs = self.gc.copy()
+        if self.cols.dense:
+            V = (Hinv @ self.W.reshape(Pe, 3, D)).reshape(3 * Pe, D)
+            S -= self.W.T @ V
+            rhs -= self.W.T @ u.ravel()
+        else:
+            V = (self._block_diag(Hinv) @ self.W).tocsr()
+            S -= (self.W.T @ V).toarray()
+            rhs -= self.W.T @ u.ravel()
+        return 0.5 * (S + S.T), rhs, Hinv, V, u
+
+    def solve(self, lam: float, diag_c=None, diag_x=None):
+        """The damped Gauss-Newton step (d_c (D,), d_x (Pe, 3)); raises LinAlgError when the
+        reduced system is not positive definite."""
+        S, rhs, Hinv, V, u = self.reduce(lam, diag_c, diag_x)
+        if self.cols.D:
+            dc = -scipy.linalg.cho_solve(scipy.linalg.cho_factor(S, check_finite=True), rhs)
+        else:
+            dc = np.zeros(0)
+        dx = -(u + (V @ dc).reshape(self.Pe, 3))
+        return dc, dx
+
+    def model(self, dc: np.ndarray, dx: np.ndarray) -> float:
+        """The linearised cost L(d) (L(0) = self.L0), evaluated row by row."""
+        cols = self.cols
+        dce = np.r_[dc, 0.0]
+        r = self.rw + np.einsum("mri,mi->mr", self.A, dce[cols.C])
+        er = cols.elim_rows
+        r[er] += np.einsum("mri,mi->mr", self.Jx, dx[cols.elim_pt])
+        xr = cols.extra_rows
+        if len(xr):
+            cache_pts = self._extra_point_cols
+            r[xr] += np.einsum("mri,mi->mr", self._Jx_extra, dce[cache_pts])
+        quad = 0.5 * dc @ self.H_o @ dc - self.eta_o @ dc if cols.D else 0.0
+        return 0.5 * float(np.sum(r * r)) + float(quad) + 0.5 * self.f_o
+
+
+def _normal_equations(cache: SphereObservationCache, cols: _Columns, other_hessian: tuple,
+                      unit_weights: bool = False) -> _NormalEquations:
+    """The normal equations at the cache's (evaluated, with Jacobians) state; unit_weights: no
+    robust weights (s = 1 / sigma) and zero residuals (for information analyses)."""
+    if unit_weights:
+        s = np.where(cache.valid, 1.0 / cache.sigma, 0.0)
+        rw = np.zeros((cache.M, 2))
+    else:
+        s, rw = cache.whitened()
+    ne = _NormalEquations(cache, cols, s, rw, other_hessian)
+    xr = cols.extra_rows
+    ne._Jx_extra = cache.J_point[xr] * s[xr, None, None]
+    ne._extra_point_cols = cols.extra_col[cache.obs_point[xr]][:, None] + np.arange(3)
+    return ne
 
 
 # ------------------------------------------------------------------------------------------------
@@ -297,11 +656,14 @@ def _build_graph(setup: _Setup, options: BundleOptions, initial_params: np.ndarr
 
 def _point_information(cache: SphereObservationCache, n_points: int, sigma: float):
     """Per point 3x3 information sum_k J_point^T J_point / sigma^2 and the valid count."""
-    J = cache.J_point[cache.valid] / sigma
-    pts = cache.obs_point[cache.valid]
+    v = cache.valid
+    J = cache.J_point * (v / sigma)[:, None, None]
     H = np.zeros((n_points, 3, 3))
-    np.add.at(H, pts, np.einsum("kri,krj->kij", J, J))
-    count = np.bincount(pts, minlength=n_points)
+    count = np.bincount(cache.obs_point[v], minlength=n_points)
+    if cache.M:
+        J0, J1 = J[:, 0], J[:, 1]
+        H[cache.factor_point] = np.add.reduceat(J0[:, :, None] * J0[:, None, :] + J1[:, :, None] * J1[:, None, :],
+                                                cache.factor_start[:-1], axis=0)
     return H, count
 
 
@@ -312,80 +674,25 @@ def _undetermined_points(H: np.ndarray, count: np.ndarray, tol: float) -> np.nda
     return (count < 2) | ~(ratio > tol)
 
 
-def _intrinsics_marginal_information(cache: SphereObservationCache, layout: FactorLayout,
-                                     sigma: float, gauge, prior_info: dict):
-    """Marginal information of all free intrinsics (poses and points eliminated) and the direct
-    information diag(J^T J) of the same parameters. Returns (M, direct, labels) with labels
-    (camera, parameter index) per row; None if no intrinsics are free."""
-    v = cache.valid
-    obs_img, obs_cam, obs_pt = cache.obs_image[v], cache.obs_camera[v], cache.obs_point[v]
-    m = int(v.sum())
-    free_imgs = np.flatnonzero(layout.free_image)
-    pose_col = -np.ones(len(layout.free_image), dtype=int)
-    pose_col[free_imgs] = 6 * np.arange(len(free_imgs))
-    D_pose = 6 * len(free_imgs)
-    intr_col, labels, off = {}, [], D_pose
-    for c, idx in enumerate(layout.free_index):
-        if len(idx):
-            intr_col[c] = off
+def _intrinsics_marginal_information(cache: SphereObservationCache, cols: _Columns, other_hessian: tuple):
+    """Marginal information of all free intrinsics (poses, points eliminated; no robust weights)
+    and the direct information diag(H) of the same parameters (gauge and priors included). Returns
+    (M, direct, labels) with labels (camera, parameter index) per row; None if no intrinsics are
+    free."""
+    labels, icols = [], []
+    for c, idx in enumerate(cols.free_index):
+        if len(idx) and cols.intr_col[c] >= 0:
             labels += [(c, int(q)) for q in idx]
-            off += len(idx)
-    D = off
-    if D == D_pose:
+            icols += list(range(cols.intr_col[c], cols.intr_col[c] + len(idx)))
+    if not labels:
         return None
-    rows = np.arange(2 * m).reshape(m, 2)
-    ri, ci, vals = [], [], []
-    fi = layout.free_image[obs_img]
-    Jp = cache.J_pose[v] / sigma
-    for d in range(6):
-        sel = np.flatnonzero(fi)
-        ri.append(rows[sel].ravel())
-        ci.append(np.repeat(pose_col[obs_img[sel]] + d, 2))
-        vals.append(Jp[sel, :, d].ravel())
-    Jfull = cache.J_intr_full[v] / sigma
-    for c, col in intr_col.items():
-        sel = np.flatnonzero(obs_cam == c)
-        for n, q in enumerate(layout.free_index[c]):
-            ri.append(rows[sel].ravel())
-            ci.append(np.full(2 * len(sel), col + n))
-            vals.append(Jfull[sel, :, q].ravel())
-    Jc = sp.csr_matrix((np.concatenate(vals), (np.concatenate(ri), np.concatenate(ci))), shape=(2 * m, D))
-    H = (Jc.T @ Jc).toarray()
-    if gauge is not None and gauge[0] == "pose":
-        _, a, b, d, s = gauge
-        if layout.free_image[b]:
-            C_a = -cache.R[a].T @ cache.t[a]
-            C_b = -cache.R[b].T @ cache.t[b]
-            u = (C_b - C_a) / np.linalg.norm(C_b - C_a)
-            g = u @ cache.R[b].T  # d r / d v with R_wc = R^T
-            sl = slice(pose_col[b] + 3, pose_col[b] + 6)
-            H[sl, sl] += np.outer(g, g) / s**2
-    for n, (c, q) in enumerate(labels):
-        if (c, q) in prior_info:
-            H[D_pose + n, D_pose + n] += prior_info[(c, q)]
-    direct = np.diag(H)[D_pose:].copy()
-    free_pt = layout.free_point[obs_pt]
-    if free_pt.any():
-        P = len(layout.free_point)
-        Jx = cache.J_point[v] / sigma
-        Hpp = np.zeros((P, 3, 3))
-        np.add.at(Hpp, obs_pt[free_pt], np.einsum("kri,krj->kij", Jx[free_pt], Jx[free_pt]))
-        used_pts = np.flatnonzero(layout.free_point)
-        Hinv = np.zeros_like(Hpp)
-        Hinv[used_pts] = np.linalg.pinv(Hpp[used_pts], hermitian=True)
-        # J_point as a sparse (2m, 3P) matrix, then W = Jp^T Jc (3P, D), S -= W^T Hinv W.
-        sel = np.flatnonzero(free_pt)
-        r3 = np.repeat(rows[sel], 3, axis=1).ravel()
-        c3 = np.tile(3 * obs_pt[sel][:, None] + np.arange(3), (1, 2)).ravel()
-        Jxs = sp.csr_matrix((Jx[sel].reshape(len(sel), 6).ravel(), (r3, c3)), shape=(2 * m, 3 * P))
-        W = (Jxs.T @ Jc).tocsr()
-        Hinv_bd = sp.block_diag(list(Hinv), format="csr")
-        H = H - (W.T @ (Hinv_bd @ W)).toarray()
-    S_pp, S_pi, S_ii = H[:D_pose, :D_pose], H[:D_pose, D_pose:], H[D_pose:, D_pose:]
-    if D_pose:
-        Minfo = S_ii - S_pi.T @ np.linalg.lstsq(S_pp, S_pi, rcond=1e-14)[0]
-    else:
-        Minfo = S_ii
+    ne = _normal_equations(cache, cols, other_hessian, unit_weights=True)
+    icols = np.array(icols)
+    direct = np.diag(ne.Hcc)[icols].copy()
+    S = ne.reduce(0.0)[0]
+    ocols = np.setdiff1d(np.arange(cols.D), icols)
+    S_ii, S_oi, S_oo = S[np.ix_(icols, icols)], S[np.ix_(ocols, icols)], S[np.ix_(ocols, ocols)]
+    Minfo = S_ii - S_oi.T @ np.linalg.lstsq(S_oo, S_oi, rcond=1e-14)[0] if len(ocols) else S_ii
     return 0.5 * (Minfo + Minfo.T), direct, labels
 
 
@@ -412,19 +719,21 @@ def _pivoted_selection(Minfo: np.ndarray, direct: np.ndarray, names: list[str], 
     return sorted(set(remaining) | {q for q in range(n) if not ok[q]})
 
 
+
+
 # ------------------------------------------------------------------------------------------------
 # the optimisation
 # ------------------------------------------------------------------------------------------------
 
 
-def _optimise_gtsam(graph, values, options: BundleOptions, progress, it0: int):
+def _optimise_gtsam(rnd: _Round, options: BundleOptions, progress, it0: int):
     """gtsam.LevenbergMarquardtOptimizer, .iterate() called here. Correct but slow for large
     problems: pybind11 copies the optimiser's internal Values for every Python callback."""
     params = gtsam.LevenbergMarquardtParams()
     params.setlambdaInitial(options.lambda_initial)
     params.setDiagonalDamping(options.diagonal_damping)
     params.setVerbosity("SILENT")
-    opt = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
+    opt = gtsam.LevenbergMarquardtOptimizer(rnd.graph, rnd.values, params)
     history = [float(opt.error())]
     if progress is not None:
         progress(it0, history[0])
@@ -440,82 +749,96 @@ def _optimise_gtsam(graph, values, options: BundleOptions, progress, it0: int):
     return opt.values(), history
 
 
-def _robust_weights(e: np.ndarray, options: BundleOptions) -> np.ndarray:
-    """IRLS weights w(e) of the robust loss for whitened residual norms e (as GTSAM's mEstimator)."""
-    k = options.loss_scale_px / options.pixel_sigma
-    if options.loss is Loss.HUBER:
-        return np.where(e <= k, 1.0, k / np.maximum(e, 1e-300))
-    if options.loss is Loss.CAUCHY:
-        return 1.0 / (1.0 + (e / k) ** 2)
-    return np.ones_like(e)
+class _SchurStepper:
+    """LM steps by the Schur complement (LinearSolver.SCHUR)."""
+
+    def __init__(self, rnd: _Round, options: BundleOptions):
+        self.rnd, self.cols, self.diagonal = rnd, rnd.setup.cols, options.diagonal_damping
+
+    def linearise(self, values):
+        cache = self.rnd.setup.cache
+        cache.sync(values, with_jacobians=True)
+        self.ne = _normal_equations(cache, self.cols, _other_hessian(self.rnd.other, values, self.cols))
+        return self.ne.L0
+
+    def step(self, values, lam):
+        ne = self.ne
+        if self.diagonal:
+            dc, dx = ne.solve(lam)
+        else:
+            dc, dx = ne.solve(lam, np.ones(self.cols.D), np.ones((ne.Pe, 3)))
+        return values.retract(self.cols.vector_values(dc, dx)), ne.model(dc, dx)
+
+    def error(self, values):
+        return self.rnd.error(values)
 
 
-def _damping_diagonal(setup: _Setup, options: BundleOptions) -> dict:
-    """diag(J^T W J) of the observation factors per variable key, clamped to [1e-6, 1e32] (as
-    GTSAM's LM); used for Marquardt damping."""
-    cache, layout = setup.cache, setup.layout
-    v = cache.valid
-    w = _robust_weights(np.linalg.norm(cache.res, axis=1) / options.pixel_sigma, options) * v
-    w = w / options.pixel_sigma**2
-    out = {}
-    n_img, P = len(layout.free_image), len(layout.free_point)
-    dp = np.zeros((n_img, 6))
-    np.add.at(dp, cache.obs_image, w[:, None] * np.einsum("kri,kri->ki", cache.J_pose, cache.J_pose))
-    dx = np.zeros((P, 3))
-    np.add.at(dx, cache.obs_point, w[:, None] * np.einsum("kri,kri->ki", cache.J_point, cache.J_point))
-    for i in np.flatnonzero(layout.free_image):
-        out[pose_key(i)] = dp[i]
-    for j in np.flatnonzero(layout.free_point):
-        out[point_key(j)] = dx[j]
-    for c, idx in enumerate(layout.free_index):
-        if len(idx):
-            rows = cache.obs_camera == c
-            J = cache.J_intr_full[rows][:, :, idx]
-            out[intrinsics_key(c)] = (w[rows][:, None] * np.einsum("kri,kri->ki", J, J)).sum(0)
-    return {k: np.clip(d, 1e-6, 1e32) for k, d in out.items()}
+class _GtsamStepper:
+    """LM steps by GTSAM's linearize() and multifrontal elimination (LinearSolver.GTSAM):
+    damping rows sqrt(lambda D) as JacobianFactors, points ordered first."""
+
+    def __init__(self, rnd: _Round, options: BundleOptions):
+        self.rnd, self.cols, self.diagonal = rnd, rnd.setup.cols, options.diagonal_damping
+        self.graph = rnd.graph
+        self.ordering = gtsam.Ordering()
+        for k in self.cols.elim_keys + self.cols.keys:
+            self.ordering.push_back(k)
+
+    def linearise(self, values):
+        self.lin = self.graph.linearize(values)
+        cache, cols = self.rnd.setup.cache, self.cols
+        # The damping diagonal diag(J^T W J) of the observation factors, from the same pass.
+        ne = _normal_equations(cache, cols, (np.zeros((cols.D, cols.D)), np.zeros(cols.D), 0.0))
+        dims = [(k, o, d) for k, o, d in zip(cols.keys, cols.offsets.tolist(), cols.dims)]
+        if self.diagonal:
+            self.damp = [(k, ne.diag_c[o:o + d]) for k, o, d in dims] + list(zip(cols.elim_keys, ne.diag_x))
+        else:
+            self.damp = [(k, np.ones(d)) for k, o, d in dims] + [(k, np.ones(3)) for k in cols.elim_keys]
+        zero = gtsam.VectorValues()
+        for k, d in self.damp:
+            zero.insert(k, np.zeros(len(d)))
+        return float(self.lin.error(zero))
+
+    def step(self, values, lam):
+        damped = gtsam.GaussianFactorGraph()
+        damped.push_back(self.lin)
+        for key, d in self.damp:
+            damped.push_back(gtsam.JacobianFactor(key, np.diag(np.sqrt(lam * d)), np.zeros(len(d)), _unit(len(d))))
+        delta = damped.optimize(self.ordering)
+        return values.retract(delta), float(self.lin.error(delta))
+
+    def error(self, values):
+        return float(self.graph.error(values))
 
 
-def _optimise_lm(graph, values, setup: _Setup, options: BundleOptions, progress, it0: int):
-    """Levenberg-Marquardt on GTSAM's linearisation and multifrontal elimination.
+def _optimise_lm(rnd: _Round, options: BundleOptions, progress, it0: int):
+    """Levenberg-Marquardt over the round's graph and Values.
 
-    Each iteration: linearise the graph at x (GaussianFactorGraph of whitened, robust-reweighted
-    Jacobian factors), solve (J^T W J + lambda D) delta = -J^T W r by adding the damping rows
-    sqrt(lambda D) as Jacobian factors (points eliminated first), x' = x.retract(delta) and
-    accept when F(x') < F(x); lambda follows Nielsen's rule with the gain ratio
-    rho = (F(x) - F(x')) / (F(x) - L(delta)), L the linearised cost. The cost never increases.
+    Each iteration: linearise the graph at x (IRLS-whitened rows, per observation), solve
+    (J^T W J + lambda D) delta = -J^T W r (D = diag(J^T W J) of the observation factors, clamped to
+    [1e-6, 1e32] as GTSAM's LM, or I), x' = x.retract(delta) and accept when F(x') < F(x); lambda
+    follows Nielsen's rule with the gain ratio rho = (F(x) - F(x')) / (L(0) - L(delta)), L the
+    linearised cost. The cost never increases.
     """
-    err = float(graph.error(values))
+    stepper = (_GtsamStepper if options.linear_solver is LinearSolver.GTSAM else _SchurStepper)(rnd, options)
+    values = rnd.values
+    err = stepper.error(values)
     history = [err]
     if progress is not None:
         progress(it0, err)
     lam, nu = float(options.lambda_initial), 2.0
-    ordering = None
-    cam_keys = [pose_key(i) for i in np.flatnonzero(setup.layout.free_image)]
-    cam_keys += [intrinsics_key(c) for c, idx in enumerate(setup.layout.free_index) if len(idx)]
     for n in range(options.max_iterations):
-        lin = graph.linearize(values)
-        if ordering is None:
-            ordering = gtsam.Ordering.ColamdConstrainedLastGaussianFactorGraph(lin, cam_keys)
-        diag = _damping_diagonal(setup, options) if options.diagonal_damping else None
-        keys = diag.keys() if diag is not None else list(values.keys())
+        L0 = stepper.linearise(values)
         accepted = False
         while lam < 1e16:
-            damped = gtsam.GaussianFactorGraph()
-            damped.push_back(lin)
-            for key in keys:
-                d = diag[key] if diag is not None else np.ones(_key_dim(values, key))
-                damped.push_back(gtsam.JacobianFactor(key, np.diag(np.sqrt(lam * d)), np.zeros(len(d)),
-                                                      _unit(len(d))))
             try:
-                delta = damped.optimize(ordering)
-            except RuntimeError:
+                new_values, lin_err = stepper.step(values, lam)
+            except (RuntimeError, np.linalg.LinAlgError):
                 lam *= nu
                 nu *= 2.0
                 continue
-            new_values = values.retract(delta)
-            new_err = float(graph.error(new_values))
-            lin_err = float(lin.error(delta))
-            denom = err - lin_err
+            new_err = stepper.error(new_values)
+            denom = L0 - lin_err
             rho = (err - new_err) / denom if denom > 0 else -1.0
             if new_err < err and rho > 0:
                 values, accepted = new_values, True
@@ -542,15 +865,6 @@ def _unit(d: int):
     if d not in _UNIT_CACHE:
         _UNIT_CACHE[d] = gtsam.noiseModel.Unit.Create(d)
     return _UNIT_CACHE[d]
-
-
-def _key_dim(values, key) -> int:
-    ch = chr(gtsam.Symbol(key).chr())
-    if ch == "x":
-        return 6
-    if ch == "l":
-        return 3
-    return len(values.atVector(key))
 
 
 def _failure(problem, message, warnings, t0, cost=np.nan):
@@ -582,6 +896,9 @@ def _check_options(options: BundleOptions, problem: BundleProblem):
                              f"point indices below {len(problem.points_in_world)}, got {sp_}")
 
 
+
+
+@single_threaded_blas
 def run(options: BundleOptions, problem: BundleProblem,
         progress: Callable[[int, float], None] | None = None) -> BundleResult:
     """Refine cameras (free intrinsics), poses and points; see the module docstring.
@@ -605,6 +922,7 @@ def run(options: BundleOptions, problem: BundleProblem,
     X0 = problem.points_in_world.copy()
     M = len(problem.obs_image)
     sigma = float(options.pixel_sigma)
+    loss = _loss(options)
 
     free_image = np.ones(n_img, dtype=bool)
     if not options.fixed_points:
@@ -612,11 +930,8 @@ def run(options: BundleOptions, problem: BundleProblem,
     free_idx = np.array([INTRINSIC_NAMES.index(n) for n in INTRINSIC_NAMES if n in options.free_intrinsics], int)
 
     # Observations that cannot be projected at the initial state cannot be linearised: leave out.
-    probe = SphereObservationCache(FactorLayout(free_image, np.ones(P, bool), tuple(free_idx for _ in range(n_cams))),
-                                   problem.image_camera, params0, R0, t0v, X0,
-                                   problem.obs_image, problem.obs_point, problem.obs_pixels)
-    probe.evaluate(params0, R0, t0v, X0, with_jacobians=True)
-    used = probe.valid.copy()
+    res_init = _all_residuals(problem, (params0, R0, t0v, X0))
+    used = np.all(np.isfinite(res_init), axis=1)
     if (~used).any():
         warn(f"{int((~used).sum())} of {M} observations are not projectable at the initial state "
              f"(ray outside the model's field of view) and are left out")
@@ -631,14 +946,18 @@ def run(options: BundleOptions, problem: BundleProblem,
                 layout_idx.append(np.zeros(0, int))
             else:
                 layout_idx.append(free_idx.copy())
+        rows_used = np.flatnonzero(used)
+        # One pass with Jacobians over the used observations; the round's cache takes its rows.
+        probe = SphereObservationCache(FactorLayout(free_image, np.ones(P, bool), tuple(layout_idx)),
+                                       problem.image_camera, params, R, t, X, problem.obs_image[rows_used],
+                                       problem.obs_point[rows_used], problem.obs_pixels[rows_used],
+                                       sigma=sigma, loss=loss)
+        probe.obs_index = rows_used[probe.obs_index]
+        probe.evaluate(params, R, t, X, with_jacobians=True)
         free_point = np.zeros(P, dtype=bool)
+        keep = np.ones(probe.M, bool)
         if not options.fixed_points:
-            probe_c = SphereObservationCache(FactorLayout(free_image, np.ones(P, bool), tuple(layout_idx)),
-                                             problem.image_camera, params, R, t, X,
-                                             problem.obs_image[used], problem.obs_point[used],
-                                             problem.obs_pixels[used])
-            probe_c.evaluate(params, R, t, X, with_jacobians=True)
-            Hpt, count = _point_information(probe_c, P, sigma)
+            Hpt, count = _point_information(probe, P, sigma)
             observed = count > 0
             und = _undetermined_points(Hpt, count, options.point_condition_tolerance) & observed
             free_point = observed & ~und
@@ -650,6 +969,7 @@ def run(options: BundleOptions, problem: BundleProblem,
                 return None, (f"degenerate problem: {n_und} of {int(observed.sum())} points are "
                               f"undetermined (cameras without baseline?)")
             used = used & free_point[problem.obs_point]
+            keep = free_point[probe.obs_point]
         seen_img = np.bincount(problem.obs_image[used], minlength=n_img) > 0
         if (free_image & ~seen_img).any():
             warn(f"images {np.flatnonzero(free_image & ~seen_img).tolist()} have no usable observation: "
@@ -681,9 +1001,7 @@ def run(options: BundleOptions, problem: BundleProblem,
                 if not d > 0:
                     return None, "degenerate problem: the two scale points coincide"
                 gauge = ("point", a, b, d, options.scale_sigma * d)
-        cache = SphereObservationCache(layout, problem.image_camera, params, R, t, X,
-                                       problem.obs_image[used], problem.obs_point[used],
-                                       problem.obs_pixels[used])
+        cache = probe.subset(np.flatnonzero(keep), layout)
         return _Setup(layout, cache, used, gauge), None
 
     current = (params0, R0, t0v, X0)
@@ -693,15 +1011,12 @@ def run(options: BundleOptions, problem: BundleProblem,
 
     # Intrinsics the data cannot determine are held (per camera).
     fixed_names: list[list[str]] = [[] for _ in range(n_cams)]
+    rnd0 = None
     if options.detect_undetermined and len(free_idx):
-        setup.cache.evaluate(*current, with_jacobians=True)
-        prior_info = {}
-        for c in range(n_cams):
-            for q in setup.layout.free_index[c]:
-                s = options.intrinsics_prior_sigmas.get(INTRINSIC_NAMES[q])
-                if s:
-                    prior_info[(c, int(q))] = 1.0 / s**2
-        ana = _intrinsics_marginal_information(setup.cache, setup.layout, sigma, setup.gauge, prior_info)
+        setup.cache.ensure(*current, with_jacobians=True)
+        rnd0 = _build_round(setup, options, params0)
+        ana = _intrinsics_marginal_information(setup.cache, setup.cols,
+                                               _other_hessian(rnd0.other, rnd0.values, setup.cols))
         if ana is not None:
             Minfo, direct, labels = ana
             hold = _pivoted_selection(Minfo, direct, [INTRINSIC_NAMES[q] for _, q in labels],
@@ -718,27 +1033,27 @@ def run(options: BundleOptions, problem: BundleProblem,
                              f"initial values")
                 layout = FactorLayout(setup.layout.free_image, setup.layout.free_point,
                                       tuple(np.array(ix, int) for ix in new_idx))
-                cache = SphereObservationCache(layout, problem.image_camera, params0, R0, t0v, X0,
-                                               setup.cache.obs_image, setup.cache.obs_point,
-                                               setup.cache.obs_pixels)
+                cache = setup.cache.subset(np.arange(setup.cache.M), layout)
                 setup = _Setup(layout, cache, setup.used, setup.gauge)
+                rnd0 = None
 
     histories, n_removed, iterations = [], 0, 0
     initial_rms = np.nan
+    rnd = None
     try:
-        for rnd in range(1 + max(int(options.outlier_rounds), 0)):
-            graph, values = _build_graph(setup, options, params0)
-            if rnd == 0:
-                setup.cache.evaluate(*current, with_jacobians=False)
+        for rnd_i in range(1 + max(int(options.outlier_rounds), 0)):
+            rnd = rnd0 if rnd_i == 0 and rnd0 is not None else _build_round(setup, options, params0)
+            if rnd_i == 0:
+                setup.cache.ensure(*current, with_jacobians=False)
                 initial_rms = float(np.sqrt(np.mean(np.sum(setup.cache.res[setup.cache.valid] ** 2, axis=1))))
             if options.optimizer is Optimizer.GTSAM_LM:
-                values, hist = _optimise_gtsam(graph, values, options, progress, iterations)
+                values, hist = _optimise_gtsam(rnd, options, progress, iterations)
             else:
-                values, hist = _optimise_lm(graph, values, setup, options, progress, iterations)
+                values, hist = _optimise_lm(rnd, options, progress, iterations)
             iterations += len(hist) - 1
             histories.append(tuple(hist))
             current = setup.cache.read(values)
-            if options.outlier_threshold_px is None or rnd == options.outlier_rounds:
+            if options.outlier_threshold_px is None or rnd_i == options.outlier_rounds:
                 break
             res_all = _all_residuals(problem, current)
             err_px = np.linalg.norm(res_all, axis=1)
@@ -769,8 +1084,8 @@ def run(options: BundleOptions, problem: BundleProblem,
         message = f"stopped after max_iterations = {options.max_iterations}"
     if options.compute_covariances:
         try:
-            cov_int, cov_pose, cov_pt = _covariances(graph, values, setup, options, n_cams, n_img, P)
-        except RuntimeError as exc:
+            cov_int, cov_pose, cov_pt = _covariances(rnd, values, options, n_cams, n_img, P)
+        except (RuntimeError, np.linalg.LinAlgError) as exc:
             success = False
             message = f"covariances unavailable (indeterminate system): {exc}"
             warn(message)
@@ -781,6 +1096,7 @@ def run(options: BundleOptions, problem: BundleProblem,
 
 
 def _all_residuals(problem: BundleProblem, state) -> np.ndarray:
+    """(M, 2) pixel residuals of every observation in problem order, NaN where not projectable."""
     params, R, t, X = state
     n_cams = len(params)
     layout = FactorLayout(np.zeros(problem.n_images, bool), np.zeros(len(X), bool),
@@ -788,27 +1104,54 @@ def _all_residuals(problem: BundleProblem, state) -> np.ndarray:
     cache = SphereObservationCache(layout, problem.image_camera, params, R, t, X,
                                    problem.obs_image, problem.obs_point, problem.obs_pixels)
     cache.evaluate(params, R, t, X, with_jacobians=False)
-    res = cache.res.copy()
-    res[~cache.valid] = np.nan
+    res = np.empty_like(cache.res)
+    res[cache.obs_index] = np.where(cache.valid[:, None], cache.res, np.nan)
     return res
 
 
-def _covariances(graph, values, setup: _Setup, options: BundleOptions, n_cams, n_img, P):
-    marg = gtsam.Marginals(graph, values)
-    layout = setup.layout
+def _covariances(rnd: _Round, values, options: BundleOptions, n_cams, n_img, P):
+    """Covariances from the Schur complement of the graph's information at `values` (module
+    docstring): Cov_c = S^-1, Cov(X_j) = H_jj^-1 + V_j Cov_c V_j^T with V_j = H_jj^-1 W_j."""
+    setup = rnd.setup
+    cache, cols, layout = setup.cache, setup.cols, setup.layout
+    cache.sync(values, with_jacobians=True)
+    ne = _normal_equations(cache, cols, _other_hessian(rnd.other, values, cols))
+    S, _, Hinv, V, _ = ne.reduce(0.0)
+    D = cols.D
+    if D:
+        cf = scipy.linalg.cho_factor(S)
+        cov_c = scipy.linalg.cho_solve(cf, np.eye(D))
+        cov_c = 0.5 * (cov_c + cov_c.T)
+    else:
+        cov_c = np.zeros((0, 0))
     cov_int = []
     for c in range(n_cams):
         full = np.zeros((N_INTRINSICS, N_INTRINSICS))
         idx = layout.free_index[c]
-        if len(idx):
-            full[np.ix_(idx, idx)] = marg.marginalCovariance(intrinsics_key(c))
+        if len(idx) and cols.intr_col[c] >= 0:
+            o = cols.intr_col[c]
+            full[np.ix_(idx, idx)] = cov_c[o:o + len(idx), o:o + len(idx)]
         cov_int.append(full)
     cov_pose = np.zeros((n_img, 6, 6))
-    for i in np.flatnonzero(layout.free_image):
-        cov_pose[i] = marg.marginalCovariance(pose_key(i))
+    for i in np.flatnonzero(cols.pose_col >= 0):
+        o = cols.pose_col[i]
+        cov_pose[i] = cov_c[o:o + 6, o:o + 6]
     cov_pt = None
     if options.point_covariances:
         cov_pt = np.zeros((P, 3, 3))
-        for j in np.flatnonzero(layout.free_point):
-            cov_pt[j] = marg.marginalCovariance(point_key(j))
+        for j in cols.extra_points:
+            o = cols.extra_col[j]
+            cov_pt[j] = cov_c[o:o + 3, o:o + 3]
+        Pe = ne.Pe
+        if Pe:
+            out = Hinv.copy()
+            chunk = max(1, 2_000_000 // max(3 * D, 1))
+            for a in range(0, Pe, chunk):
+                b = min(Pe, a + chunk)
+                Vb = V[3 * a:3 * b]
+                Vb = Vb.toarray() if sp.issparse(Vb) else Vb
+                Vb = np.asarray(Vb).reshape(b - a, 3, D)
+                U = (Vb.reshape(-1, D) @ cov_c).reshape(b - a, 3, D)
+                out[a:b] += np.einsum("pid,pjd->pij", U, Vb)
+            cov_pt[cols.elim_points] = out
     return cov_int, cov_pose, cov_pt

@@ -86,26 +86,29 @@ def test_pose_conversion_round_trip():
     np.testing.assert_allclose(t2, t, atol=1e-12)
 
 
-def _cache_and_graph(seed, free_idx=(0, 1, 2, 3, 4), fixed_first=True):
+def _cache_and_graph(seed, free_idx=(0, 1, 2, 3, 4), fixed_first=True, loss=None, sigma=1.0, pixels=None):
+    """Cache, per-point factors, graph and Values at the true state; zneg in the cache's row order."""
     cam, poses, X, oi, op, uv, zneg = scene(seed)
     n = len(poses)
     layout = FactorLayout(np.array([not fixed_first] + [True] * (n - 1)), np.ones(len(X), bool),
                           (np.array(free_idx, int),))
     R = np.array([p[0] for p in poses])
     t = np.array([p[1] for p in poses])
-    cache = SphereObservationCache(layout, np.zeros(n, int), cam.params[None], R, t, X, oi, op, uv)
-    factors = cache.make_factors(gtsam.noiseModel.Unit.Create(2))
+    cache = SphereObservationCache(layout, np.zeros(n, int), cam.params[None], R, t, X, oi, op,
+                                   uv if pixels is None else pixels, sigma=sigma, loss=loss)
+    factors = cache.make_factors()
     graph = gtsam.NonlinearFactorGraph()
     for f in factors:
         graph.add(f)
     values = gtsam.Values()
     cache.insert_initial(values)
-    return cache, factors, graph, values, zneg
+    return cache, factors, graph, values, zneg[cache.obs_index]
 
 
 def test_factor_error_is_zero_at_the_truth():
     # seed 0
     cache, factors, graph, values, zneg = _cache_and_graph(0)
+    assert len(factors) == len(np.unique(cache.obs_point)) < cache.M  # one factor per point
     assert graph.error(values) < 1e-18
     assert cache.valid.all()
 
@@ -116,7 +119,7 @@ def _numerical_jacobian(factor, values, eps=1e-6):
         ch = chr(gtsam.Symbol(key).chr())
         base = values.atPose3(key) if ch == "x" else values.atPoint3(key) if ch == "l" else values.atVector(key)
         dim = 6 if ch == "x" else len(base)
-        J = np.zeros((2, dim))
+        J = np.zeros((len(factor.unwhitenedError(values)), dim))
         for d in range(dim):
             step = np.zeros(dim)
             step[d] = eps
@@ -131,18 +134,52 @@ def _numerical_jacobian(factor, values, eps=1e-6):
 
 
 def test_jacobians_match_numerical_derivatives_in_front_of_and_behind_the_image_plane():
-    # seed 0; intrinsics: all 12 free, the Pose3 block by central differences on the manifold
+    # seed 0; intrinsics: all 12 free, the Pose3 blocks by central differences on the manifold;
+    # per-point factors: keys (point, observing free poses, intrinsics)
     cache, factors, graph, values, zneg = _cache_and_graph(0, free_idx=range(12))
     lin = graph.linearize(values)
     moving = cache.obs_image > 0  # image 0 is a constant: no pose block
-    behind = np.flatnonzero(zneg & moving)[:4].tolist()
-    front = np.flatnonzero(~zneg & moving)[:4].tolist()
+    fid = np.repeat(np.arange(cache.n_factors), np.diff(cache.factor_start))
+    behind = np.unique(fid[zneg & moving])[:3].tolist()
+    front = np.unique(fid[~zneg & moving])[:3].tolist()
     assert behind and front
-    for k in behind + front:
-        A = lin.at(k).jacobian()[0]
-        N = _numerical_jacobian(factors[k], values)
-        assert A.shape == (2, 6 + 3 + 12)
+    for f in behind + front:
+        rows = slice(cache.factor_start[f], cache.factor_start[f + 1])
+        n_pose = len(np.unique(cache.obs_image[rows][cache.obs_image[rows] > 0]))
+        A = lin.at(f).jacobian()[0]
+        N = _numerical_jacobian(factors[f], values)
+        assert A.shape == (2 * (rows.stop - rows.start), 3 + 6 * n_pose + 12)
         np.testing.assert_allclose(A, N, rtol=1e-5, atol=1e-5 * np.abs(N).max())
+
+
+def test_robust_loss_is_applied_per_observation_inside_the_point_factor():
+    # seed 0, Huber (k = 2 px, sigma 0.5 px): one observation of a point moved by 30 px; the other
+    # rows of that point keep weight 1 (a gtsam Robust model over the factor would down-weight all)
+    from omnisfm.sphere_factor import RobustLoss
+
+    cam, poses, X, oi, op, uv, zneg = scene(0)
+    uv = uv.copy()
+    k_bad = int(np.flatnonzero(op == 3)[0])
+    uv[k_bad] += 30.0
+    sigma, loss = 0.5, RobustLoss("huber", 2.0 / 0.5)
+    cache, factors, graph, values, _ = _cache_and_graph(0, loss=loss, sigma=sigma, pixels=uv)
+    lin = graph.linearize(values)  # evaluates the cache
+    f = int(np.flatnonzero(cache.factor_point == 3)[0])
+    rows = np.arange(cache.factor_start[f], cache.factor_start[f + 1])
+    r = cache.res[rows]  # pixels
+    e = np.linalg.norm(r, axis=1) / sigma
+    w = np.where(e <= loss.k, 1.0, loss.k / np.maximum(e, 1e-300))
+    assert (w < 1).sum() == 1 and w.max() == 1.0
+    b = lin_b = lin.at(f).getb()
+    np.testing.assert_allclose(lin_b, -(np.sqrt(w)[:, None] * r / sigma).ravel(), rtol=1e-12, atol=1e-12)
+    rho = np.where(e <= loss.k, 0.5 * e**2, loss.k * e - 0.5 * loss.k**2)
+    assert factors[f].error(values) == pytest.approx(rho.sum(), rel=1e-12)
+    # the whole graph error is sum rho over all observations, also from the vectorised pass
+    e_all = np.linalg.norm(cache.res, axis=1) / sigma
+    rho_all = np.where(e_all <= loss.k, 0.5 * e_all**2, loss.k * e_all - 0.5 * loss.k**2)
+    assert graph.error(values) == pytest.approx(rho_all.sum(), rel=1e-12)
+    assert cache.cost() == pytest.approx(rho_all.sum(), rel=1e-12)
+    assert len(b) == 2 * len(rows)
 
 
 def test_cache_tracks_new_values_and_out_of_order_calls():
@@ -156,6 +193,10 @@ def test_cache_tracks_new_values_and_out_of_order_calls():
     assert single > 1e-6
     assert graph.error(moved) > e0
     assert factors[7].error(values) == pytest.approx(0.0, abs=1e-18)
+    n = cache.n_evaluations
+    graph.error(values)
+    graph.error(values)
+    assert cache.n_evaluations == n  # same Values, same variables: no new pass
 
 
 def test_noisy_refinement_decreases_monotonically_and_intrinsics_within_three_sigma():
