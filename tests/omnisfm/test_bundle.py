@@ -422,3 +422,129 @@ def test_shape_errors_name_the_shapes():
     with pytest.raises(ValueError, match="unknown intrinsic"):
         prob, *_ = noisy_problem(3)
         bundle.run(bundle.BundleOptions(free_intrinsics=("focal",)), prob)
+
+
+def _small(seed=5):
+    prob, *_ = noisy_problem(seed, n_images=4, n_points=60)
+    return prob
+
+
+@pytest.mark.parametrize("gauge", ["camera", "points"])
+def test_schur_solver_matches_gtsam_elimination(gauge, monkeypatch):
+    # seed 5, Huber loss: the Schur-complement steps (dense and sparse coupling) and GTSAM's
+    # linearize + multifrontal elimination of the same graph reach the same optimum. With the
+    # camera gauge the iterates agree too; with the stiff point-distance prior GTSAM's elimination
+    # reports small-lambda systems indeterminate, so LM raises lambda there and takes another path.
+    prob = _small()
+    kw = dict(compute_covariances=False, relative_tolerance=1e-13, loss=bundle.Loss.HUBER, loss_scale_px=1.5)
+    if gauge == "points":
+        kw.update(scale_gauge=bundle.ScaleGauge.POINT_DISTANCE, scale_points=(0, 1))
+    a = bundle.run(bundle.BundleOptions(**kw), prob)
+    g = bundle.run(bundle.BundleOptions(linear_solver=bundle.LinearSolver.GTSAM, max_iterations=300, **kw), prob)
+    monkeypatch.setattr(bundle, "_DENSE_COUPLING_LIMIT", 0)
+    s = bundle.run(bundle.BundleOptions(**kw), prob)
+    assert a.success and g.success and s.success
+    if gauge == "camera":
+        n = min(len(a.cost_history[0]), len(g.cost_history[0]), 4)
+        np.testing.assert_allclose(a.cost_history[0][:n], g.cost_history[0][:n], rtol=1e-6)
+    # the stiff scale prior (sigma 1e-6 relative) makes the reduced system ill-conditioned: the
+    # summation order of the sparse products shows at 1e-9
+    assert s.final_cost == pytest.approx(a.final_cost, rel=1e-10)
+    np.testing.assert_allclose(a.points_in_world, s.points_in_world, atol=1e-6)
+    assert a.final_cost == pytest.approx(g.final_cost, rel=1e-8)
+    assert a.final_cost <= g.final_cost * (1 + 1e-12)
+    if gauge == "camera":
+        np.testing.assert_allclose(a.points_in_world, g.points_in_world, atol=1e-6)
+
+
+def test_vectorised_cost_equals_the_graph_error():
+    # seed 5, Cauchy loss, a Values away from the optimum
+    prob = _small()
+    opts = bundle.BundleOptions(loss=bundle.Loss.CAUCHY, loss_scale_px=2.0, pixel_sigma=0.7,
+                                intrinsics_prior_sigmas={"xi": 0.1, "fx": 5.0})
+    setup, rnd = _round_at(prob, opts, prob)
+    for scale in (0.0, 0.03):
+        vals = gtsam.Values(rnd.values)
+        for key in list(vals.keys()):
+            if chr(gtsam.Symbol(key).chr()) == "l":
+                vals.update(key, vals.atVector(key) + scale * np.array([1.0, -0.5, 0.2]))
+        assert rnd.error(vals) == pytest.approx(rnd.graph.error(vals), rel=1e-12)
+
+
+def _round_at(prob, opts, state_prob):
+    """The round (graph, Values) run() would build for `prob` at the state of `state_prob`
+    (image 0 fixed, every point free, camera-distance or point-distance gauge from prob)."""
+    from omnisfm.sphere_factor import RobustLoss
+
+    n, P = prob.n_images, len(prob.points_in_world)
+    R = np.array([p[0] for p in state_prob.poses])
+    t = np.array([p[1] for p in state_prob.poses])
+    free_idx = np.array([bundle.INTRINSIC_NAMES.index(q) for q in bundle.INTRINSIC_NAMES
+                         if q in opts.free_intrinsics])
+    layout = FactorLayout(np.arange(n) != 0, np.ones(P, bool), (free_idx,))
+    k = opts.loss_scale_px / opts.pixel_sigma
+    cache = SphereObservationCache(layout, prob.image_camera, state_prob.cameras[0].params[None], R, t,
+                                   state_prob.points_in_world, prob.obs_image, prob.obs_point, prob.obs_pixels,
+                                   sigma=opts.pixel_sigma, loss=RobustLoss(opts.loss.value, k))
+    R0 = np.array([p[0] for p in prob.poses])
+    t0 = np.array([p[1] for p in prob.poses])
+    if opts.scale_gauge is bundle.ScaleGauge.POINT_DISTANCE:
+        a, b = opts.scale_points
+        d = float(np.linalg.norm(prob.points_in_world[a] - prob.points_in_world[b]))
+        gauge = ("point", a, b, d, opts.scale_sigma * d)
+    else:
+        C = -np.einsum("nji,nj->ni", R0, t0)
+        dist = np.linalg.norm(C - C[0], axis=1)
+        b = int(np.argmax(dist))
+        gauge = ("pose", 0, b, float(dist[b]), opts.scale_sigma * float(dist[b]))
+    setup = bundle._Setup(layout, cache, np.ones(len(prob.obs_image), bool), gauge)
+    params0 = np.array([c.params for c in prob.cameras])
+    return setup, bundle._build_round(setup, opts, params0)
+
+
+@pytest.mark.parametrize("gauge", ["camera", "points"])
+def test_schur_covariances_equal_the_inverse_information_and_gtsam_marginals(gauge, monkeypatch):
+    # seed 5, Huber loss (IRLS weights in the information, as gtsam.Marginals of the graph has them):
+    # the Schur-complement covariances equal the blocks of the inverse of the graph's full dense
+    # information (GTSAM's linearize().hessian()) and, for the camera gauge, gtsam.Marginals (GTSAM
+    # finds the stiff point-distance prior's system indeterminate)
+    from omnisfm.sphere_factor import intrinsics_key, point_key, pose_key
+
+    prob = _small()
+    kw = dict(loss=bundle.Loss.HUBER, loss_scale_px=1.5, relative_tolerance=1e-13)
+    if gauge == "points":
+        kw.update(scale_gauge=bundle.ScaleGauge.POINT_DISTANCE, scale_points=(0, 1))
+    opts = bundle.BundleOptions(**kw)
+    res = bundle.run(opts, prob)
+    assert res.success and res.used.all()
+    monkeypatch.setattr(bundle, "_DENSE_COUPLING_LIMIT", 0)
+    res_sparse = bundle.run(opts, prob)
+    np.testing.assert_allclose(res_sparse.point_covariances, res.point_covariances, rtol=1e-5, atol=1e-12)
+    setup, rnd = _round_at(prob, opts, res)
+    P = len(prob.points_in_world)
+    keys = [intrinsics_key(0)] + [pose_key(i) for i in range(1, prob.n_images)] + [point_key(j) for j in range(P)]
+    dims = [5] + [6] * (prob.n_images - 1) + [3] * P
+    order = gtsam.Ordering()
+    for k in keys:
+        order.push_back(k)
+    H, _ = rnd.graph.linearize(rnd.values).hessian(order)
+    cov = np.linalg.inv(H)
+    off = np.r_[0, np.cumsum(dims)]
+
+    def block(n):
+        return cov[off[n]:off[n + 1], off[n]:off[n + 1]]
+
+    def close(a, b):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7 * np.abs(b).max())
+
+    close(res.intrinsics_covariances[0][:5, :5], block(0))
+    for i in range(1, prob.n_images):
+        close(res.pose_covariances[i], block(i))
+    for j in range(P):
+        close(res.point_covariances[j], block(prob.n_images + j))
+    if gauge == "camera":
+        marg = gtsam.Marginals(rnd.graph, rnd.values)
+        close(res.intrinsics_covariances[0][:5, :5], marg.marginalCovariance(intrinsics_key(0)))
+        close(res.pose_covariances[2], marg.marginalCovariance(pose_key(2)))
+        for j in range(0, P, 7):
+            close(res.point_covariances[j], marg.marginalCovariance(point_key(j)))
