@@ -13,11 +13,16 @@ distance prior, left free in pycolmap (Ceres' LM damping handles the 1-dim null 
 optimal cost is gauge independent. Both final states are re-scored with the same function
 (1/2 sum |r|^2 from calib.camera.project_in_cam).
 
+Wall times are medians over REPEATS runs (ours and pycolmap interleaved; the machine may be
+shared), `python scripts/bench_refine.py [REPEATS]`, default 5.
+
 Part 2 adds observations with z < 0 (points behind the image planes, within the field of view),
 which pycolmap's EUCM cannot project (img_from_cam is NaN for z < 0).
 """
 from __future__ import annotations
 
+import statistics
+import sys
 import time
 
 import numpy as np
@@ -81,10 +86,10 @@ def score(cam, poses, X, oi, op, uv):
     return 0.5 * float(np.sum(r**2)), float(np.sqrt(np.mean(np.sum(r**2, axis=1))))
 
 
-def run_ours(cam0, poses0, X0, oi, op, uv, free=("fx", "fy", "cx", "cy")):
+def run_ours(cam0, poses0, X0, oi, op, uv, free=("fx", "fy", "cx", "cy"), **kw):
     prob = bundle.BundleProblem(cameras=[cam0], poses=poses0, image_camera=np.zeros(len(poses0), int),
                                 points_in_world=X0, obs_image=oi, obs_point=op, obs_pixels=uv)
-    opts = bundle.BundleOptions(free_intrinsics=free, compute_covariances=False, relative_tolerance=1e-12)
+    opts = bundle.BundleOptions(free_intrinsics=free, compute_covariances=False, relative_tolerance=1e-12, **kw)
     t = time.perf_counter()
     res = bundle.run(opts, prob)
     return res, time.perf_counter() - t
@@ -145,7 +150,7 @@ def run_pycolmap(cam0, poses0, X0, oi, op, uv, refine_xi=False):
     return cam, poses, X, wall, t_build, summary
 
 
-def main():
+def main(repeats: int = 5):
     rng = np.random.default_rng(SEED)
     cam, poses, X, oi, op, uv, zc = make_scene(rng)
     cam0, poses0, X0 = perturb(rng, cam, poses, X)
@@ -154,20 +159,31 @@ def main():
     c0, rms0 = score(cam0, poses0, X0, oi, op, uv)
     print(f"  initial cost {c0:.6g}, RMS {rms0:.3f} px")
 
-    res, wall_ours = run_ours(cam0, poses0, X0, oi, op, uv)
+    walls_ours, walls_pc = [], []
+    for _ in range(repeats):
+        res, w = run_ours(cam0, poses0, X0, oi, op, uv)
+        walls_ours.append(w)
+        try:
+            pcam, pposes, pX, w_pc, t_build, summary = run_pycolmap(cam0, poses0, X0, oi, op, uv)
+        except Exception as exc:  # pragma: no cover - reported, not hidden
+            print(f"  pycolmap failed: {type(exc).__name__}: {exc}")
+            return
+        walls_pc.append(w_pc)
+    wall_ours, wall_pc = statistics.median(walls_ours), statistics.median(walls_pc)
     c_ours, rms_ours = score(res.cameras[0], res.poses, res.points_in_world, oi, op, uv)
-    print(f"  omnisfm.bundle : {wall_ours:7.3f} s wall, {res.iterations} iterations, cost {c_ours:.10g} "
+    print(f"  omnisfm.bundle : {wall_ours:7.3f} s wall (median of {repeats}: "
+          f"{', '.join(f'{w:.3f}' for w in walls_ours)}), {res.iterations} iterations, cost {c_ours:.10g} "
           f"(graph error {res.final_cost:.10g}), RMS {rms_ours:.4f} px")
-    try:
-        pcam, pposes, pX, wall_pc, t_build, summary = run_pycolmap(cam0, poses0, X0, oi, op, uv)
-    except Exception as exc:  # pragma: no cover - reported, not hidden
-        print(f"  pycolmap failed: {type(exc).__name__}: {exc}")
-        return
     c_pc, rms_pc = score(pcam, pposes, pX, oi, op, uv)
-    print(f"  pycolmap BA    : {wall_pc:7.3f} s wall (+{t_build:.3f} s building the Reconstruction), "
+    print(f"  pycolmap BA    : {wall_pc:7.3f} s wall (median: {', '.join(f'{w:.3f}' for w in walls_pc)}; "
+          f"+{t_build:.3f} s building the Reconstruction), "
           f"cost {c_pc:.10g}, RMS {rms_pc:.4f} px, termination {summary.termination_type}")
     print(f"  relative cost difference (ours - pycolmap) / pycolmap: {(c_ours - c_pc) / c_pc:+.3e}")
-    print(f"  wall-time ratio ours / pycolmap: {wall_ours / wall_pc:.2f}")
+    print(f"  wall-time ratio ours / pycolmap (medians): {wall_ours / wall_pc:.2f}; per pair "
+          f"{', '.join(f'{a / b:.2f}' for a, b in zip(walls_ours, walls_pc))}")
+    res_g, wall_g = run_ours(cam0, poses0, X0, oi, op, uv, linear_solver=bundle.LinearSolver.GTSAM)
+    print(f"  reference, LinearSolver.GTSAM (graph.linearize + multifrontal elimination): {wall_g:.3f} s, "
+          f"cost {score(res_g.cameras[0], res_g.poses, res_g.points_in_world, oi, op, uv)[0]:.10g}")
     print(f"  intrinsics ours     fx {res.cameras[0].fx:.4f} fy {res.cameras[0].fy:.4f} "
           f"cx {res.cameras[0].cx:.4f} cy {res.cameras[0].cy:.4f}")
     print(f"  intrinsics pycolmap fx {pcam.fx:.4f} fy {pcam.fy:.4f} cx {pcam.cx:.4f} cy {pcam.cy:.4f}")
@@ -178,9 +194,13 @@ def main():
     cam0, poses0, X0 = perturb(rng, cam, poses, X)
     print(f"  {len(X)} points, {len(oi)} observations, {np.mean(zc < 0) * 100:.1f} % with z < 0")
     for free in (("fx", "fy", "cx", "cy"), ("xi", "fx", "fy", "cx", "cy")):
-        res, wall_ours = run_ours(cam0, poses0, X0, oi, op, uv, free=free)
+        walls = []
+        for _ in range(repeats):
+            res, w = run_ours(cam0, poses0, X0, oi, op, uv, free=free)
+            walls.append(w)
         c_ours, rms_ours = score(res.cameras[0], res.poses, res.points_in_world, oi, op, uv)
-        print(f"  omnisfm.bundle free {free}: {wall_ours:.3f} s, {res.iterations} iterations, cost {c_ours:.10g}, "
+        print(f"  omnisfm.bundle free {free}: {statistics.median(walls):.3f} s (median of {repeats}), "
+              f"{res.iterations} iterations, cost {c_ours:.10g}, "
               f"RMS {rms_ours:.4f} px, xi {res.cameras[0].xi:.5f} (true {XI})")
     try:
         pcam, pposes, pX, wall_pc, _, summary = run_pycolmap(cam0, poses0, X0, oi, op, uv)
@@ -192,4 +212,4 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    main(int(sys.argv[1]) if len(sys.argv) > 1 else 5)
