@@ -38,7 +38,8 @@ def entity_name(name: str) -> str:
 @contextmanager
 def recording(path, application_id: str = "omnisfm"):
     """A rerun RecordingStream written to `path` atomically: the file appears only when the block
-    finishes without an error."""
+    finishes without an error. At the end a blueprint laid out for what was logged is sent
+    (`blueprint_for`)."""
     import rerun as rr
 
     path = Path(path)
@@ -46,16 +47,68 @@ def recording(path, application_id: str = "omnisfm"):
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)
     rec = rr.RecordingStream(application_id)
-    rec.save(tmp, default_blueprint=default_blueprint())
+    rec.save(tmp)
+    logged: list[str] = []
+    original = rec.log
+
+    def log(entity, *args, **kwargs):
+        logged.append(str(entity))
+        return original(entity, *args, **kwargs)
+
+    rec.log = log
     try:
         rec.log("world", rr.ViewCoordinates.RDF, static=True)
         yield rec
+        rec.send_blueprint(blueprint_for(logged), make_active=True, make_default=True)
         rec.flush()
         rec.disconnect()
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
+
+
+def blueprint_for(paths: list[str]):
+    """One column per logged case (a top-level namespace holding a `world`, or the root): its 3D
+    view on top, the first image with its points, and its plots (each plot under plots/ gets its
+    own time series view), so the recording opens readable."""
+    import rerun.blueprint as rrb
+
+    roots = ("world", "images", "plots", "camera", "summary")
+    prefixes = []
+    for p in paths:
+        parts = p.strip("/").split("/")
+        if parts == ["world"]:
+            continue  # the view coordinates logged up front
+        pre = "" if parts[0] in roots else parts[0]
+        if pre not in prefixes:
+            prefixes.append(pre)
+    columns = []
+    for pre in prefixes:
+        root = f"/{pre}" if pre else ""
+        mine = [p.strip("/") for p in paths if (p.strip("/").startswith(pre + "/") if pre else
+                                                 p.strip("/").split("/")[0] in roots)]
+        rel = [m[len(pre) + 1:] if pre else m for m in mine]
+        views = [rrb.Spatial3DView(name=f"{pre or 'scene'} 3D", origin=f"{root}/world")]
+        images = list(dict.fromkeys("/".join(r.split("/")[:2]) for r in rel if r.startswith("images/")))
+        if images:
+            views.append(rrb.Spatial2DView(name=f"{pre + ' ' if pre else ''}{images[0].split('/')[1]}",
+                                           origin=f"{root}/{images[0]}"))
+        plots = list(dict.fromkeys("/".join(r.split("/")[:3]) for r in rel if r.startswith("plots/")))
+        series = [rrb.TimeSeriesView(name=pl.split("/", 1)[1], origin=f"{root}/{pl}") for pl in plots
+                  if pl.endswith("cost")]
+        bars = [rrb.BarChartView(name=pl.split("/", 1)[1], origin=f"{root}/{pl}") for pl in plots
+                if pl.endswith("rms_px")]
+        texts = [rrb.TextDocumentView(name=r.split("/")[1], origin=f"{root}/{r}")
+                 for r in dict.fromkeys(r for r in rel if r.startswith("summary/"))]
+        extra = series + bars + texts
+        if extra:
+            views.append(rrb.Tabs(*extra) if len(extra) > 1 else extra[0])
+        shares = [3] + [2] * (len(views) - 1)
+        columns.append(rrb.Vertical(*views, row_shares=shares))
+    timeline = "iteration" if any(p.strip("/").endswith("cost") for p in paths) else None
+    return rrb.Blueprint(rrb.Horizontal(*columns) if len(columns) > 1 else columns[0],
+                         rrb.TimePanel(timeline=timeline, state="collapsed"), collapse_panels=True)
 
 
 @contextmanager
@@ -72,20 +125,6 @@ def namespace(rec, name: str):
         yield rec
     finally:
         rec.log = original
-
-
-def default_blueprint():
-    """3D view on the left; the images and the plots stacked on the right."""
-    import rerun.blueprint as rrb
-
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Spatial3DView(name="3D", origin="/"),
-            rrb.Vertical(rrb.Spatial2DView(name="images", origin="/", contents=["+ /**/images/**"]),
-                         rrb.TimeSeriesView(name="plots", origin="/", contents=["+ /**/plots/**"]),
-                         row_shares=[2, 1]),
-            column_shares=[3, 2]),
-        collapse_panels=True)
 
 
 def log_calibration_file(rec, camera, doc: dict) -> None:
@@ -136,11 +175,20 @@ def log_calibration(rec, result, correspondences) -> None:
         rec.log(f"images/{ent}/reprojected", rr.Points2D(reproj, colors=[230, 50, 50], radii=1.5), static=True)
         rec.log(f"images/{ent}/residuals", rr.Arrows2D(origins=measured, vectors=reproj - measured, colors=[250, 200, 0]),
                 static=True)
-        rec.log(f"plots/calibration/rms_px/{ent}", rr.Scalars([im.rms_px]), static=True)
+    rec.log("plots/calibration/rms_px", rr.BarChart([result.images[n].rms_px for n in corr.by_image()]), static=True)
+    rec.log("summary/calibration", rr.TextDocument(_calibration_text(result), media_type="text/markdown"), static=True)
     for i, cost in enumerate(result.cost_history):
         rec.set_time("iteration", sequence=i)
         rec.log("plots/calibration/cost", rr.Scalars([cost]))
     rec.reset_time()
+
+
+def _calibration_text(result) -> str:
+    cam = result.camera
+    lines = [f"**calibration**: RMS {result.rms_px:.3f} px over {len(result.images)} image(s)", ""]
+    lines += [f"- {n} = {getattr(cam, n):.6g} +- {s:.2g}" for n, s in result.std.items()]
+    lines += [f"- image {n}: RMS {im.rms_px:.3f} px" for n, im in result.images.items()]
+    return "\n".join(lines)
 
 
 def log_reconstruction(rec, recon, *, images: dict | None = None, registration_order=None,
@@ -234,15 +282,21 @@ def log_measurements(rec, recon, meas) -> None:
         corners = np.array([c - a * u - b * v, c + a * u - b * v, c + a * u + b * v, c - a * u + b * v])
         text = ", ".join(f"{an['planes'][1] if an['planes'][0] == p.label else an['planes'][0]} "
                          f"{an['deg']:.2f}+-{an['sigma_deg']:.2f} deg" for an in meas.angles if p.label in an["planes"])
+        colour = FACE_COLOURS[k % len(FACE_COLOURS)]
         rec.log(f"world/planes/{entity_name(p.label)}",
                 rr.Mesh3D(vertex_positions=corners, triangle_indices=[[0, 1, 2], [0, 2, 3]],
-                          vertex_colors=np.repeat(FACE_COLOURS[k % len(FACE_COLOURS)][None], 4, axis=0)),
-                static=True)
+                          albedo_factor=[*(int(c) for c in colour), 70]), static=True)
+        rec.log(f"world/planes/{entity_name(p.label)}/outline",
+                rr.LineStrips3D([np.vstack([corners, corners[:1]])], colors=colour, radii=0.0015), static=True)
         rec.log(f"world/planes/{entity_name(p.label)}/label",
                 rr.Points3D([c], labels=[f"{p.label}: {text}"], radii=0.001), static=True)
     rec.log("world/planes/points", rr.Points3D(X, colors=colours, radii=0.006), static=True)
+    lines = [f"**planes** ({meas.scale})", ""]
+    lines += [f"- {a['planes'][0]}-{a['planes'][1]}: {a['deg']:.3f} +- {a['sigma_deg']:.3f} deg" for a in meas.angles]
     if meas.point_errors_mm is not None:
-        rec.log("plots/measurement/point_error_mm", rr.Scalars([float(meas.point_errors_mm.mean())]), static=True)
+        lines.append(f"- point errors after alignment: mean {meas.point_errors_mm.mean():.3f} mm, "
+                     f"max {meas.point_errors_mm.max():.3f} mm")
+    rec.log("summary/measurement", rr.TextDocument("\n".join(lines), media_type="text/markdown"), static=True)
 
 
 def read_entities(path) -> dict[str, int]:
