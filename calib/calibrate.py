@@ -55,7 +55,7 @@ class CalibrationOptions:
     skew: bool = False
     loss: Loss = Loss.LINEAR
     loss_scale_px: float = 2.0
-    max_iterations: int = 100
+    max_iterations: int = 300
 
     def __post_init__(self):
         if self.width <= 0 or self.height <= 0:
