@@ -255,6 +255,36 @@ def _initialise(views: list[_View], width: int, height: int):
     return cam0, [inits[i][1] for i in range(len(views))]
 
 
+def correlation_warnings(corr: np.ndarray, names) -> list[str]:
+    """One warning per group of parameters linked by correlations above CORRELATION_WARNING
+    (connected components), naming the strongest pair."""
+    n = len(names)
+    strong = np.abs(np.nan_to_num(corr)) > CORRELATION_WARNING
+    np.fill_diagonal(strong, False)
+    seen, out = set(), []
+    for i in range(n):
+        if i in seen or not strong[i].any():
+            continue
+        group, stack = set(), [i]
+        while stack:
+            k = stack.pop()
+            if k not in group:
+                group.add(k)
+                stack += list(np.flatnonzero(strong[k]))
+        seen |= group
+        g = sorted(group)
+        sub = np.abs(np.nan_to_num(corr))[np.ix_(g, g)] - np.eye(len(g))
+        a, b = np.unravel_index(np.argmax(sub), sub.shape)
+        pair = f"{names[g[a]]}-{names[g[b]]} {corr[g[a], g[b]]:+.3f}"
+        if len(g) == 2:
+            out.append(f"{names[g[0]]} and {names[g[1]]} are correlated ({pair.split()[-1]}): "
+                       "their individual values are poorly determined")
+        else:
+            out.append(f"{', '.join(names[k] for k in g)} are correlated above {CORRELATION_WARNING} (strongest "
+                       f"{pair}): their individual values are poorly determined, their combination is not")
+    return out
+
+
 def _views(corr: Correspondences) -> list[_View]:
     return [_View(img, corr.points[idx], corr.pixels[idx]) for img, idx in corr.by_image().items()]
 
@@ -296,11 +326,7 @@ def run(options: CalibrationOptions, correspondences: Correspondences,
     with np.errstate(all="ignore"):
         corr = cov / np.outer(std_vals, std_vals)
     names = tuple(n for n, f in zip(INTRINSIC_NAMES, free) if f)
-    for i in range(nf):
-        for j in range(i + 1, nf):
-            if abs(corr[i, j]) > CORRELATION_WARNING:
-                warnings.append(f"{names[i]} and {names[j]} are correlated ({corr[i, j]:+.3f}): "
-                                "their individual values are poorly determined")
+    warnings += correlation_warnings(corr, names)
     if not res.success:
         warnings.append(f"refinement did not converge: {res.message}")
     if not np.isfinite(cov_full).all() or np.any(np.diag(cov_full) <= 0):

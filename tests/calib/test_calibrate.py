@@ -168,3 +168,16 @@ def test_too_few_planar_views_refused():
     corr, _ = _board_views(cam, 2, seed=3)
     with pytest.raises(ValueError, match="one plane.*at least 3 images"):
         C.run(C.CalibrationOptions(width=1280, height=1024), corr)
+
+
+def test_correlation_warnings_group_parameters():
+    c = np.eye(4)
+    c[0, 1] = c[1, 0] = 0.99
+    c[1, 2] = c[2, 1] = -0.995
+    (w,) = C.correlation_warnings(c, ("xi", "fx", "k1", "cx"))
+    assert w.startswith("xi, fx, k1 are correlated") and "fx-k1 -0.995" in w
+    c = np.eye(3)
+    c[0, 1] = c[1, 0] = 0.985
+    assert C.correlation_warnings(c, ("fx", "fy", "cx")) == [
+        "fx and fy are correlated (+0.985): their individual values are poorly determined"]
+    assert C.correlation_warnings(np.eye(3), ("a", "b", "c")) == []
