@@ -32,6 +32,48 @@ def cli(verbose: int, quiet: bool):
     logging.basicConfig(level=level, format="%(levelname)s: %(message)s", stream=sys.stderr)
 
 
+def _display_available() -> bool:
+    import os
+
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY") or sys.platform in ("darwin", "win32"))
+
+
+def _open_viewer(rrd) -> None:
+    """Spawn the rerun viewer on a recording (the viewer ships with rerun-sdk)."""
+    import shutil
+    import subprocess
+
+    viewer = shutil.which("rerun")
+    if viewer is None:
+        _fail("the rerun viewer is not installed (it comes with rerun-sdk)")
+    if not _display_available():
+        _fail(f"no display to open the viewer on; copy {rrd} to a machine with one and run `rerun {rrd}`")
+    subprocess.Popen([viewer, str(rrd)])
+    click.echo(f"opened {rrd} in the rerun viewer")
+
+
+def rerun_options(func):
+    """--rerun FILE.rrd (write a recording) and --rerun-spawn (open it in the viewer; without
+    --rerun the recording goes to a temporary file)."""
+    import functools
+    import tempfile
+
+    @click.option("--rerun", "rrd_path", type=click.Path(dir_okay=False), help="Write a rerun recording.")
+    @click.option("--rerun-spawn", "rrd_spawn", is_flag=True, help="Open the recording in the rerun viewer.")
+    @functools.wraps(func)
+    def wrapper(*args, rrd_path=None, rrd_spawn=False, **kwargs):
+        if rrd_spawn and not _display_available():
+            _fail("--rerun-spawn needs a display; use --rerun FILE.rrd and open it elsewhere")
+        if rrd_spawn and rrd_path is None:
+            rrd_path = str(Path(tempfile.mkdtemp(prefix="omnisfm_")) / f"{func.__name__}.rrd")
+        result = func(*args, rrd_path=rrd_path, **kwargs)
+        if rrd_spawn:
+            _open_viewer(rrd_path)
+        return result
+
+    return wrapper
+
+
 def _iteration_progress(label: str):
     """A progress callback printing the cost per iteration on stderr when it is a terminal."""
     if not sys.stderr.isatty():
@@ -64,7 +106,9 @@ def _end_progress(progress):
 @click.option("--tilt-x", default=0.0, type=float, help="rad")
 @click.option("--tilt-y", default=0.0, type=float, help="rad")
 @click.option("--seed", default=0, show_default=True, type=int)
-def simulate(out_dir, xi, focal, distance, rotation, noise, n_images, size, k1, k2, p1, p2, tilt_x, tilt_y, seed):
+@rerun_options
+def simulate(out_dir, xi, focal, distance, rotation, noise, n_images, size, k1, k2, p1, p2, tilt_x, tilt_y, seed,
+             rrd_path):
     """Simulate the seed's three-plane target: DIR/correspondences.csv and DIR/truth.yaml."""
     import yaml
 
@@ -85,6 +129,11 @@ def simulate(out_dir, xi, focal, distance, rotation, noise, n_images, size, k1, 
     truth["images"] = {name: {"R_cam_from_world": R.tolist(), "t_cam_from_world": t.tolist(), "n_points": counts[name]}
                        for name, (R, t) in sim.poses.items()}
     out = Path(out_dir)
+    if rrd_path:
+        from omnisfm import viz
+
+        with viz.recording(rrd_path) as rec:
+            viz.log_correspondences(rec, sim.correspondences, sim.poses)
     write_csv(out / "correspondences.csv", sim.correspondences)
     atomic_write_text(out / "truth.yaml", yaml.safe_dump(truth, sort_keys=False))
     click.echo(f"wrote {out / 'correspondences.csv'} ({len(sim.correspondences)} points in {n_images} image(s)) "
@@ -106,7 +155,7 @@ def simulate(out_dir, xi, focal, distance, rotation, noise, n_images, size, k1, 
 @click.option("--robust", is_flag=True, help="Robust loss (Huber unless --robust-loss says otherwise).")
 @click.option("--robust-loss", type=click.Choice(["huber", "cauchy"]), default="huber", show_default=True)
 @click.option("--robust-scale", type=float, default=2.0, show_default=True, help="Robust loss scale (px).")
-@click.option("--rerun", "rrd_path", type=click.Path(dir_okay=False), help="Write a rerun recording.")
+@rerun_options
 def calibrate(corr_path, image_size, images_dir, target_spec, mask_path, out_path, distortion, tilt, est_skew, robust,
               robust_loss, robust_scale, rrd_path):
     """Calibrate from 3D-2D correspondences, or from images of a target."""
@@ -195,7 +244,8 @@ def _first_image_size(folder) -> tuple[int, int]:
 @click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False), help="Correspondence CSV.")
 @click.option("--pictures", "pictures_dir", type=click.Path(file_okay=False),
               help="Folder for one picture per image of what was detected (default: next to --out).")
-def detect(images_dir, target_spec, mask_path, out_path, pictures_dir):
+@rerun_options
+def detect(images_dir, target_spec, mask_path, out_path, pictures_dir, rrd_path):
     """Detect the target's corners in images and write the correspondence CSV."""
     import shutil
     import tempfile
@@ -218,6 +268,12 @@ def detect(images_dir, target_spec, mask_path, out_path, pictures_dir):
             if d.status == "ok":
                 img = cv2.imread(d.path, cv2.IMREAD_COLOR)
                 cv2.imwrite(str(tmp / (Path(d.name).stem + ".png")), draw_detections(img, d))
+        if rrd_path:
+            from omnisfm import viz
+
+            imgs = {d.name: cv2.imread(d.path, cv2.IMREAD_COLOR) for d in report.images if d.status == "ok"}
+            with viz.recording(rrd_path) as rec:
+                viz.log_correspondences(rec, corr, images=imgs)
         write_csv(out_path, corr)
         if pics.exists():
             shutil.rmtree(pics)
@@ -290,7 +346,7 @@ def _stage_progress(label: str):
 @click.option("--no-refine", is_flag=True, help="Skip the joint refinement at the end.")
 @click.option("--refine-intrinsics", default="xi,fx,fy,cx,cy", show_default=True,
               help="Intrinsics the refinement may move (comma separated; empty: none).")
-@click.option("--rerun", "rrd_path", type=click.Path(dir_okay=False), help="Write a rerun recording.")
+@rerun_options
 @click.option("--seed", default=0, show_default=True, type=int)
 def reconstruct(calib_path, tracks_path, images_dir, out_dir, sigma_px, threshold_deg, min_angle_deg, no_refine,
                 refine_intrinsics, rrd_path, seed):
@@ -386,7 +442,7 @@ def _print_refinement(res) -> None:
 @click.option("--outlier-px", default=4.0, show_default=True, type=float,
               help="Remove observations above this error after convergence and refine again (0: off).")
 @click.option("--sigma-px", default=1.0, show_default=True, type=float, help="Pixel noise sigma for covariances.")
-@click.option("--rerun", "rrd_path", type=click.Path(dir_okay=False), help="Write a rerun recording.")
+@rerun_options
 def refine(recon_dir, out_dir, refine_intrinsics, robust, robust_scale, outlier_px, sigma_px, rrd_path):
     """Jointly refine poses, points and intrinsics (GTSAM factor graph, full field of view)."""
     from omnisfm import reconstruction as recon_io
@@ -446,7 +502,7 @@ def export_colmap(recon_dir, out_dir, text):
 @click.option("--target", "target_spec", help="Known target (name, YAML file or inline spec): track ids = corner ids.")
 @click.option("--out", "out_path", type=click.Path(dir_okay=False), help="measurements.yaml to write.")
 @click.option("--distance", "distances", multiple=True, metavar="TRACK_A,TRACK_B", help="Distance between two tracks.")
-@click.option("--rerun", "rrd_path", type=click.Path(dir_okay=False), help="Write a rerun recording.")
+@rerun_options
 def measure_planes(recon_dir, target_spec, out_path, distances, rrd_path):
     """Fit the planes of a reconstructed target or scene and measure the angles between them."""
     import yaml
@@ -540,9 +596,6 @@ def demo(out_dir, quick, seed):
 @click.option("--save", "save_path", type=click.Path(dir_okay=False), help="Write the recording instead of opening it.")
 def view(path, save_path):
     """Open a recording (.rrd), or log a calibration (calib.yaml) or reconstruction folder and open it."""
-    import os
-    import shutil
-    import subprocess
     import tempfile
 
     from omnisfm import viz
@@ -567,13 +620,7 @@ def view(path, save_path):
     if save_path:
         click.echo(f"wrote {rrd}")
         return
-    viewer = shutil.which("rerun")
-    if viewer is None:
-        _fail("the rerun viewer is not installed (it comes with rerun-sdk)")
-    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY") or sys.platform in ("darwin", "win32")):
-        _fail(f"no display to open the viewer on; copy {rrd} to a machine with one and run `rerun {rrd}`")
-    subprocess.Popen([viewer, str(rrd)])
-    click.echo(f"opened {rrd} in the rerun viewer")
+    _open_viewer(rrd)
 
 
 def main(argv=None) -> int:

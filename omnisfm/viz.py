@@ -139,6 +139,18 @@ def log_calibration_file(rec, camera, doc: dict) -> None:
     rec.log("camera/rays", rr.Arrows3D(vectors=0.2 * rays[ok], colors=[90, 160, 255]), static=True)
 
 
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    a = a / np.linalg.norm(a, axis=1, keepdims=True)
+    b = b / np.linalg.norm(b, axis=1, keepdims=True)
+    return np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.sum(a * b, axis=1)))
+
+
+def error_colours(err: np.ndarray, full_scale: float) -> np.ndarray:
+    """Green (0) to red (>= full_scale) colours for non-negative errors."""
+    e = np.clip(np.asarray(err, float) / full_scale, 0, 1)
+    return np.c_[255 * e, 255 * (1 - e), np.full(len(e), 40)].astype(np.uint8)
+
+
 def face_colours(labels) -> np.ndarray:
     """A colour per point from its face label (unlabelled points grey)."""
     labels = np.asarray(labels, dtype=object)
@@ -175,6 +187,13 @@ def log_calibration(rec, result, correspondences) -> None:
         rec.log(f"images/{ent}/reprojected", rr.Points2D(reproj, colors=[230, 50, 50], radii=1.5), static=True)
         rec.log(f"images/{ent}/residuals", rr.Arrows2D(origins=measured, vectors=reproj - measured, colors=[250, 200, 0]),
                 static=True)
+        # ray-angle error map: angle between each measured pixel's ray and the ray to its target point
+        rays, ok = cam.unproject(measured)
+        to_point = corr.points[idx] @ np.asarray(im.R_cam_from_world).T + np.asarray(im.t_cam_from_world)
+        ang = np.zeros(len(idx))
+        ang[ok] = _angle_deg(rays[ok], to_point[ok])
+        rec.log(f"images/{ent}/ray_error_deg", rr.Points2D(measured, colors=error_colours(ang, 0.1), radii=3.0,
+                                                          labels=[f"{a:.3f} deg" for a in ang]), static=True)
     rec.log("plots/calibration/rms_px", rr.BarChart([result.images[n].rms_px for n in corr.by_image()]), static=True)
     rec.log("summary/calibration", rr.TextDocument(_calibration_text(result), media_type="text/markdown"), static=True)
     for i, cost in enumerate(result.cost_history):
@@ -236,9 +255,8 @@ def log_refinement(rec, before, refined, n_ellipsoids: int = 50) -> None:
         log_camera_pose(rec, f"world/before/cameras/{entity_name(name)}", im.R_cam_from_world, im.t_cam_from_world,
                         axis_length=0.05)
     log_reconstruction(rec, after, n_ray_tracks=0)
-    e = np.clip(after.error_deg / 1.0, 0, 1)
-    colors = np.c_[255 * e, 255 * (1 - e), np.full(len(e), 40)].astype(np.uint8)
-    rec.log("world/residuals", rr.Points3D(after.points_in_world, colors=colors, radii=0.008), static=True)
+    rec.log("world/residuals", rr.Points3D(after.points_in_world, colors=error_colours(after.error_deg, 1.0), radii=0.008),
+            static=True)
     hist = after.summary.get("refinement", {}).get("cost_history", [])
     for i, c in enumerate(hist):
         rec.set_time("refinement_iteration", sequence=i)
@@ -297,6 +315,46 @@ def log_measurements(rec, recon, meas) -> None:
         lines.append(f"- point errors after alignment: mean {meas.point_errors_mm.mean():.3f} mm, "
                      f"max {meas.point_errors_mm.max():.3f} mm")
     rec.log("summary/measurement", rr.TextDocument("\n".join(lines), media_type="text/markdown"), static=True)
+
+
+def log_correspondences(rec, corr, poses: dict | None = None, images: dict | None = None) -> None:
+    """Log 3D-2D correspondences (simulated or detected): the target points, the pixels per image
+    (images/<image>/measured, labelled by face), the images when given and camera poses when
+    known."""
+    import rerun as rr
+
+    uniq, first = np.unique(corr.points.round(9), axis=0, return_index=True)
+    rec.log("world/target/points", rr.Points3D(uniq, colors=face_colours(corr.plane[first]), radii=0.004), static=True)
+    for name, idx in corr.by_image().items():
+        ent = entity_name(name)
+        if images is not None and name in images:
+            img = images[name]
+            rec.log(f"images/{ent}/image", rr.Image(img[..., ::-1] if img.ndim == 3 else img), static=True)
+        rec.log(f"images/{ent}/measured", rr.Points2D(corr.pixels[idx], colors=face_colours(corr.plane[idx]), radii=2.0),
+                static=True)
+        if poses is not None and name in poses:
+            log_camera_pose(rec, f"world/cameras/{ent}", *poses[name])
+
+
+def read_instances(path) -> dict[str, int]:
+    """Per entity, the number of instances in its last row that has positions, vectors or
+    scalars (points of a cloud, arrows of a bundle, bars of a chart); for tests."""
+    from rerun.chunk import RrdReader
+
+    out: dict[str, int] = {}
+    for chunk in RrdReader(str(path)).stream():
+        rb = chunk.to_record_batch()
+        for name in rb.schema.names:
+            if name.endswith((":positions", ":vectors", ":values", ":vertex_positions", ":centers")):
+                col = rb.column(name)
+                for i in range(len(col) - 1, -1, -1):
+                    if col[i].is_valid:
+                        v = col[i].as_py()
+                        # a tensor (bar chart values) is one struct per row: count its elements
+                        tensor = v and isinstance(v[0], dict) and "shape" in v[0]
+                        out[str(chunk.entity_path)] = int(np.prod(v[0]["shape"])) if tensor else len(v)
+                        break
+    return out
 
 
 def read_entities(path) -> dict[str, int]:
