@@ -155,9 +155,10 @@ def simulate(out_dir, xi, focal, distance, rotation, noise, n_images, size, k1, 
 @click.option("--robust", is_flag=True, help="Robust loss (Huber unless --robust-loss says otherwise).")
 @click.option("--robust-loss", type=click.Choice(["huber", "cauchy"]), default="huber", show_default=True)
 @click.option("--robust-scale", type=float, default=2.0, show_default=True, help="Robust loss scale (px).")
+@click.option("--report", "report_dir", type=click.Path(file_okay=False), help="Folder for the report figures (PNG).")
 @rerun_options
 def calibrate(corr_path, image_size, images_dir, target_spec, mask_path, out_path, distortion, tilt, est_skew, robust,
-              robust_loss, robust_scale, rrd_path):
+              robust_loss, robust_scale, report_dir, rrd_path):
     """Calibrate from 3D-2D correspondences, or from images of a target."""
     from calib import calibrate as C
     from calib.correspondences import read_csv
@@ -201,6 +202,10 @@ def calibrate(corr_path, image_size, images_dir, target_spec, mask_path, out_pat
 
         with viz.recording(rrd_path) as rec:
             viz.log_calibration(rec, result, corr)
+    if report_dir:
+        from omnisfm.report import write_calibration_report
+
+        write_calibration_report(report_dir, result, corr)
     write_calibration(out_path, result)
     if detection is not None:
         for name, why in detection.unusable.items():

@@ -46,7 +46,9 @@ def test_simulate_then_calibrate(sim_dir, tmp_path, capsys):
 def test_calibrate_with_distortion_option(sim_dir, tmp_path):
     out = tmp_path / "c.yaml"
     assert main(["calibrate", "--correspondences", str(sim_dir / "correspondences.csv"), "--image-size", "1000", "1000",
-                 "--out", str(out), "--distortion", "radtan", "--robust"]) == 0
+                 "--out", str(out), "--distortion", "radtan", "--robust", "--report", str(tmp_path / "rep")]) == 0
+    assert sorted(p.name for p in (tmp_path / "rep").iterdir()) == ["ray_error.png", "residual_radius.png",
+                                                                   "residuals.png", "rms_per_image.png"]
     _, d = read_calibration(out)
     assert {"k1", "k2", "p1", "p2"} <= set(d["std"])
 
