@@ -340,6 +340,12 @@ def main(argv=None) -> int:
     dR = np.array([rot_angle_deg(Rm.T @ views[n].R) for n in names])
     dt = np.array([angle_deg(views[n].t, tm) for n in names])
     print(f"- baseline (mm): {summary_stats(bl)} (std {100 * bl.std() / bl.mean():.3f} % of the mean)")
+    dist = np.array([meas[n]["distance"] for n in names])
+    groups = [(0, 300), (300, 450), (450, np.inf)]
+    print("- baseline by the scale pair's board distance: " + "; ".join(
+        f"{lo:.0f}-{hi:.0f} mm: {int(s.sum())} pairs, median {np.median(bl[s]):.2f} mm, std {bl[s].std():.2f} mm"
+        for lo, hi in groups if (s := (dist >= lo) & (dist < hi)).any())
+          + f" (correlation baseline / distance {np.corrcoef(bl, dist)[0, 1]:+.2f})")
     print(f"- rotation: mean {rot_angle_deg(Rm):.3f} deg; deviation of each pair's R from the mean (deg): "
           f"{summary_stats(dR)}")
     print(f"- t direction: deviation from the mean (deg): {summary_stats(dt)}")
