@@ -94,26 +94,40 @@ def undistort(md: np.ndarray, k1: float, k2: float, p1: float, p2: float,
               tol: float = 1e-12, max_iter: int = 50) -> tuple[np.ndarray, np.ndarray]:
     """Invert `distort` by Newton's method; returns m (N, 2) and a convergence mask (N,).
 
-    Converged points satisfy |distort(m) - md| < tol (normalised units, about 1e-10 px at
-    f = 100 px or more)."""
+    Starts from the radial inverse at md, iterates only on the points not yet converged, with the
+    2x2 Jacobian solved in closed form. Converged points satisfy |distort(m) - md| < tol
+    (normalised units, about 1e-10 px at f = 100 px or more) where the Jacobian's determinant is
+    positive (points past the fold of the distortion polynomial are not invertible)."""
+    ok = np.all(np.isfinite(md), axis=1)
     if k1 == 0 and k2 == 0 and p1 == 0 and p2 == 0:
-        return md.copy(), np.all(np.isfinite(md), axis=1)
-    m = md.copy()
-    done = np.zeros(len(md), dtype=bool)
+        return md.copy(), ok
+    r2 = md[:, 0] ** 2 + md[:, 1] ** 2
+    with np.errstate(all="ignore"):
+        m = md / (1 + k1 * r2 + k2 * r2 * r2)[:, None]
+    active = np.flatnonzero(ok)
+    ok[:] = False
     for _ in range(max_iter):
-        f, J, _ = distort(m, k1, k2, p1, p2, with_jacobians=True)
-        err = f - md
-        done = np.linalg.norm(err, axis=1) < tol
-        if done.all():
+        if active.size == 0:
             break
+        x, y = m[active, 0], m[active, 1]
+        xx, yy, xy = x * x, y * y, x * y
+        r2 = xx + yy
+        radial = 1 + k1 * r2 + k2 * r2 * r2
+        ex = x * radial + 2 * p1 * xy + p2 * (r2 + 2 * xx) - md[active, 0]
+        ey = y * radial + p1 * (r2 + 2 * yy) + 2 * p2 * xy - md[active, 1]
+        drad = 2 * k1 + 4 * k2 * r2
+        a = radial + drad * xx + 2 * p1 * y + 6 * p2 * x
+        b = drad * xy + 2 * p1 * x + 2 * p2 * y
+        d = radial + drad * yy + 6 * p1 * y + 2 * p2 * x
+        det = a * d - b * b
+        done = (ex * ex + ey * ey < tol * tol) & (det > 0)
+        ok[active[done]] = True
+        keep = ~done
+        active, ex, ey, a, b, d, det = active[keep], ex[keep], ey[keep], a[keep], b[keep], d[keep], det[keep]
         with np.errstate(all="ignore"):
-            step = np.linalg.solve(J, err[:, :, None])[:, :, 0]
-        m = np.where(done[:, None], m, m - step)
-    ok = done & np.all(np.isfinite(m), axis=1)
-    # Points past the fold of the distortion polynomial are not invertible: the Jacobian must keep
-    # a positive determinant there, as it has at the centre.
-    _, J, _ = distort(np.nan_to_num(m), k1, k2, p1, p2, with_jacobians=True)
-    ok &= np.linalg.det(J) > 0
+            m[active, 0] -= (d * ex - b * ey) / det
+            m[active, 1] -= (a * ey - b * ex) / det
+    ok &= np.all(np.isfinite(m), axis=1)
     return m, ok
 
 
@@ -192,7 +206,9 @@ def unproject_to_rays(params: np.ndarray, pixels: np.ndarray) -> tuple[np.ndarra
     my = (uv[:, 1] - cy) / fy
     mx = (uv[:, 0] - cx - sk * my) / fx
     m, ok = undistort(np.stack([mx, my], axis=1), k1, k2, p1, p2)
-    d = np.concatenate([m, np.ones((len(m), 1))], axis=1) @ tilt_matrix(tx, ty)  # R_p^T (m, 1)
+    d = np.concatenate([m, np.ones((len(m), 1))], axis=1)
+    if tx or ty:
+        d = d @ tilt_matrix(tx, ty)  # R_p^T (m, 1)
     dd = np.einsum("ni,ni->n", d, d)
     disc = (xi * d[:, 2]) ** 2 - dd * (xi * xi - 1.0)
     with np.errstate(all="ignore"):

@@ -2,8 +2,8 @@
 
 Every output pixel is sampled `supersample` x `supersample` times at regularly spaced points
 inside the pixel (pixel (0, 0) covers [-0.5, 0.5]^2). Each sample is lifted to a ray with the
-exact inverse of the camera model (same maths as SphereCamera.unproject: Newton undistortion to
-1e-12, then the sphere lift), the ray is intersected with every face of the target (each face a
+exact inverse of the camera model (SphereCamera.unproject: Newton undistortion to 1e-12, then
+the sphere lift), the ray is intersected with every face of the target (each face a
 textured rectangle, the sheet of calib.targets.Face.extent, in the target frame) and the nearest
 hit gives the texel (nearest texel of a texture whose texel boundaries lie on the square
 boundaries, so square edges are exact). Rays that hit nothing see the background: a plain grey
@@ -22,62 +22,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from calib.camera import SphereCamera, distort, tilt_matrix
+from calib.camera import SphereCamera
 from calib.targets import Target, load_target
-
-
-def pixel_rays(camera: SphereCamera, pixels: np.ndarray, tol: float = 1e-12, max_iter: int = 40):
-    """Unit rays (N, 3) in the camera frame and validity (N,) for pixels (N, 2): the same
-    result as camera.unproject, faster on millions of pixels (Newton on the unconverged points
-    only, closed-form 2x2 solves)."""
-    xi, fx, fy, cx, cy, sk, k1, k2, p1, p2, tx, ty = camera.params
-    uv = np.asarray(pixels, dtype=float)
-    my = (uv[:, 1] - cy) / fy
-    mx = (uv[:, 0] - cx - sk * my) / fx
-    md = np.stack([mx, my], axis=1)
-    m = md.copy()
-    ok = np.all(np.isfinite(md), axis=1)
-    if camera.has_distortion:
-        # Start from the radial inverse at md (one fixed-point step), then Newton.
-        r2 = md[:, 0] ** 2 + md[:, 1] ** 2
-        m /= (1 + k1 * r2 + k2 * r2 * r2)[:, None]
-        active = np.flatnonzero(ok)
-        ok[:] = False
-        for _ in range(max_iter):
-            if active.size == 0:
-                break
-            x, y = m[active, 0], m[active, 1]
-            xx, yy, xy = x * x, y * y, x * y
-            r2 = xx + yy
-            radial = 1 + k1 * r2 + k2 * r2 * r2
-            ex = x * radial + 2 * p1 * xy + p2 * (r2 + 2 * xx) - md[active, 0]
-            ey = y * radial + p1 * (r2 + 2 * yy) + 2 * p2 * xy - md[active, 1]
-            drad = 2 * k1 + 4 * k2 * r2
-            a = radial + drad * xx + 2 * p1 * y + 6 * p2 * x
-            b = drad * xy + 2 * p1 * x + 2 * p2 * y
-            d_ = radial + drad * yy + 6 * p1 * y + 2 * p2 * x
-            det = a * d_ - b * b
-            done = (ex * ex + ey * ey < tol * tol) & (det > 0)
-            ok[active[done]] = True
-            keep = ~done
-            active, ex, ey, a, b, d_, det = active[keep], ex[keep], ey[keep], a[keep], b[keep], d_[keep], det[keep]
-            with np.errstate(all="ignore"):
-                m[active, 0] -= (d_ * ex - b * ey) / det
-                m[active, 1] -= (a * ey - b * ex) / det
-        ok &= np.all(np.isfinite(m), axis=1)
-    d = np.concatenate([m, np.ones((len(m), 1))], axis=1)
-    if tx or ty:
-        d = d @ tilt_matrix(tx, ty)
-    dd = np.einsum("ni,ni->n", d, d)
-    disc = (xi * d[:, 2]) ** 2 - dd * (xi * xi - 1.0)
-    with np.errstate(all="ignore"):
-        lam = (xi * d[:, 2] + np.sqrt(disc)) / dd
-        rays = lam[:, None] * d
-        rays[:, 2] -= xi
-        rays /= np.linalg.norm(rays, axis=1, keepdims=True)
-    ok &= (disc >= 0) & (lam > 0) & np.all(np.isfinite(rays), axis=1)
-    rays[~ok] = np.nan
-    return rays, ok
 
 
 class _FaceTex:
@@ -97,7 +43,7 @@ def trace(camera: SphereCamera, target: Target, R_cam_from_target, t_cam_from_ta
     Returns (face_index (N,) int, -1 for no hit; hit point in the face frame (N, 2); texture grey
     value (N,) float, NaN for no hit; ray validity (N,))."""
     faces = _faces if _faces is not None else [_FaceTex(f, px_per_square) for f in target.faces if f.kind != "points"]
-    rays, ok = pixel_rays(camera, pixels)
+    rays, ok = camera.unproject(pixels)
     idx, xy, val, _ = _trace_rays(faces, rays, ok, R_cam_from_target, t_cam_from_target)
     return idx, xy, val, ok
 
@@ -172,7 +118,7 @@ def render(camera: SphereCamera, target: Target | str, R_cam_from_target, t_cam_
         pu = (uu.reshape(-1, 1) + ou).ravel()
         pv = (vv.reshape(-1, 1) + ov).ravel()
         pix = np.stack([pu, pv], axis=1)
-        rays, ok = pixel_rays(camera, pix)
+        rays, ok = camera.unproject(pix)
         idx, _, val, d_t = _trace_rays(faces, rays, ok, R, t_cam_from_target)
         g = black + (white - black) * (val / 255.0)
         miss = idx < 0

@@ -8,7 +8,7 @@ import pytest
 from calib import so3
 from calib.camera import SphereCamera
 from calib.targets import load_target
-from datasets.render import pixel_rays, render, trace, visible_corners
+from datasets.render import render, trace, visible_corners
 from datasets.simulate import camera_pose
 
 CATA = SphereCamera(width=320, height=240, xi=0.9, fx=278, fy=274, cx=161.3, cy=118.7, k1=-0.05, k2=0.01,
@@ -19,14 +19,6 @@ BOARD_POSE = (so3.exp(np.array([0.15, -0.2, 0.1])), np.array([0.12, 0.1, -0.25])
 def _pose():
     R, C = BOARD_POSE
     return R, -R @ C
-
-
-def test_pixel_rays_match_unproject():
-    px = np.random.default_rng(1).uniform(-0.5, 319.5, (5000, 2)) * [1, 240 / 320]
-    a, oka = CATA.unproject(px)
-    b, okb = pixel_rays(CATA, px)
-    assert np.array_equal(oka, okb)
-    assert np.max(np.abs(a[oka] - b[okb])) < 1e-10
 
 
 def test_trace_hits_the_projected_corners():
