@@ -200,8 +200,14 @@ def calibrate(corr_path, image_size, images_dir, target_spec, mask_path, out_pat
     if rrd_path:
         from omnisfm import viz
 
+        images = None
+        if images_dir:
+            import cv2
+
+            images = {d.name: cv2.imread(d.path, cv2.IMREAD_COLOR) for d in detection.detection.images
+                      if d.status == "ok" and d.name in result.images}
         with viz.recording(rrd_path) as rec:
-            viz.log_calibration(rec, result, corr)
+            viz.log_calibration(rec, result, corr, images=images)
     if report_dir:
         from omnisfm.report import write_calibration_report
 

@@ -151,6 +151,14 @@ def error_colours(err: np.ndarray, full_scale: float) -> np.ndarray:
     return np.c_[255 * e, 255 * (1 - e), np.full(len(e), 40)].astype(np.uint8)
 
 
+def track_colours(track_ids) -> np.ndarray:
+    """A stable, well-spread colour per track id (golden-ratio hue walk)."""
+    import colorsys
+
+    h = (np.asarray(track_ids, dtype=float) * 0.618033988749895) % 1.0
+    return np.array([colorsys.hsv_to_rgb(x, 0.85, 0.95) for x in h]).reshape(-1, 3).__mul__(255).astype(np.uint8)
+
+
 def face_colours(labels) -> np.ndarray:
     """A colour per point from its face label (unlabelled points grey)."""
     labels = np.asarray(labels, dtype=object)
@@ -169,11 +177,14 @@ def log_camera_pose(rec, path: str, R_cam_from_world, t_cam_from_world, axis_len
             rr.TransformAxes3D(axis_length=axis_length))
 
 
-def log_calibration(rec, result, correspondences) -> None:
-    """Log a calib.calibrate.CalibrationResult with the correspondences it came from."""
+def log_calibration(rec, result, correspondences, images: dict | None = None) -> None:
+    """Log a calib.calibrate.CalibrationResult with the correspondences it came from (and the
+    images, name -> array, when calibrating from images)."""
     import rerun as rr
 
     corr = correspondences
+    for name, img in (images or {}).items():
+        rec.log(f"images/{entity_name(name)}/image", rr.Image(img[..., ::-1] if img.ndim == 3 else img), static=True)
     uniq, first = np.unique(corr.points.round(9), axis=0, return_index=True)
     rec.log("world/target/points", rr.Points3D(uniq, colors=face_colours(corr.plane[first]), radii=0.004), static=True)
     cam = result.camera
@@ -238,7 +249,9 @@ def log_reconstruction(rec, recon, *, images: dict | None = None, registration_o
         if images is not None and name in images:
             img = images[name]
             rec.log(f"images/{ent}/image", rr.Image(img[..., ::-1] if img.ndim == 3 else img), static=True)
-        rec.log(f"images/{ent}/keypoints", rr.Points2D(recon.obs_pixels[sel], colors=[40, 220, 40], radii=2.0),
+        # the same track has the same colour in every image: matches read across the image views
+        rec.log(f"images/{ent}/keypoints", rr.Points2D(recon.obs_pixels[sel], colors=track_colours(recon.obs_track[sel]),
+                                                       radii=2.5, class_ids=recon.obs_track[sel].astype(np.uint16)),
                 static=True)
 
 
