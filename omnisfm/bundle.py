@@ -76,6 +76,7 @@ import scipy.sparse as sp
 
 from calib._blas import single_threaded_blas
 from calib.camera import INTRINSIC_NAMES, N_INTRINSICS, SphereCamera
+from calib.calibrate import Loss  # one robust-loss enum for calibration and refinement
 from omnisfm.sphere_factor import (
     FactorLayout,
     RobustLoss,
@@ -106,12 +107,6 @@ __all__ = [
 DEFAULT_FREE_INTRINSICS = ("xi", "fx", "fy", "cx", "cy")
 # Which intrinsics to keep free first when the data cannot determine all of them.
 _KEEP_PRIORITY = ("fx", "fy", "cx", "cy", "xi", "k1", "k2", "p1", "p2", "skew", "tilt_x", "tilt_y")
-
-
-class Loss(enum.Enum):
-    NONE = "none"
-    HUBER = "huber"
-    CAUCHY = "cauchy"
 
 
 class Optimizer(enum.Enum):
@@ -172,7 +167,7 @@ class BundleOptions:
     scale_sigma: float = 1e-6  # relative to the distance
     intrinsics_prior_sigmas: Mapping[str, float] = field(default_factory=dict)
     pixel_sigma: float = 1.0
-    loss: Loss = Loss.NONE
+    loss: Loss = Loss.LINEAR
     loss_scale_px: float = 1.0
     optimizer: Optimizer = Optimizer.LM
     linear_solver: LinearSolver = LinearSolver.SCHUR
@@ -291,7 +286,7 @@ class BundleResult:
 def _loss(options: BundleOptions) -> RobustLoss:
     """The per-observation loss in whitened units (threshold loss_scale_px / pixel_sigma)."""
     k = float(options.loss_scale_px) / float(options.pixel_sigma)
-    return RobustLoss(options.loss.value, k)
+    return RobustLoss("none" if options.loss is Loss.LINEAR else options.loss.value, k)
 
 
 @dataclass

@@ -417,7 +417,7 @@ def _refine_options(free: str, robust: str | None, robust_scale: float, outlier_
     from omnisfm import refine as RF
 
     names = tuple(n.strip() for n in free.split(",") if n.strip())
-    return RF.RefineOptions(free_intrinsics=names, loss=B.Loss(robust) if robust else B.Loss.NONE,
+    return RF.RefineOptions(free_intrinsics=names, loss=B.Loss(robust) if robust else B.Loss.LINEAR,
                             loss_scale_px=robust_scale, outlier_threshold_px=outlier_px, pixel_sigma=sigma_px)
 
 

@@ -29,7 +29,7 @@ DEFAULT_FREE = ("xi", "fx", "fy", "cx", "cy")
 @dataclass(frozen=True, kw_only=True)
 class RefineOptions:
     free_intrinsics: tuple[str, ...] = DEFAULT_FREE
-    loss: B.Loss = B.Loss.NONE
+    loss: B.Loss = B.Loss.LINEAR
     loss_scale_px: float = 2.0
     outlier_threshold_px: float | None = 4.0
     pixel_sigma: float = 1.0
