@@ -38,8 +38,8 @@ def test_corner_targets_geometry(name):
         assert S.min() >= -1e-9 and S.max() <= 0.5 + 1e-9
     if name == "corner-charuco":
         mids = np.concatenate([f.marker_ids for f in t.faces])
-        assert len(set(mids.tolist())) == len(mids) == 72
-        assert len(t.ids) == 108
+        assert len(set(mids.tolist())) == len(mids) == 120
+        assert len(t.ids) == 192
     else:
         assert [f.corner_grid for f in t.faces] == [(9, 8), (8, 7), (7, 6)]
 
@@ -144,7 +144,7 @@ def test_render_board_images_and_printable(tmp_path):
     # The printed ChArUco is detectable by OpenCV with the face's board.
     big = render_board_images(t, dpi=100)["y0"]
     cc, cid, _, _ = cv2.aruco.CharucoDetector(t.face("y0").charuco_board()).detectBoard(big)
-    assert cid is not None and len(cid) == 36
+    assert cid is not None and len(cid) == 64
     out = render_printable(t, tmp_path / "sub" / "corner.png", dpi=30)
     sheet = cv2.imread(str(out), cv2.IMREAD_GRAYSCALE)
     assert sheet is not None and sheet.shape[1] > 3 * imgs["x0"].shape[1]
