@@ -301,6 +301,14 @@ def main(argv=None) -> int:
           f"{100 / np.sqrt(2 * trials):.0f} % from the finite number of trials)")
     print(f"- converged trials: {conv[0]} / {conv[1]}")
     print(f"- nodes where cv2.omnidir has a lower mean error of xi or f: {len(worse)} {worse}")
+    for n in everything:
+        if n.label in worse:  # is the difference real? paired over the trials cv2 calibrated
+            t = [x for x in n.trials if x.cv_ok]
+            for key, est, cv, true in (("xi", "xi_est", "cv_xi", "xi"), ("f", "f_est", "cv_f", "f")):
+                d = (err_pct([getattr(x, est) for x in t], [getattr(x, true) for x in t])
+                     - err_pct([getattr(x, cv) for x in t], [getattr(x, true) for x in t]))
+                print(f"  - {n.label}, {key}: mean |err| ours - cv2 = {d.mean():+.4f} % +- {d.std(ddof=1) / np.sqrt(len(d)):.4f} "
+                      f"(standard error, {len(d)} paired trials)")
     print(f"- cv2.omnidir calibrated {sum(s['cv_n'] for s in st)} of {conv[1]} trials")
     print(f"- plots in {out}/; total time {time.perf_counter() - t0:.0f} s")
     return 0
