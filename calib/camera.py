@@ -311,6 +311,22 @@ class SphereCamera:
                 & (uv[:, 1] >= -0.5 - margin) & (uv[:, 1] <= self.height - 0.5 + margin))
 
 
+def angle_between_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Angle between row vectors (N, 3) of any length, degrees, accurate at small angles (atan2)."""
+    a = np.asarray(a, float)
+    b = np.asarray(b, float)
+    return np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.einsum("ni,ni->n", a, b)))
+
+
+def ray_angles_deg(a: SphereCamera, b: SphereCamera, pixels: np.ndarray) -> np.ndarray:
+    """How far two calibrations disagree: the angle (deg) between their rays at the same pixels
+    (N, 2), for the pixels valid in both."""
+    r1, ok1 = a.unproject(pixels)
+    r2, ok2 = b.unproject(pixels)
+    ok = ok1 & ok2
+    return angle_between_deg(r1[ok], r2[ok])
+
+
 def pose_jacobian(points_in_cam: np.ndarray, d_point: np.ndarray) -> np.ndarray:
     """d pixel / d pose (N, 2, 6) for the left perturbation of cam_from_world,
     x_cam -> exp([w]x) x_cam + tau, ordered (w, tau): d x_cam / d w = -[x_cam]x, d x_cam / d tau = I."""

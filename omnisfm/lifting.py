@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from calib.camera import SphereCamera, check_points
+from calib.camera import SphereCamera, angle_between_deg, check_points  # noqa: F401 (angle_between_deg re-exported)
 
 
 def lift_pixels(camera: SphereCamera, pixels: np.ndarray, mask: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -35,10 +35,3 @@ def project_rays(camera: SphereCamera, rays_in_cam: np.ndarray) -> tuple[np.ndar
     and inside the image)."""
     px, ok = camera.project(check_points(rays_in_cam, 3, "rays_in_cam"))
     return px, ok & camera.in_image(px)
-
-
-def angle_between_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Angle between row vectors (N, 3), degrees, accurate at small angles (atan2 form)."""
-    a = a / np.linalg.norm(a, axis=1, keepdims=True)
-    b = b / np.linalg.norm(b, axis=1, keepdims=True)
-    return np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.sum(a * b, axis=1)))

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from calib.camera import angle_between_deg
+
 
 def _save(fig, path: Path) -> None:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".png")
@@ -43,9 +45,9 @@ def write_calibration_report(folder, result, correspondences) -> list[Path]:
         proj, _ = cam.project_world(correspondences.points[idx], im.R_cam_from_world, im.t_cam_from_world)
         rays, ok = cam.unproject(px)
         to_pt = correspondences.points[idx] @ im.R_cam_from_world.T + im.t_cam_from_world
-        to_pt /= np.linalg.norm(to_pt, axis=1, keepdims=True)
-        ang = np.degrees(np.arctan2(np.linalg.norm(np.cross(rays, to_pt), axis=1), np.sum(rays * to_pt, axis=1)))
-        data[name] = (px, proj - px, np.where(ok, ang, np.nan))
+        ang = np.full(len(idx), np.nan)
+        ang[ok] = angle_between_deg(rays[ok], to_pt[ok])
+        data[name] = (px, proj - px, ang)
     paths = []
     fig, ax = plt.subplots(figsize=(7, 7 * cam.height / cam.width))
     scale = 0.1 * max(cam.width, cam.height) / max(max(np.abs(r).max() for _, r, _ in data.values()), 1e-9)

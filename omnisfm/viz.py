@@ -26,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+from calib.camera import angle_between_deg
+
 FACE_COLOURS = np.array([[230, 80, 60], [70, 170, 90], [60, 110, 220], [220, 180, 50], [160, 90, 200], [90, 200, 210]],
                         dtype=np.uint8)
 
@@ -139,12 +141,6 @@ def log_calibration_file(rec, camera, doc: dict) -> None:
     rec.log("camera/rays", rr.Arrows3D(vectors=0.2 * rays[ok], colors=[90, 160, 255]), static=True)
 
 
-def _angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    a = a / np.linalg.norm(a, axis=1, keepdims=True)
-    b = b / np.linalg.norm(b, axis=1, keepdims=True)
-    return np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.sum(a * b, axis=1)))
-
-
 def error_colours(err: np.ndarray, full_scale: float) -> np.ndarray:
     """Green (0) to red (>= full_scale) colours for non-negative errors."""
     e = np.clip(np.asarray(err, float) / full_scale, 0, 1)
@@ -202,7 +198,7 @@ def log_calibration(rec, result, correspondences, images: dict | None = None) ->
         rays, ok = cam.unproject(measured)
         to_point = corr.points[idx] @ np.asarray(im.R_cam_from_world).T + np.asarray(im.t_cam_from_world)
         ang = np.zeros(len(idx))
-        ang[ok] = _angle_deg(rays[ok], to_point[ok])
+        ang[ok] = angle_between_deg(rays[ok], to_point[ok])
         rec.log(f"images/{ent}/ray_error_deg", rr.Points2D(measured, colors=error_colours(ang, 0.1), radii=3.0,
                                                           labels=[f"{a:.3f} deg" for a in ang]), static=True)
     rec.log("plots/calibration/rms_px", rr.BarChart([result.images[n].rms_px for n in corr.by_image()]), static=True)

@@ -21,7 +21,7 @@ import numpy as np
 
 from calib import calibrate as C
 from calib import image_calibration as IC
-from calib.camera import SphereCamera
+from calib.camera import SphereCamera, ray_angles_deg
 from calib.targets import load_target
 from datasets.render import render, visible_corners
 from datasets.simulate import look_at
@@ -30,13 +30,10 @@ CENTRES = [np.array(v) / np.linalg.norm(v) for v in ([1, 1, 1.1], [1.15, 0.95, 1
 
 
 def ray_errors_deg(a: SphereCamera, b: SphereCamera, radius: float) -> np.ndarray:
+    """Ray-angle errors over a 60 x 60 pixel grid within `radius` of a's principal point."""
     u, v = np.meshgrid(np.linspace(0, a.width - 1, 60), np.linspace(0, a.height - 1, 60))
     px = np.c_[u.ravel(), v.ravel()]
-    px = px[np.hypot(px[:, 0] - a.cx, px[:, 1] - a.cy) < radius]
-    r1, ok1 = a.unproject(px)
-    r2, ok2 = b.unproject(px)
-    ok = ok1 & ok2
-    return np.degrees(np.arctan2(np.linalg.norm(np.cross(r1[ok], r2[ok]), axis=1), np.sum(r1[ok] * r2[ok], axis=1)))
+    return ray_angles_deg(a, b, px[np.hypot(px[:, 0] - a.cx, px[:, 1] - a.cy) < radius])
 
 
 def run(size, f, xi, n_views, seed, target):

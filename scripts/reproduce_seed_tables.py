@@ -28,7 +28,7 @@ import numpy as np
 from calib import calibrate as C
 from calib import so3
 from calib._blas import single_threaded_blas
-from calib.camera import SphereCamera
+from calib.camera import SphereCamera, ray_angles_deg
 from calib.dlt import decompose_pcata, estimate_pcata
 from calib.omnidir_baseline import calibrate_omnidir
 from datasets.simulate import camera_pose, seed_target, simulate
@@ -192,10 +192,7 @@ def ray_error_table(rng, trials):
             grid = np.c_[u.ravel(), v.ravel()]
             reach = np.linalg.norm(sim.correspondences.pixels - 500, axis=1).max()
             grid = grid[np.linalg.norm(grid - 500, axis=1) <= reach]
-            r1, ok1 = cam.unproject(grid)
-            r2, ok2 = res.camera.unproject(grid)
-            ok = ok1 & ok2
-            ang = np.degrees(np.arccos(np.clip(np.sum(r1[ok] * r2[ok], axis=1), -1, 1)))
+            ang = ray_angles_deg(cam, res.camera, grid)
             meds.append(np.median(ang))
             maxs.append(ang.max())
             rms.append(res.rms_px)

@@ -4,6 +4,7 @@ import pytest
 from scipy.optimize import least_squares
 
 from calib import calibrate as C
+from calib.camera import ray_angles_deg
 from calib.mirror import mirror_from_sphere, psi_from_xi, real_focal_length, sphere_from_mirror
 from datasets.simulate import seed_setup
 
@@ -62,10 +63,9 @@ def test_distortion_and_tilt_rays_match(distortion, tilt):
         grid = np.c_[u.ravel(), v.ravel()]
         reach = np.linalg.norm(sim.correspondences.pixels - 500, axis=1).max()
         grid = grid[np.linalg.norm(grid - 500, axis=1) <= reach]
-        r1, ok1 = sim.camera.unproject(grid)
-        r2, ok2 = cam.unproject(grid)
-        assert (ok1 & ok2).mean() > 0.9
-        return np.degrees(np.arccos(np.clip(np.sum(r1[ok1 & ok2] * r2[ok1 & ok2], axis=1), -1, 1)))
+        ang = ray_angles_deg(sim.camera, cam, grid)
+        assert len(ang) > 0.9 * len(grid)
+        return ang
 
     # Near the centre 1 px is (1 + xi) / f rad = 0.33 deg here, and the principal point is known to
     # about 0.2 px at 0.5 px noise: a median of a few hundredths of a degree is the noise floor.

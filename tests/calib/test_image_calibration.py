@@ -6,7 +6,7 @@ import pytest
 
 from calib import calibrate as C
 from calib import image_calibration as IC
-from calib.camera import SphereCamera
+from calib.camera import SphereCamera, ray_angles_deg
 from calib.targets import load_target
 from datasets.render import render
 from datasets.simulate import look_at
@@ -26,11 +26,7 @@ def _render_set(folder, cam, centres, seed):
 def _ray_errors_deg(a: SphereCamera, b: SphereCamera, radius: float):
     u, v = np.meshgrid(np.linspace(0, a.width - 1, 40), np.linspace(0, a.height - 1, 40))
     px = np.c_[u.ravel(), v.ravel()]
-    px = px[np.hypot(px[:, 0] - a.cx, px[:, 1] - a.cy) < radius]
-    r1, ok1 = a.unproject(px)
-    r2, ok2 = b.unproject(px)
-    ok = ok1 & ok2
-    return np.degrees(np.arccos(np.clip(np.sum(r1[ok] * r2[ok], axis=1), -1, 1)))
+    return ray_angles_deg(a, b, px[np.hypot(px[:, 0] - a.cx, px[:, 1] - a.cy) < radius])
 
 
 @pytest.mark.parametrize("xi,f,n_views", [(0.9, 200.0, 2), (1.0, 180.0, 3)])
