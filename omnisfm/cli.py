@@ -354,13 +354,16 @@ def _stage_progress(label: str):
 @click.option("--sigma-px", default=1.0, show_default=True, type=float, help="Pixel noise (sets the thresholds).")
 @click.option("--threshold-deg", type=float, help="Angular inlier threshold (default: from --sigma-px).")
 @click.option("--min-angle-deg", default=1.0, show_default=True, type=float, help="Minimum triangulation angle.")
+@click.option("--mask", "mask_spec", default="auto", show_default=True,
+              help="With --images: where the scene is visible: auto (mirror disc or image circle when found), "
+                   "none, or a mask image file.")
 @click.option("--no-refine", is_flag=True, help="Skip the joint refinement at the end.")
 @click.option("--refine-intrinsics", default="xi,fx,fy,cx,cy", show_default=True,
               help="Intrinsics the refinement may move (comma separated; empty: none).")
 @rerun_options
 @click.option("--seed", default=0, show_default=True, type=int)
-def reconstruct(calib_path, tracks_path, images_dir, out_dir, sigma_px, threshold_deg, min_angle_deg, no_refine,
-                refine_intrinsics, rrd_path, seed):
+def reconstruct(calib_path, tracks_path, images_dir, out_dir, sigma_px, threshold_deg, min_angle_deg, mask_spec,
+                no_refine, refine_intrinsics, rrd_path, seed):
     """Reconstruct cameras and points from 2D tracks or from images."""
     from calib.fileio import read_calibration
     from omnisfm import reconstruct as RC
@@ -384,9 +387,22 @@ def reconstruct(calib_path, tracks_path, images_dir, out_dir, sigma_px, threshol
         h, w = next(iter(images.values())).shape[:2]
         if (w, h) != (camera.width, camera.height):
             _fail(f"the images are {w} x {h} but the calibration is for {camera.width} x {camera.height}")
-        tracks, _ = match_images(MatchingOptions(seed=seed), camera, images, progress=progress)
+        if mask_spec == "auto":
+            from omnisfm.features import scene_mask
+
+            mask, desc = scene_mask(images)
+            log.info("mask: %s", desc)
+        elif mask_spec == "none":
+            mask = None
+        else:
+            mask = _read_mask(mask_spec)
+            if mask.shape != (h, w):
+                _fail(f"the mask {mask_spec} is {mask.shape[1]} x {mask.shape[0]}, the images {w} x {h}")
+        masks = None if mask is None else {n: mask for n in images}
+        tracks, report = match_images(MatchingOptions(seed=seed), camera, images, masks, progress=progress)
         if len(tracks) == 0:
-            _fail(f"no image pair in {images_dir} has enough verified matches")
+            why = sorted({str(v).split(":")[0] for v in report.values()})
+            _fail(f"no image pair in {images_dir} has enough verified matches ({'; '.join(why[:3])})")
     options = RC.ReconstructOptions(max_angular_error_deg=threshold_deg, min_triangulation_angle_deg=min_angle_deg,
                                     sigma_px=sigma_px, seed=seed)
     result = RC.run(options, camera, tracks, progress=progress)

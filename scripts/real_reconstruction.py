@@ -79,71 +79,6 @@ JY = ("opencv_fisheye_stereo_JY", "checkerboard:8x6:0.0244")
 # ------------------------------------------------------------------------------------------ masks
 
 
-def rim_mask_from_motion(grays: list[np.ndarray], margin: float = 4.0):
-    """(mask uint8 or None, (cx, cy, r)): the mirror disc of a moving catadioptric camera, from the
-    per-pixel standard deviation over the images (see the module docstring)."""
-    s = cv2.GaussianBlur(np.array(grays, dtype=np.float32).std(axis=0), (0, 0), 2)
-    h, w = s.shape
-    g = np.clip(s * 255 / max(np.percentile(s, 99.5), 1e-6), 0, 255).astype(np.uint8)
-    c = cv2.HoughCircles(g, cv2.HOUGH_GRADIENT, dp=1, minDist=50, param1=60, param2=30,
-                         minRadius=int(0.3 * min(h, w)), maxRadius=int(0.75 * max(h, w)))
-    if c is None:
-        return None, None
-    cx, cy, r = (float(v) for v in c[0][0])
-    ang = np.linspace(0, 2 * np.pi, 720, endpoint=False)
-    rad = np.arange(int(0.8 * r), int(1.2 * r))
-    xs = (cx + np.cos(ang)[:, None] * rad).astype(np.float32)
-    ys = (cy + np.sin(ang)[:, None] * rad).astype(np.float32)
-    inside = (xs >= 0) & (xs < w - 1) & (ys >= 0) & (ys < h - 1)
-    prof = cv2.remap(s, xs, ys, cv2.INTER_LINEAR)
-    d = np.diff(prof, axis=1)
-    d[~(inside[:, 1:] & inside[:, :-1])] = 0
-    k = np.argmin(d, axis=1)
-    a = np.arange(len(ang))
-    ok = inside[a, k] & (d[a, k] < 0.3 * d.min(axis=1).mean())
-    P = np.c_[xs[a, k], ys[a, k]][ok].astype(float)
-    if len(P) < 20:
-        return None, None
-    keep = np.ones(len(P), bool)
-    for _ in range(10):
-        A = np.c_[2 * P[keep], np.ones(keep.sum())]
-        sol, *_ = np.linalg.lstsq(A, (P[keep] ** 2).sum(1), rcond=None)
-        cx, cy = sol[:2]
-        r = float(np.sqrt(sol[2] + cx * cx + cy * cy))
-        res = np.abs(np.hypot(P[:, 0] - cx, P[:, 1] - cy) - r)
-        new = res < max(1.5, 3 * np.median(res))
-        if new.sum() < 20 or np.array_equal(new, keep):
-            break
-        keep = new
-    mask = np.zeros((h, w), np.uint8)
-    cv2.circle(mask, (int(round(cx)), int(round(cy))), int(round(r - margin)), 255, -1)
-    # the camera's own reflection: a static (low deviation) blob near the centre
-    low = (s < 0.25 * np.median(s[mask > 0])).astype(np.uint8)
-    low = cv2.morphologyEx(low, cv2.MORPH_OPEN, np.ones((5, 5), np.uint8))
-    n, lab, stats, cent = cv2.connectedComponentsWithStats(low)
-    for i in range(1, n):
-        if np.hypot(cent[i][0] - cx, cent[i][1] - cy) < 0.3 * r and stats[i, cv2.CC_STAT_AREA] > 50:
-            pts = np.argwhere(lab == i)[:, ::-1].astype(np.int32)
-            blob = np.zeros_like(mask)
-            cv2.fillConvexPoly(blob, cv2.convexHull(pts), 255)
-            mask[cv2.dilate(blob, np.ones((21, 21), np.uint8)) > 0] = 0
-    return mask, (float(cx), float(cy), float(r))
-
-
-def mirror_mask(images: dict[str, np.ndarray]):
-    """(mask bool (H, W) or None, description)."""
-    grays = [cv2.cvtColor(im, cv2.COLOR_BGR2GRAY) if im.ndim == 3 else im for im in images.values()]
-    m, circ = estimate_mirror_mask(grays)
-    if m is not None:
-        return m > 0, f"estimate_mirror_mask: centre ({circ[0]:.1f}, {circ[1]:.1f}), radius {circ[2]:.1f} px"
-    m, circ = rim_mask_from_motion(grays)
-    if m is None:
-        return None, "no mirror rim found (no mask)"
-    return m > 0, (f"estimate_mirror_mask found no dark outside; rim from the per-pixel deviation over the images: "
-                   f"centre ({circ[0]:.1f}, {circ[1]:.1f}), radius {circ[2]:.1f} px, camera reflection cut out; "
-                   f"{100 * (m > 0).mean():.0f} % of the image kept")
-
-
 # ------------------------------------------------------------------------------------------ statistics
 
 
@@ -239,7 +174,7 @@ def run_multi_view(key: str, out: Path, seed: int) -> None:
           f"k2 {cam.k2:.4f}, p1 {cam.p1:.5f}, p2 {cam.p2:.5f}\n")
     masks = None
     if catadioptric:
-        m, desc = mirror_mask(images)
+        m, desc = F.scene_mask(images)
         print(f"Mirror mask: {desc}\n")
     else:  # a circular fisheye: the image circle, when estimate_mirror_mask finds one
         m, circ = estimate_mirror_mask([cv2.cvtColor(im, cv2.COLOR_BGR2GRAY) for im in images.values()])
