@@ -53,3 +53,31 @@ def test_view_saves_or_refuses_without_display(tmp_path, capsys, monkeypatch):
     assert main(["calibrate", "--correspondences", str(tmp_path / "s" / "correspondences.csv"), "--image-size", "1000",
                  "1000", "--out", str(tmp_path / "c2.yaml"), "--rerun-spawn"]) == 2
     assert not (tmp_path / "c2.yaml").exists()
+
+
+def test_reconstruct_from_real_images(tmp_path, capsys):
+    """calibrate --images then reconstruct --images on five MiniOmni images (catadioptric, moving
+    camera in a static room); skipped without ../shared/datasets."""
+    import shutil
+    from pathlib import Path
+
+    import pytest
+
+    src = Path(__file__).resolve().parents[2].parent / "shared" / "datasets" / "ocamcalib_miniomni"
+    if not src.is_dir():
+        pytest.skip("../shared/datasets/ocamcalib_miniomni is absent")
+    imgs = tmp_path / "imgs"
+    imgs.mkdir()
+    for k in (1, 2, 3, 4, 5):
+        shutil.copy(src / f"MiniOmni{k}.jpg", imgs)
+    assert main(["calibrate", "--images", str(imgs), "--target", "checkerboard:11x7:0.03", "--distortion", "radtan",
+                 "--out", str(tmp_path / "c.yaml")]) == 0
+    capsys.readouterr()
+    assert main(["reconstruct", "--calib", str(tmp_path / "c.yaml"), "--images", str(imgs),
+                 "--out", str(tmp_path / "recon")]) == 0
+    out = capsys.readouterr().out
+    assert "images registered 5" in out
+    from omnisfm.reconstruction import read
+
+    rec = read(tmp_path / "recon")
+    assert len(rec.track_ids) > 150 and rec.summary["refinement"]["final_rms_px"] < 1.5
