@@ -357,13 +357,14 @@ def _stage_progress(label: str):
 @click.option("--mask", "mask_spec", default="auto", show_default=True,
               help="With --images: where the scene is visible: auto (mirror disc or image circle when found), "
                    "none, or a mask image file.")
+@click.option("--guided", is_flag=True, help="With --images: add matches consistent with each pair's pose.")
 @click.option("--no-refine", is_flag=True, help="Skip the joint refinement at the end.")
 @click.option("--refine-intrinsics", default="xi,fx,fy,cx,cy", show_default=True,
               help="Intrinsics the refinement may move (comma separated; empty: none).")
 @rerun_options
 @click.option("--seed", default=0, show_default=True, type=int)
 def reconstruct(calib_path, tracks_path, images_dir, out_dir, sigma_px, threshold_deg, min_angle_deg, mask_spec,
-                no_refine, refine_intrinsics, rrd_path, seed):
+                guided, no_refine, refine_intrinsics, rrd_path, seed):
     """Reconstruct cameras and points from 2D tracks or from images."""
     from calib.fileio import read_calibration
     from omnisfm import reconstruct as RC
@@ -399,7 +400,7 @@ def reconstruct(calib_path, tracks_path, images_dir, out_dir, sigma_px, threshol
             if mask.shape != (h, w):
                 _fail(f"the mask {mask_spec} is {mask.shape[1]} x {mask.shape[0]}, the images {w} x {h}")
         masks = None if mask is None else {n: mask for n in images}
-        tracks, report = match_images(MatchingOptions(seed=seed), camera, images, masks, progress=progress)
+        tracks, report = match_images(MatchingOptions(seed=seed, guided=guided), camera, images, masks, progress=progress)
         if len(tracks) == 0:
             why = sorted({str(v).split(":")[0] for v in report.values()})
             _fail(f"no image pair in {images_dir} has enough verified matches ({'; '.join(why[:3])})")

@@ -62,23 +62,41 @@ def match_descriptors(d1: np.ndarray, d2: np.ndarray, options: FeatureOptions = 
 
 
 def guided_matches(rays1: np.ndarray, rays2: np.ndarray, d1: np.ndarray, d2: np.ndarray, E: np.ndarray,
-                   max_angle_deg: float = 0.5, ratio: float = 0.9) -> np.ndarray:
-    """Matches (L, 2) among candidates consistent with the essential matrix E (x2^T E x1 = 0):
-    for each feature of image 1 the best descriptor among features of image 2 whose ray lies within
-    max_angle_deg of the epipolar plane, with a ratio test among those candidates."""
-    n2 = rays1 @ E.T  # normals of the epipolar planes in image 2
-    n2 /= np.linalg.norm(n2, axis=1, keepdims=True) + 1e-300
+                   max_angle_deg: float = 0.5, ratio: float = 0.7) -> np.ndarray:
+    """Matches (L, 2) consistent with the essential matrix E (x2^T E x1 = 0): the best descriptor
+    among the features of the other image whose ray lies within max_angle_deg of the epipolar
+    plane, with a ratio test among those candidates, kept only when mutual (the same pair is found
+    from both images)."""
     sin_lim = np.sin(np.radians(max_angle_deg))
-    out = []
-    for i in range(len(rays1)):
-        cand = np.flatnonzero(np.abs(rays2 @ n2[i]) < sin_lim)
-        if len(cand) == 0:
-            continue
-        dist = np.linalg.norm(d2[cand] - d1[i], axis=1)
-        order = np.argsort(dist)
-        if len(cand) == 1 or dist[order[0]] < ratio * dist[order[1]]:
-            out.append((i, int(cand[order[0]])))
-    return np.array(out, dtype=int).reshape(-1, 2)
+
+    def one_way(ra, rb, da, db, F):
+        n = ra @ F.T  # normals of the epipolar planes in the other image
+        n /= np.linalg.norm(n, axis=1, keepdims=True) + 1e-300
+        best = {}
+        for i in range(len(ra)):
+            cand = np.flatnonzero(np.abs(rb @ n[i]) < sin_lim)
+            if len(cand) == 0:
+                continue
+            dist = np.linalg.norm(db[cand] - da[i], axis=1)
+            order = np.argsort(dist)
+            if len(cand) == 1 or dist[order[0]] < ratio * dist[order[1]]:
+                best[i] = int(cand[order[0]])
+        return best
+
+    fwd = one_way(rays1, rays2, d1, d2, E)
+    back = one_way(rays2, rays1, d2, d1, E.T)
+    return np.array([(i, j) for i, j in fwd.items() if back.get(j) == i], dtype=int).reshape(-1, 2)
+
+
+def _one_to_one(m: np.ndarray) -> np.ndarray:
+    """Keep the first occurrence of every index on either side of a match list (L, 2)."""
+    seen_a, seen_b, keep = set(), set(), []
+    for k, (i, j) in enumerate(m):
+        if int(i) not in seen_a and int(j) not in seen_b:
+            seen_a.add(int(i))
+            seen_b.add(int(j))
+            keep.append(k)
+    return m[keep].astype(int).reshape(-1, 2)
 
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".pgm", ".ppm", ".bmp", ".tif", ".tiff")
@@ -117,6 +135,7 @@ class MatchingOptions:
     max_angular_error_deg: float = 0.5  # epipolar inlier threshold of the pairwise verification
     min_matches: int = 20  # verified matches a pair needs to contribute
     window: int | None = None  # match image i only with i+1..i+window (None: all pairs)
+    guided: bool = False  # after a pair's pose is found, add the matches consistent with it (guided_matches)
     seed: int = 0
 
 
@@ -127,7 +146,7 @@ def match_images(options: MatchingOptions, camera, images: dict[str, np.ndarray]
     Returns (Tracks, report) where report maps "a|b" to the number of verified matches or the
     reason the pair was dropped."""
     from omnisfm.lifting import lift_pixels
-    from omnisfm.relative_pose import RelativePoseOptions, estimate_relative_pose
+    from omnisfm.relative_pose import RelativePoseOptions, essential_from_pose, estimate_relative_pose
     from omnisfm.tracks import tracks_from_matches
 
     names = list(images)
@@ -144,16 +163,25 @@ def match_images(options: MatchingOptions, camera, images: dict[str, np.ndarray]
     rng = np.random.default_rng(options.seed)
     rel_opts = RelativePoseOptions(max_angular_error_deg=options.max_angular_error_deg, seed=rng,
                                    min_inliers=options.min_matches)
+    # with guided matching, a pair only needs a sound pose from its putative matches
+    guided_opts = RelativePoseOptions(max_angular_error_deg=options.max_angular_error_deg, seed=rng,
+                                      min_inliers=max(8, options.min_matches // 2))
     matches, report = {}, {}
     for k, (a, b) in enumerate(pairs):
         m = match_descriptors(feats[a].descriptors, feats[b].descriptors, options.features)
         if len(m) < options.min_matches:
             report[f"{a}|{b}"] = f"{len(m)} putative matches"
         else:
-            rel = estimate_relative_pose(rays[a][m[:, 0]], rays[b][m[:, 1]], rel_opts)
-            if rel.success and rel.n_inliers >= options.min_matches:
-                matches[(a, b)] = m[rel.inlier_mask]
-                report[f"{a}|{b}"] = int(rel.n_inliers)
+            rel = estimate_relative_pose(rays[a][m[:, 0]], rays[b][m[:, 1]], guided_opts if options.guided else rel_opts)
+            verified = m[rel.inlier_mask] if rel.success else np.zeros((0, 2), dtype=int)
+            if options.guided and rel.success:
+                E = essential_from_pose(rel.R_cam2_from_cam1, rel.t_cam2_from_cam1)
+                extra = guided_matches(rays[a], rays[b], feats[a].descriptors, feats[b].descriptors, E,
+                                       options.max_angular_error_deg)
+                verified = _one_to_one(np.vstack([verified, extra]))
+            if rel.success and len(verified) >= options.min_matches:
+                matches[(a, b)] = verified
+                report[f"{a}|{b}"] = int(len(verified))
             else:
                 report[f"{a}|{b}"] = rel.message if not rel.success else f"{rel.n_inliers} verified matches"
         if progress:
