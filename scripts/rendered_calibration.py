@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Calibration from rendered images of the default target against the truth (issue "Calibrate
 from images"): for catadioptric cameras with xi 0.8 to 1.0, focal lengths of a few hundred
-pixels and 1 to 3 images (blur 0.6 px, sensor noise 2 grey levels, vignetting, mirror rim and
+pixels and 1 to 3 images (4 x 4 samples per pixel, blur 0.6 px, sensor noise 2 grey levels, vignetting, mirror rim and
 blind spot), the median and maximum ray-angle error over the image disc the target covers, each
 parameter's error in units of its reported 1-sigma, and how many of the fully visible corners the
 detector found.
@@ -43,7 +43,7 @@ def run(size, f, xi, n_views, seed, target):
         truth_ids = {}
         for k, c in enumerate(CENTRES[:n_views]):
             R, t = look_at(0.45 * c)
-            img = render(cam, target, R, t, supersample=2, blur_sigma=0.6, noise_sigma=2.0, vignetting=0.15,
+            img = render(cam, target, R, t, supersample=4, blur_sigma=0.6, noise_sigma=2.0, vignetting=0.15,
                          mirror_radius=rim, blind_radius=blind, seed=seed * 10 + k)
             cv2.imwrite(str(Path(d) / f"v{k}.png"), img)
             ids, _, _, _ = visible_corners(cam, target, R, t, mirror_radius=rim, blind_radius=blind, margin_px=8)
