@@ -69,46 +69,61 @@ class Correspondences:
                                  f"lies outside the {width} x {height} image")
 
 
-def read_csv(path) -> Correspondences:
-    """Read a correspondence CSV; raises InputError with a one-line message for any problem."""
+def read_text(path, what: str) -> str:
+    """The UTF-8 text of a file; InputError naming `what` when it cannot be read."""
     try:
         with open(path, newline="", encoding="utf-8") as f:
-            text = f.read()
+            return f.read()
     except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"cannot read correspondences {path}: {getattr(e, 'strerror', None) or e}") from None
-    return parse_csv(text, str(path))
+        raise InputError(f"cannot read {what} {path}: {getattr(e, 'strerror', None) or e}") from None
 
 
-def parse_csv(text: str, name: str = "<csv>") -> Correspondences:
+def csv_rows(text: str, name: str, required: tuple[str, ...], optional: tuple[str, ...] = ()):
+    """Rows of a CSV text with a checked header: a list of (line number, {column: stripped text}).
+
+    InputError for an empty file, missing, unexpected or repeated columns, rows with the wrong
+    number of fields, or no data rows; blank lines are skipped."""
     reader = csv.reader(io.StringIO(text))
     try:
         header = [h.strip() for h in next(reader)]
     except StopIteration:
         raise InputError(f"{name} is empty") from None
-    missing = [c for c in REQUIRED if c not in header]
-    extra = [c for c in header if c not in REQUIRED + OPTIONAL]
+    missing = [c for c in required if c not in header]
+    extra = [c for c in header if c not in required + optional]
     if missing or extra or len(set(header)) != len(header):
         what = "; ".join(filter(None, [missing and f"missing column(s) {', '.join(missing)}",
                                        extra and f"unexpected column(s) {', '.join(extra)}",
                                        len(set(header)) != len(header) and "repeated column names"]))
-        raise InputError(f"{name}: bad header ({what}); expected {','.join(HEADER)}")
-    col = {c: header.index(c) for c in header}
-    images, planes, nums = [], [], []
+        expected = ",".join(required) + "".join(f"[,{c}]" for c in optional)
+        raise InputError(f"{name}: bad header ({what}); expected {expected}")
+    rows = []
     for lineno, row in enumerate(reader, start=2):
         if not row or all(not c.strip() for c in row):
             continue
         if len(row) != len(header):
             raise InputError(f"{name} line {lineno}: {len(row)} fields, the header has {len(header)}")
+        rows.append((lineno, {c: v.strip() for c, v in zip(header, row)}))
+    if not rows:
+        raise InputError(f"{name} has no data rows")
+    return rows
+
+
+def read_csv(path) -> Correspondences:
+    """Read a correspondence CSV; raises InputError with a one-line message for any problem."""
+    return parse_csv(read_text(path, "correspondences"), str(path))
+
+
+def parse_csv(text: str, name: str = "<csv>") -> Correspondences:
+    images, planes, nums = [], [], []
+    for lineno, row in csv_rows(text, name, REQUIRED, OPTIONAL):
         try:
-            nums.append([float(row[col[c]]) for c in ("X", "Y", "Z", "u", "v")])
+            nums.append([float(row[c]) for c in ("X", "Y", "Z", "u", "v")])
         except ValueError:
             raise InputError(f"{name} line {lineno}: non-numeric value in X, Y, Z, u or v") from None
-        if not row[col["image"]].strip():
+        if not row["image"]:
             raise InputError(f"{name} line {lineno}: empty image name")
-        images.append(row[col["image"]].strip())
-        planes.append(row[col["plane"]].strip() if "plane" in col else "")
-    if not nums:
-        raise InputError(f"{name} has no data rows")
+        images.append(row["image"])
+        planes.append(row.get("plane", ""))
     a = np.array(nums)
     return Correspondences(np.array(images, dtype=object), np.array(planes, dtype=object), a[:, :3], a[:, 3:])
 

@@ -45,49 +45,29 @@ class Tracks:
 
 
 def read_tracks_csv(path) -> Tracks:
-    try:
-        with open(path, newline="", encoding="utf-8") as f:
-            text = f.read()
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"cannot read tracks {path}: {getattr(e, 'strerror', None) or e}") from None
-    reader = csv.reader(io.StringIO(text))
-    try:
-        header = [h.strip() for h in next(reader)]
-    except StopIteration:
-        raise InputError(f"{path} is empty") from None
-    need = ("image", "track", "u", "v")
-    missing = [c for c in need if c not in header]
-    extra = [c for c in header if c not in need + ("plane",)]
-    if missing or extra:
-        raise InputError(f"{path}: bad header (missing {missing or 'none'}, unexpected {extra or 'none'}); "
-                         "expected image,track,u,v[,plane]")
-    col = {c: header.index(c) for c in header}
+    """Read a tracks CSV; InputError with a one-line message for any problem."""
+    from calib.correspondences import csv_rows, read_text
+
+    name = str(path)
     images, tracks, uv, planes = [], [], [], []
     seen = set()
-    for lineno, row in enumerate(reader, start=2):
-        if not row or all(not c.strip() for c in row):
-            continue
-        if len(row) != len(header):
-            raise InputError(f"{path} line {lineno}: {len(row)} fields, the header has {len(header)}")
+    for lineno, row in csv_rows(read_text(path, "tracks"), name, ("image", "track", "u", "v"), ("plane",)):
         try:
-            t = int(row[col["track"]])
-            u, v = float(row[col["u"]]), float(row[col["v"]])
+            t = int(row["track"])
+            u, v = float(row["u"]), float(row["v"])
         except ValueError:
-            raise InputError(f"{path} line {lineno}: track must be an integer and u, v numbers") from None
+            raise InputError(f"{name} line {lineno}: track must be an integer and u, v numbers") from None
         if not (np.isfinite(u) and np.isfinite(v)):
-            raise InputError(f"{path} line {lineno}: non-finite pixel")
-        name = row[col["image"]].strip()
-        if not name:
-            raise InputError(f"{path} line {lineno}: empty image name")
-        if (name, t) in seen:
-            raise InputError(f"{path} line {lineno}: track {t} observed twice in image {name}")
-        seen.add((name, t))
-        images.append(name)
+            raise InputError(f"{name} line {lineno}: non-finite pixel")
+        if not row["image"]:
+            raise InputError(f"{name} line {lineno}: empty image name")
+        if (row["image"], t) in seen:
+            raise InputError(f"{name} line {lineno}: track {t} observed twice in image {row['image']}")
+        seen.add((row["image"], t))
+        images.append(row["image"])
         tracks.append(t)
         uv.append((u, v))
-        planes.append(row[col["plane"]].strip() if "plane" in col else "")
-    if not images:
-        raise InputError(f"{path} has no data rows")
+        planes.append(row.get("plane", ""))
     return Tracks(np.array(images, dtype=object), np.array(tracks, dtype=int), np.array(uv, float),
                   np.array(planes, dtype=object))
 

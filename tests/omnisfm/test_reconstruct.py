@@ -165,3 +165,19 @@ def test_export_colmap_is_exact_on_kept_observations(tmp_path, capsys):
     np.testing.assert_allclose(c.img_from_cam(x), cam.project(x)[0], atol=1e-9)
     assert main(["export-colmap", str(tmp_path / "nope"), "--out", str(tmp_path / "c2")]) == 2
     assert not (tmp_path / "c2").exists()
+
+
+@pytest.mark.parametrize("content,msg", [
+    ("image,track,u,v\na,1,2,3\na,1,4,5\n", "observed twice"),
+    ("image,track,u,v\na,x,2,3\n", "integer"),
+    ("image,track,u\na,1,2\n", "missing column"),
+    ("image,track,u,v\n", "no data rows"),
+    ("image,track,u,v\na,1,nan,3\n", "non-finite"),
+])
+def test_bad_tracks_csv(tmp_path, content, msg):
+    from calib.correspondences import InputError
+    from omnisfm.tracks import read_tracks_csv
+
+    (tmp_path / "t.csv").write_text(content)
+    with pytest.raises(InputError, match=msg):
+        read_tracks_csv(tmp_path / "t.csv")
