@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Calibration from rendered images of the default target against the truth (issue "Calibrate
 from images"): for catadioptric cameras with xi 0.8 to 1.0, focal lengths of a few hundred
-pixels and 1 to 3 images (4 x 4 samples per pixel, blur 0.6 px, sensor noise 2 grey levels, vignetting, mirror rim and
+pixels and 1 to 3 images (8 x 8 samples per pixel, blur 0.6 px, sensor noise 2 grey levels, vignetting, mirror rim and
 blind spot), the median and maximum ray-angle error over the image disc the target covers, each
 parameter's error in units of its reported 1-sigma, and how many of the fully visible corners the
 detector found.
@@ -36,14 +36,14 @@ def ray_errors_deg(a: SphereCamera, b: SphereCamera, radius: float) -> np.ndarra
     return ray_angles_deg(a, b, px[np.hypot(px[:, 0] - a.cx, px[:, 1] - a.cy) < radius])
 
 
-def run(size, f, xi, n_views, seed, target):
+def run(size, f, xi, n_views, seed, target, supersample=8):
     cam = SphereCamera(width=size, height=size, xi=xi, fx=f, fy=f, cx=size / 2 + 2.3, cy=size / 2 - 1.7)
     rim, blind = 0.49 * size, 0.05 * size
     with tempfile.TemporaryDirectory() as d:
         truth_ids = {}
         for k, c in enumerate(CENTRES[:n_views]):
             R, t = look_at(0.45 * c)
-            img = render(cam, target, R, t, supersample=4, blur_sigma=0.6, noise_sigma=2.0, vignetting=0.15,
+            img = render(cam, target, R, t, supersample=supersample, blur_sigma=0.6, noise_sigma=2.0, vignetting=0.15,
                          mirror_radius=rim, blind_radius=blind, seed=seed * 10 + k)
             cv2.imwrite(str(Path(d) / f"v{k}.png"), img)
             ids, _, _, _ = visible_corners(cam, target, R, t, mirror_radius=rim, blind_radius=blind, margin_px=8)
@@ -61,6 +61,9 @@ def run(size, f, xi, n_views, seed, target):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--supersample", type=int, default=8,
+                    help="samples per pixel and axis; below about 8 the renderer's own aliasing (~0.05 px, "
+                         "correlated between neighbouring corners) biases the principal point by up to 0.1 px")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.ERROR)
     target = load_target("corner-charuco")
@@ -72,7 +75,7 @@ def main(argv=None) -> int:
         for n_views in (1, 2, 3):
             for seed in range(args.seeds):
                 try:
-                    n, vis, missed, rms, ang, z = run(size, f, xi, n_views, seed, target)
+                    n, vis, missed, rms, ang, z = run(size, f, xi, n_views, seed, target, args.supersample)
                 except Exception as e:  # a configuration that cannot be calibrated is reported, not hidden
                     print(f"| {size} | {f} | {xi} | {n_views} | {seed} | failed: {type(e).__name__}: {e} | | | | | |")
                     continue
