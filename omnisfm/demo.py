@@ -93,7 +93,7 @@ def run_case(case: CameraCase, options: DemoOptions, workdir: Path, progress=Non
     for k, C0 in enumerate(view_centres(n_views)):
         R, t = look_at(C0, up=(0.0, 0.0, 1.0))
         name = f"view{k}.png"
-        img = render(case.camera, target, R, t, supersample=1 if options.quick else 2, blur_sigma=0.6,
+        img = render(case.camera, target, R, t, supersample=2 if options.quick else 3, blur_sigma=0.6,
                      noise_sigma=2.0, vignetting=0.15, mirror_radius=case.mirror_radius,
                      blind_radius=case.blind_radius, seed=options.seed * 100 + k)
         cv2.imwrite(str(folder / name), img)

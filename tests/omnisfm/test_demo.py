@@ -19,8 +19,8 @@ def test_demo_quick(tmp_path, capsys):
             assert abs(r[n]["estimate"] - r[n]["truth"]) < 1.0, (case, n)
         assert 0.05 < r["calibration RMS px"]["estimate"] < 0.6, case
         angles = [v for k, v in r.items() if k.startswith("angle")]
-        assert len(angles) == 3 and all(abs(a["estimate"] - 90) < 0.8 for a in angles), case
-        assert 0.05 < r["mean point error mm"]["estimate"] < 4.0, case
+        assert len(angles) == 3 and all(abs(a["estimate"] - 90) < 0.5 for a in angles), case
+        assert 0.05 < r["mean point error mm"]["estimate"] < 2.0, case
         assert (tmp_path / case / "calib.yaml").exists() and (tmp_path / case / "recon" / "points.csv").exists()
     ents = read_entities(tmp_path / "demo.rrd")
     for case in ("catadioptric", "fisheye"):
