@@ -5,7 +5,8 @@
 - Images where nothing is detected, that cannot be read, or with fewer than the calibration's
   minimum number of corners are left out and named with the reason.
 - After each calibration, corners whose reprojection error exceeds
-  max(options.min_outlier_px, options.outlier_sigmas * 1.4826 * MAD-based sigma) are removed and
+  max(options.min_outlier_px, options.outlier_sigmas * sigma), sigma a robust per-axis scale of
+  the errors (median / 1.1774 plus 1.4826 MAD), are removed and
   the calibration repeated (at most options.outlier_rounds times); each removed corner is reported
   with its image, corner id and error.
 """
@@ -77,7 +78,6 @@ def run(options: ImageCalibrationOptions, images, target, mask=None,
     if len(corr) == 0:
         raise InputError("no image has enough detected corners to calibrate"
                          + (f" ({'; '.join(f'{k}: {v}' for k, v in list(unusable.items())[:3])})" if unusable else ""))
-    first = report.images[0]
     h, w = _image_size(report)
     copts = options.calibration or C.CalibrationOptions(width=w, height=h, distortion=options.distortion,
                                                         tilt=options.tilt)
@@ -89,7 +89,9 @@ def run(options: ImageCalibrationOptions, images, target, mask=None,
             im = result.images[name]
             px, _ = result.camera.project_world(corr.points[idx], im.R_cam_from_world, im.t_cam_from_world)
             err[idx] = np.linalg.norm(px - corr.pixels[idx], axis=1)
-        sigma = 1.4826 * np.median(np.abs(err - np.median(err))) + np.median(err) / 1.1774  # robust scale per axis
+        # robust per-axis scale: the median of a 2D Gaussian's norm is 1.1774 sigma; the MAD term
+        # keeps the limit loose when the errors are not Gaussian (e.g. a few bad images)
+        sigma = 1.4826 * np.median(np.abs(err - np.median(err))) + np.median(err) / 1.1774
         limit = max(options.min_outlier_px, options.outlier_sigmas * sigma)
         bad = err > limit
         if round_ == options.outlier_rounds or not bad.any():
@@ -104,7 +106,6 @@ def run(options: ImageCalibrationOptions, images, target, mask=None,
             unusable[name] = "too few corners left after outlier rejection"
         keep &= np.array([counts.get(str(i), 0) >= MIN_POINTS for i in corr.image], dtype=bool)
         corr, ids = _subset(corr, keep), ids[keep]
-    del first
     return ImageCalibration(result, corr, ids, report, unusable, rejected)
 
 
