@@ -39,6 +39,18 @@ class Scene:
         return Tracks(self.obs_image.copy(), self.obs_point.copy(), px, np.full(len(px), "", dtype=object))
 
 
+def perturb_rays(rays: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarray:
+    """Rotate each unit ray (N, 3) by a Gaussian tangent vector, sigma radians per tangent axis."""
+    a = np.eye(3)[np.argmin(np.abs(rays), axis=1)]
+    b1 = np.cross(rays, a)
+    b1 /= np.linalg.norm(b1, axis=1, keepdims=True)
+    b2 = np.cross(rays, b1)
+    n = rng.normal(scale=sigma, size=(len(rays), 2))
+    th = np.linalg.norm(n, axis=1, keepdims=True)
+    v = (n[:, :1] * b1 + n[:, 1:] * b2) / np.maximum(th, 1e-300)
+    return np.cos(th) * rays + np.sin(th) * v
+
+
 def default_camera(xi: float = 0.9, f: float = 300.0, size: int = 1000) -> SphereCamera:
     return SphereCamera(width=size, height=size, xi=xi, fx=f, fy=f, cx=size / 2, cy=size / 2)
 

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from datasets.scenes import perturb_rays as perturb
 from omnisfm.absolute_pose import (
     AbsolutePoseOptions,
     absolute_angular_errors,
@@ -23,16 +24,6 @@ SIGMA = 1.0 / 300.0
 
 def normalize(v):
     return v / np.linalg.norm(v, axis=-1, keepdims=True)
-
-
-def perturb(rays, sigma, rng):
-    a = np.eye(3)[np.argmin(np.abs(rays), axis=1)]
-    b1 = normalize(np.cross(rays, a))
-    b2 = np.cross(rays, b1)
-    n = rng.normal(scale=sigma, size=(len(rays), 2))
-    th = np.linalg.norm(n, axis=1, keepdims=True)
-    v = (n[:, :1] * b1 + n[:, 1:] * b2) / np.maximum(th, 1e-300)
-    return np.cos(th) * rays + np.sin(th) * v
 
 
 def make_scene(rng, n):

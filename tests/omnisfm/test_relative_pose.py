@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from datasets.scenes import perturb_rays
 from omnisfm.relative_pose import (
     RelativePoseOptions,
     angular_sampson_errors,
@@ -27,17 +28,6 @@ SIGMA_1PX = 1.0 / 300.0  # rad per tangent axis: 1 px at f = 300 px
 
 def normalize(v):
     return v / np.linalg.norm(v, axis=-1, keepdims=True)
-
-
-def perturb_rays(rays, sigma, rng):
-    """Rotate each unit ray by a Gaussian tangent vector (sigma rad per axis)."""
-    a = np.eye(3)[np.argmin(np.abs(rays), axis=1)]
-    b1 = normalize(np.cross(rays, a))
-    b2 = np.cross(rays, b1)
-    n = rng.normal(scale=sigma, size=(len(rays), 2))
-    th = np.linalg.norm(n, axis=1, keepdims=True)
-    v = (n[:, :1] * b1 + n[:, 1:] * b2) / np.maximum(th, 1e-300)
-    return np.cos(th) * rays + np.sin(th) * v
 
 
 def make_scene(rng, n, dmin=2.0, dmax=8.0):
