@@ -23,7 +23,7 @@ import numpy as np
 
 from calib.camera import SphereCamera
 from omnisfm.absolute_pose import AbsolutePoseOptions, estimate_absolute_pose
-from omnisfm.lifting import lift_pixels
+from omnisfm.lifting import lift_pixels, ray_covariances
 from omnisfm.reconstruction import ImagePose, Reconstruction
 from omnisfm.relative_pose import RelativePoseOptions, estimate_relative_pose
 from omnisfm.tracks import Tracks
@@ -108,6 +108,7 @@ def run(options: ReconstructOptions, camera: SphereCamera, tracks: Tracks, masks
         log.info("%d observations outside the image or the model's domain were dropped", n_invalid)
     tracks = tracks.subset(valid)
     rays = rays[valid]
+    covs = ray_covariances(camera, rays)  # pixel noise on the rays, for the two-view refinement
     state = _State(tracks, rays)
     images = [im for im in tracks.image_names()]
     if len(images) < 2:
@@ -134,7 +135,7 @@ def run(options: ReconstructOptions, camera: SphereCamera, tracks: Tracks, masks
         common = state.common(a, b)
         ia = [state.by_image[a][t] for t in common]
         ib = [state.by_image[b][t] for t in common]
-        rel = estimate_relative_pose(rays[ia], rays[ib], rel_opts)
+        rel = estimate_relative_pose(rays[ia], rays[ib], rel_opts, covariances=(covs[ia], covs[ib]))
         if not rel.success:
             reasons.append(f"{a}-{b}: {rel.message}")
             continue

@@ -33,6 +33,10 @@ from scipy.spatial.transform import Rotation
 
 logger = logging.getLogger(__name__)
 
+# Cauchy loss scale of the covariance-weighted refinement, in noise sigmas: 95 % efficiency on
+# Gaussian inliers while outliers that pass the (angular) inlier test weigh little.
+ROBUST_SCALE_SIGMA = 2.4
+
 __all__ = [
     "RelativePoseOptions",
     "RelativePoseResult",
@@ -108,24 +112,31 @@ def epipolar_angular_errors(E: np.ndarray, rays1: np.ndarray, rays2: np.ndarray)
     return np.arcsin(np.clip(np.stack([s1, s2], axis=1), 0.0, 1.0))
 
 
-def angular_sampson_errors(E: np.ndarray, rays1: np.ndarray, rays2: np.ndarray) -> np.ndarray:
-    """Signed angular Sampson error (radians, (N,)) on bearing vectors.
+def angular_sampson_errors(E: np.ndarray, rays1: np.ndarray, rays2: np.ndarray,
+                           cov1: np.ndarray | None = None, cov2: np.ndarray | None = None) -> np.ndarray:
+    """Signed Sampson error (N,) of the epipolar constraint on bearing vectors.
 
-    ``e = r2^T E r1`` divided by the norm of its gradient with respect to
-    tangent (angular) perturbations of both rays:
-    ``e / sqrt(|P1 E^T r2|^2 + |P2 E r1|^2)`` with ``Pk = I - rk rk^T``.
-    To first order this is the smallest total angle
-    ``sqrt(d1^2 + d2^2)`` by which the two rays must be rotated to satisfy
-    the epipolar constraint, i.e. the maximum-likelihood residual for
-    isotropic angular noise of equal size on both rays.
+    ``e = r2^T E r1`` divided by its first-order standard deviation
+    ``sqrt(n1^T S1 n1 + n2^T S2 n2)`` with ``n1 = E^T r2``, ``n2 = E r1`` and
+    ``Sk`` the covariance of ray k:
+      * without covariances ``Sk = Pk = I - rk rk^T`` (isotropic unit angular
+        noise): the error is in radians, to first order the smallest total
+        angle ``sqrt(d1^2 + d2^2)`` by which both rays must turn to satisfy
+        the constraint;
+      * with ``cov1``, ``cov2`` (N, 3, 3), e.g. from
+        :func:`omnisfm.lifting.ray_covariances`, it is in units of the noise,
+        the first-order maximum-likelihood residual for that (pixel) noise.
     """
     n2 = rays1 @ E.T  # E r1
     n1 = rays2 @ E  # E^T r2
     alg = np.einsum("ij,ij->i", rays2, n2)
-    g1 = n1 - np.einsum("ij,ij->i", n1, rays1)[:, None] * rays1
-    g2 = n2 - np.einsum("ij,ij->i", n2, rays2)[:, None] * rays2
-    den = np.sqrt(np.einsum("ij,ij->i", g1, g1) + np.einsum("ij,ij->i", g2, g2))
-    return alg / np.maximum(den, 1e-12)
+    if cov1 is None or cov2 is None:
+        g1 = n1 - np.einsum("ij,ij->i", n1, rays1)[:, None] * rays1
+        g2 = n2 - np.einsum("ij,ij->i", n2, rays2)[:, None] * rays2
+        var = np.einsum("ij,ij->i", g1, g1) + np.einsum("ij,ij->i", g2, g2)
+    else:
+        var = np.einsum("ni,nij,nj->n", n1, cov1, n1) + np.einsum("ni,nij,nj->n", n2, cov2, n2)
+    return alg / np.sqrt(np.maximum(var, 1e-24))
 
 
 # ---------------------------------------------------------------------------
@@ -499,14 +510,13 @@ def _score(
     return mask, err, R, t
 
 
-def _refine(
-    R0: np.ndarray, t0: np.ndarray, rays1: np.ndarray, rays2: np.ndarray, thr: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Minimise signed angular epipolar errors over R (3 dof) and unit t (2 dof).
+def _refine(R0: np.ndarray, t0: np.ndarray, rays1: np.ndarray, rays2: np.ndarray, f_scale: float,
+            cov1: np.ndarray | None = None, cov2: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Minimise the Sampson errors of :func:`angular_sampson_errors` over R (3 dof) and unit t
+    (2 dof), Cauchy loss with scale f_scale (in the residuals' units).
 
     ``R = exp([w]_x) R0`` and ``t = normalize(t0 + a b1 + b b2)`` with (b1, b2)
-    a tangent basis at t0; residuals are the N angular Sampson errors (rad),
-    see :func:`angular_sampson_errors`.
+    a tangent basis at t0.
     """
     t0 = t0 / np.linalg.norm(t0)
     # tangent basis of the unit sphere at t0
@@ -522,10 +532,10 @@ def _refine(
 
     def fun(p):
         R, t = unpack(p)
-        return angular_sampson_errors(_skew(t) @ R, rays1, rays2)
+        return angular_sampson_errors(_skew(t) @ R, rays1, rays2, cov1, cov2)
 
     # Cauchy loss: ~L2 for noise-level residuals, down-weights borderline outliers
-    sol = least_squares(fun, np.zeros(5), method="trf", loss="cauchy", f_scale=0.5 * thr)
+    sol = least_squares(fun, np.zeros(5), method="trf", loss="cauchy", f_scale=f_scale)
     return unpack(sol.x)
 
 
@@ -533,6 +543,8 @@ def estimate_relative_pose(
     rays_in_cam1: np.ndarray,
     rays_in_cam2: np.ndarray,
     options: RelativePoseOptions | None = None,
+    *,
+    covariances: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> RelativePoseResult:
     """Robust relative pose from matched bearing vectors.
 
@@ -541,13 +553,23 @@ def estimate_relative_pose(
     below ``options.max_angular_error_deg`` *and* positive depth along both
     rays.  The best model is refined (``scipy.optimize.least_squares``,
     rotation-vector increment and 2-dof unit translation, Cauchy loss) on its
-    inliers by minimising the angular Sampson error; inliers are recomputed
-    and the refinement repeated until the inlier set is stable.
+    inliers by minimising the Sampson error (:func:`angular_sampson_errors`);
+    inliers are recomputed and the refinement repeated until the inlier set
+    is stable.
 
     Parameters
     ----------
     rays_in_cam1, rays_in_cam2 : (N, 3) matched rays (normalised internally).
     options : :class:`RelativePoseOptions`.
+    covariances : optional ``(cov1, cov2)``, each (N, 3, 3), the rays' noise
+        covariances (:func:`omnisfm.lifting.ray_covariances`; their overall
+        scale does not matter). The refinement then weights each match by
+        its pixel noise (Cauchy scale ``ROBUST_SCALE_SIGMA`` noise sigmas)
+        instead of treating all rays as equally noisy in angle (Cauchy scale
+        half the inlier threshold); RANSAC and the inlier test stay angular.
+        On 1000 px catadioptric pairs (xi 0.9, f 300; one pixel spans 0.36 deg
+        at the centre and about 0.1 deg at the rim) this lowers the
+        translation error by about 20 % (``scripts/bench_two_view.py``).
 
     Returns
     -------
@@ -562,6 +584,13 @@ def estimate_relative_pose(
     rays1, rays2 = _check_rays(rays_in_cam1, rays_in_cam2)
     opt = options or RelativePoseOptions()
     n = rays1.shape[0]
+    cov1 = cov2 = None
+    if covariances is not None:
+        cov1, cov2 = (np.asarray(c, dtype=float) for c in covariances)
+        if cov1.shape != (n, 3, 3) or cov2.shape != (n, 3, 3):
+            raise ValueError(f"covariances must be two (N, 3, 3) arrays with N = {n}, got {cov1.shape} and {cov2.shape}")
+        if not (np.isfinite(cov1).all() and np.isfinite(cov2).all()):
+            return _fail(n, "ray covariances contain NaN or inf (rays outside the camera model's domain?)")
     if opt.minimal_solver not in ("five_point", "eight_point"):
         raise ValueError(f"unknown minimal_solver {opt.minimal_solver!r}")
     sample_size = 5 if opt.minimal_solver == "five_point" else 8
@@ -620,7 +649,10 @@ def estimate_relative_pose(
         for _ in range(5):
             if np.count_nonzero(mask) < 5:
                 break
-            R, t = _refine(R, t, rays1[mask], rays2[mask], thr)
+            if cov1 is None:
+                R, t = _refine(R, t, rays1[mask], rays2[mask], 0.5 * thr)
+            else:
+                R, t = _refine(R, t, rays1[mask], rays2[mask], ROBUST_SCALE_SIGMA, cov1[mask], cov2[mask])
             E = _skew(t) @ R
             err = epipolar_angular_errors(E, rays1, rays2).max(axis=1)
             new_mask = (err <= thr) & _in_front(R, t, rays1, rays2, parallel_cos)

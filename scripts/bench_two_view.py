@@ -1,15 +1,21 @@
 #!/usr/bin/env python3
 """Relative pose accuracy and time on synthetic pairs, side by side with pycolmap.
 
-Pairs: points all around two sphere-model cameras (so many observations have z < 0), projected to
-pixels, 1 px Gaussian noise, 30 % of the matches replaced by random pixels (outliers). Estimators:
-  - omnisfm: lift pixels to rays, omnisfm.relative_pose.estimate_relative_pose on all matches;
+Pairs: points all around two sphere-model cameras (so many observations have z < 0), at 2-8 m
+from a baseline of 0.5 m, projected to pixels, 1 px Gaussian noise, 30 % of the matches replaced
+by random pixels (outliers). Estimators:
+  - omnisfm: lift pixels to rays, omnisfm.relative_pose.estimate_relative_pose on all matches,
+    with the rays' pixel-noise covariances (omnisfm.lifting.ray_covariances), as
+    omnisfm.reconstruct does; "omnisfm (angular)" without them (every ray equally noisy in angle);
   - pycolmap (camera): estimate_relative_pose with EUCM cameras (exact for the sphere model
     without distortion) on the matches it can take: both observations with z > 0 (its EUCM
     returns NaN behind the image plane);
   - pycolmap (rays): its ray overload of estimate_relative_pose on the same rays as omnisfm.
-Reports the median and 90th percentile of the rotation and translation-direction errors, the
-share of the matches each one can use, and the median time.
+Reports the median, 90th percentile and RMS of the rotation and translation-direction errors, the
+share of the matches each one can use, and the median time; and the Cramer-Rao bound of each pair
+(the pose covariance of the maximum-likelihood estimate from the true inliers' pixels with the
+points as nuisance parameters: no unbiased estimator does better), as RMS and as the ratio
+RMS error / RMS bound (1 = statistically efficient).
 
     python scripts/bench_two_view.py [--pairs 40] [--matches 200] [--outliers 0.3] [--noise 1.0]
 """
@@ -24,7 +30,7 @@ import numpy as np
 from calib import so3
 from calib.camera import SphereCamera
 from omnisfm.colmap_export import eucm_params
-from omnisfm.lifting import lift_pixels
+from omnisfm.lifting import lift_pixels, ray_covariances
 from omnisfm.relative_pose import RelativePoseOptions, estimate_relative_pose
 
 
@@ -50,6 +56,31 @@ def make_pair(cam, n, outliers, noise, rng, baseline=0.5):
     px2[bad] = rng.uniform([0, 0], [cam.width - 1, cam.height - 1], size=(int(bad.sum()), 2))
     front = (X[:, 2] > 0) & ((X @ R.T + t)[:, 2] > 0)
     return X, px1, px2, R, t, bad, front
+
+
+def _skew(v):
+    return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+
+
+def two_view_crb(cam, X, R, t, sigma_px=1.0):
+    """Cramer-Rao bound of the relative pose from the pixels of points X (N, 3, in cam1) seen by
+    cam1 = identity and cam2 = (R, t): covariance (5, 5) of (left rotation increment, rad (3);
+    translation direction, rad (2)), the points' 3N coordinates eliminated by the Schur
+    complement of the Fisher information J^T J / sigma^2."""
+    J1 = cam.project_jacobians(X).d_point  # (N, 2, 3)
+    J2 = cam.project_jacobians(X @ R.T + t).d_point
+    d = t / np.linalg.norm(t)
+    b1 = np.cross(d, np.eye(3)[np.argmin(np.abs(d))])
+    b1 /= np.linalg.norm(b1)
+    dt_ddir = np.c_[b1, np.cross(d, b1)] * np.linalg.norm(t)
+    B = np.zeros((len(X), 4, 5))  # d pixels / d pose
+    B[:, 2:, :3] = J2 @ -np.stack([_skew(v) for v in X @ R.T])
+    B[:, 2:, 3:] = J2 @ dt_ddir
+    C = np.concatenate([J1, J2 @ R], axis=1)  # d pixels / d point, (N, 4, 3)
+    BC = np.einsum("nki,nkj->nij", B, C)
+    S = np.einsum("nki,nkj->ij", B, B) - np.einsum("nij,njk,nlk->il", BC,
+                                                    np.linalg.inv(np.einsum("nki,nkj->nij", C, C)), BC)
+    return np.linalg.inv(S) * sigma_px ** 2
 
 
 def errors(R, t, R_true, t_true):
@@ -81,8 +112,10 @@ def main(argv=None) -> int:
     ropts.max_error = 3 * args.noise * np.radians(deg_per_px)  # the ray overload thresholds in radians
     copts = pycolmap.RANSACOptions()
     copts.max_error = 3 * args.noise
-    rows = {"omnisfm": [], "pycolmap camera (z>0 only)": [], "pycolmap rays": []}
-    share = {"omnisfm": [], "pycolmap camera (z>0 only)": [], "pycolmap rays": []}
+    names = ["omnisfm", "omnisfm (angular)", "pycolmap camera (z>0 only)", "pycolmap rays"]
+    rows = {k: [] for k in names}
+    share = {k: [] for k in names}
+    bound = []
     times = {k: [] for k in rows}
     behind = []
     for _ in range(args.pairs):
@@ -91,11 +124,15 @@ def main(argv=None) -> int:
         r1, ok1 = lift_pixels(cam, px1)
         r2, ok2 = lift_pixels(cam, px2)
         ok = ok1 & ok2
-        t0 = time.perf_counter()
-        res = estimate_relative_pose(r1[ok], r2[ok], opts)
-        times["omnisfm"].append(time.perf_counter() - t0)
-        share["omnisfm"].append(ok.mean())
-        rows["omnisfm"].append(errors(res.R_cam2_from_cam1, res.t_cam2_from_cam1, R, t) if res.success else (np.inf,) * 2)
+        S = two_view_crb(cam, X[~bad], R, t, args.noise)
+        bound.append(np.degrees(np.sqrt([np.trace(S[:3, :3]), np.trace(S[3:, 3:])])))
+        for k in ("omnisfm", "omnisfm (angular)"):
+            t0 = time.perf_counter()
+            covs = (ray_covariances(cam, r1[ok]), ray_covariances(cam, r2[ok])) if k == "omnisfm" else None
+            res = estimate_relative_pose(r1[ok], r2[ok], opts, covariances=covs)
+            times[k].append(time.perf_counter() - t0)
+            share[k].append(ok.mean())
+            rows[k].append(errors(res.R_cam2_from_cam1, res.t_cam2_from_cam1, R, t) if res.success else (np.inf,) * 2)
         sel = front & ok  # the matches pycolmap's EUCM can project (outliers included where z > 0 holds)
         t0 = time.perf_counter()
         pr = pycolmap.estimate_relative_pose(pcam, px1[sel], pcam, px2[sel], copts)
@@ -110,14 +147,22 @@ def main(argv=None) -> int:
     print(f"{args.pairs} pairs, {args.matches} matches, {args.outliers:.0%} outliers, {args.noise} px noise, "
           f"xi {cam.xi}, f {cam.fx:.0f}, {cam.width} px (1 px ~ {deg_per_px:.3f} deg near the centre); "
           f"matches with z < 0 in a view: {np.mean(behind):.0%}\n")
-    print("| estimator | matches used | rot median deg | rot p90 | trans dir median deg | trans p90 | failures | time ms |")
-    print("|---|---|---|---|---|---|---|---|")
+    crb = np.array(bound)
+    crb_rms = np.sqrt(np.mean(crb ** 2, axis=0))
+    print("| estimator | matches used | rot median deg | rot p90 | rot RMS / bound | trans dir median deg | trans p90 "
+          "| trans RMS / bound | failures | time ms |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for k, v in rows.items():
         e = np.array(v)
         fin = np.isfinite(e[:, 0])
+        rms = np.sqrt(np.mean(e[fin] ** 2, axis=0))
         print(f"| {k} | {np.mean(share[k]):.0%} | {np.median(e[fin, 0]):.4f} | {np.percentile(e[fin, 0], 90):.4f} | "
-              f"{np.median(e[fin, 1]):.4f} | {np.percentile(e[fin, 1], 90):.4f} | {int((~fin).sum())} | "
-              f"{1000 * np.median(times[k]):.1f} |")
+              f"{rms[0] / crb_rms[0]:.2f} | {np.median(e[fin, 1]):.4f} | {np.percentile(e[fin, 1], 90):.4f} | "
+              f"{rms[1] / crb_rms[1]:.2f} | {int((~fin).sum())} | {1000 * np.median(times[k]):.1f} |")
+    print(f"| Cramer-Rao bound (true inliers) | | {np.median(crb[:, 0]):.4f} | {np.percentile(crb[:, 0], 90):.4f} | "
+          f"RMS {crb_rms[0]:.4f} | {np.median(crb[:, 1]):.4f} | {np.percentile(crb[:, 1], 90):.4f} | "
+          f"RMS {crb_rms[1]:.4f} | | |")
+    print("(the bound's columns are each pair's 1-sigma of the angle, sqrt(trace) of its covariance block)")
     o = np.array(rows["omnisfm"])
     p = np.array(rows["pycolmap camera (z>0 only)"])
     print(f"\nratio of median rotation errors omnisfm / pycolmap (camera): {np.median(o[:, 0]) / np.median(p[:, 0]):.2f}; "

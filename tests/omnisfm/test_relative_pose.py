@@ -244,3 +244,64 @@ def test_antipodal_partner_rays_rejected_by_chirality():
     assert np.all(res.residuals_deg[:15] < 1e-6)  # epipolar-consistent, yet outliers
     assert rot_err_deg(res.R_cam2_from_cam1, R) < 1e-7
     assert dir_err_deg(res.t_cam2_from_cam1, t) < 1e-7
+
+
+def _pixel_noise_pair(seed, xi=1.0, n=200, outliers=0.3):
+    """Points all around, 1 px pixel noise through a 1000 px sphere camera (xi = 1, f = 200: about
+    40 % of the observations have z < 0), 30 % of the second view's pixels replaced by random ones."""
+    from calib.camera import SphereCamera
+    from omnisfm.lifting import lift_pixels
+
+    rng = np.random.default_rng(seed)
+    cam = SphereCamera(width=1000, height=1000, xi=xi, fx=200.0, fy=200.0, cx=500.0, cy=500.0)
+    R = Rotation.from_rotvec(rng.normal(size=3) * 0.3).as_matrix()
+    t = -R @ normalize(rng.normal(size=3))
+    X = normalize(rng.normal(size=(4 * n, 3))) * rng.uniform(2, 8, size=(4 * n, 1))
+    p1, v1 = cam.project(X)
+    p2, v2 = cam.project(X @ R.T + t)
+    keep = np.flatnonzero(v1 & v2 & cam.in_image(p1, -2) & cam.in_image(p2, -2))[:n]
+    px1 = p1[keep] + rng.normal(size=(n, 2))
+    px2 = p2[keep] + rng.normal(size=(n, 2))
+    out = rng.random(n) < outliers
+    px2[out] = rng.uniform(0, 999, size=(out.sum(), 2))
+    r1, ok1 = lift_pixels(cam, px1)
+    r2, ok2 = lift_pixels(cam, px2)
+    ok = ok1 & ok2
+    return cam, R, t, r1[ok], r2[ok], out[ok], np.mean(X[keep, 2] < 0)
+
+
+def test_covariance_weighted_refinement_pixel_noise():
+    # seeds SEED+20..: with the rays' pixel-noise covariances the refinement is the first-order ML
+    # estimate: its normalised Sampson residuals of the true inliers have unit variance, and over
+    # 12 pairs its errors are no larger than the unweighted (angular) refinement's.
+    from omnisfm.lifting import ray_covariances
+
+    err_w, err_u = [], []
+    for k in range(12):
+        cam, R, t, r1, r2, out, behind = _pixel_noise_pair(SEED + 20 + k)
+        assert 0.3 < behind < 0.7
+        covs = (ray_covariances(cam, r1), ray_covariances(cam, r2))
+        opts = RelativePoseOptions(max_angular_error_deg=1.7, seed=np.random.default_rng(SEED))  # 3 px at the centre
+        w = estimate_relative_pose(r1, r2, opts, covariances=covs)
+        u = estimate_relative_pose(r1, r2, opts)
+        assert w.success and u.success, (w.message, u.message)
+        err_w.append([rot_err_deg(w.R_cam2_from_cam1, R), dir_err_deg(w.t_cam2_from_cam1, t)])
+        err_u.append([rot_err_deg(u.R_cam2_from_cam1, R), dir_err_deg(u.t_cam2_from_cam1, t)])
+        if k == 0:
+            E = essential_from_pose(w.R_cam2_from_cam1, w.t_cam2_from_cam1)
+            g = w.inlier_mask & ~out
+            s = angular_sampson_errors(E, r1[g], r2[g], covs[0][g], covs[1][g])
+            assert 0.7 < np.mean(s ** 2) < 1.3
+    err_w, err_u = np.array(err_w), np.array(err_u)
+    assert np.all(err_w[:, 0] < 0.35) and np.all(err_w[:, 1] < 0.8)
+    rms_w, rms_u = np.sqrt(np.mean(err_w ** 2, axis=0)), np.sqrt(np.mean(err_u ** 2, axis=0))
+    assert np.all(rms_w < 1.05 * rms_u), (rms_w, rms_u)
+
+
+def test_covariances_checked():
+    cam, R, t, r1, r2, out, _ = _pixel_noise_pair(SEED + 40, n=60)
+    with pytest.raises(ValueError, match=r"\(N, 3, 3\)"):
+        estimate_relative_pose(r1, r2, covariances=(np.zeros((3, 3, 3)), np.zeros((3, 3, 3))))
+    bad = np.full((len(r1), 3, 3), np.nan)
+    res = estimate_relative_pose(r1, r2, covariances=(bad, bad))
+    assert not res.success and "covariances" in res.message
