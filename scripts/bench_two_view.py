@@ -18,6 +18,7 @@ points as nuisance parameters: no unbiased estimator does better), as RMS and as
 RMS error / RMS bound (1 = statistically efficient).
 
     python scripts/bench_two_view.py [--pairs 40] [--matches 200] [--outliers 0.3] [--noise 1.0]
+        [--xi 0.9] [--f 300] [--size 1000] [--baseline 0.5]
 """
 from __future__ import annotations
 
@@ -100,6 +101,7 @@ def main(argv=None) -> int:
     ap.add_argument("--xi", type=float, default=0.9)
     ap.add_argument("--f", type=float, default=300.0)
     ap.add_argument("--size", type=int, default=1000)
+    ap.add_argument("--baseline", type=float, default=0.5, help="metres; points at 2-8 m")
     ap.add_argument("--seed", type=int, default=1)
     args = ap.parse_args(argv)
     rng = np.random.default_rng(args.seed)
@@ -119,7 +121,7 @@ def main(argv=None) -> int:
     times = {k: [] for k in rows}
     behind = []
     for _ in range(args.pairs):
-        X, px1, px2, R, t, bad, front = make_pair(cam, args.matches, args.outliers, args.noise, rng)
+        X, px1, px2, R, t, bad, front = make_pair(cam, args.matches, args.outliers, args.noise, rng, args.baseline)
         behind.append(1 - front.mean())
         r1, ok1 = lift_pixels(cam, px1)
         r2, ok2 = lift_pixels(cam, px2)
@@ -145,7 +147,7 @@ def main(argv=None) -> int:
         share["pycolmap rays"].append(ok.mean())
         rows["pycolmap rays"].append(_pc_err(pr, R, t))
     print(f"{args.pairs} pairs, {args.matches} matches, {args.outliers:.0%} outliers, {args.noise} px noise, "
-          f"xi {cam.xi}, f {cam.fx:.0f}, {cam.width} px (1 px ~ {deg_per_px:.3f} deg near the centre); "
+          f"baseline {args.baseline} m, xi {cam.xi}, f {cam.fx:.0f}, {cam.width} px (1 px ~ {deg_per_px:.3f} deg near the centre); "
           f"matches with z < 0 in a view: {np.mean(behind):.0%}\n")
     crb = np.array(bound)
     crb_rms = np.sqrt(np.mean(crb ** 2, axis=0))

@@ -62,7 +62,7 @@ from omnisfm import reconstruct as RC  # noqa: E402
 from omnisfm import reconstruction as RIO  # noqa: E402
 from omnisfm import refine as RF  # noqa: E402
 from omnisfm import viz  # noqa: E402
-from omnisfm.lifting import angle_between_deg, lift_pixels  # noqa: E402
+from omnisfm.lifting import angle_between_deg, lift_pixels, ray_covariances  # noqa: E402
 from omnisfm.relative_pose import RelativePoseOptions, estimate_relative_pose  # noqa: E402
 from omnisfm.triangulation import TriangulationOptions, triangulate  # noqa: E402
 
@@ -284,7 +284,8 @@ def run_stereo(seed: int) -> None:
         ok = ok1 & ok2
         m, r1, r2 = m[ok], r1[ok], r2[ok]
         thr = SR.pixel_angle_deg(rig.left, 3.0)
-        rel = estimate_relative_pose(r1, r2, RelativePoseOptions(max_angular_error_deg=thr, seed=rng))
+        rel = estimate_relative_pose(r1, r2, RelativePoseOptions(max_angular_error_deg=thr, seed=rng),
+                                     covariances=(ray_covariances(rig.left, r1), ray_covariances(rig.right, r2)))
         bl = rig.board_pixels("left", name)
         on_board = board_region(bl, L.shape, cols, rows)
         uv = np.rint(fl.pixels[m[:, 0]]).astype(int)

@@ -49,7 +49,7 @@ from calib import image_calibration as IC  # noqa: E402
 from calib.camera import SphereCamera  # noqa: E402
 from calib.targets import load_target  # noqa: E402
 from omnisfm import bundle as B  # noqa: E402
-from omnisfm.lifting import lift_pixels  # noqa: E402
+from omnisfm.lifting import lift_pixels, ray_covariances  # noqa: E402
 from omnisfm.relative_pose import RelativePoseOptions, estimate_relative_pose  # noqa: E402
 from omnisfm.triangulation import TriangulationOptions, triangulate  # noqa: E402
 
@@ -178,7 +178,8 @@ def two_view(rig: Rig, name: str, seed: int = 0, free_intrinsics: tuple = ()) ->
     # and a rotation alone then explains most corners within 3 px (stereo_pair_025: 92 %) although
     # the full model fits them all; the baseline is known to be nonzero here.
     rel = estimate_relative_pose(r1, r2, RelativePoseOptions(max_angular_error_deg=thr, seed=seed,
-                                                             pure_rotation_ratio=1.01))
+                                                             pure_rotation_ratio=1.01),
+                                 covariances=(ray_covariances(rig.left, r1), ray_covariances(rig.right, r2)))
     if not rel.success:
         return None
     m = rel.inlier_mask
