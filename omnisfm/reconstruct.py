@@ -10,6 +10,10 @@
    became visible in two registered images (omnisfm.triangulation, with its angle and error
    thresholds);
 4. recompute every point from all its registered rays and report.
+Every ray carries the covariance of sigma_px pixels of noise (omnisfm.lifting.ray_covariances):
+the two-view refinement and the triangulation weight their residuals by it (one pixel spans
+several times less angle at the rim of a catadioptric image than at its centre), and the point
+covariances are those of that pixel noise.
 
 The joint refinement (omnisfm.bundle) is a separate stage; pipelines chain the two.
 """
@@ -62,8 +66,8 @@ def _sigma_rad(camera: SphereCamera, sigma_px: float) -> float:
 
 
 class _State:
-    def __init__(self, tracks: Tracks, rays: np.ndarray):
-        self.tracks, self.rays = tracks, rays
+    def __init__(self, tracks: Tracks, rays: np.ndarray, covs: np.ndarray):
+        self.tracks, self.rays, self.covs = tracks, rays, covs
         self.by_image: dict[str, dict[int, int]] = {}
         for i, (im, t) in enumerate(zip(tracks.image, tracks.track)):
             self.by_image.setdefault(str(im), {})[int(t)] = i
@@ -81,6 +85,7 @@ class _State:
         N = len(track_ids)
         rays = np.zeros((N, V, 3))
         rays[..., 2] = 1.0
+        covs = np.broadcast_to(np.eye(3), (N, V, 3, 3)).copy()
         observed = np.zeros((N, V), dtype=bool)
         for j, im in enumerate(views):
             obs = self.by_image[im]
@@ -88,10 +93,11 @@ class _State:
                 k = obs.get(t)
                 if k is not None:
                     rays[n, j] = self.rays[k]
+                    covs[n, j] = self.covs[k]
                     observed[n, j] = True
         R = np.array([self.poses[v][0] for v in views])
         t = np.array([self.poses[v][1] for v in views])
-        return triangulate(rays, R, t, options, observed=observed), track_ids
+        return triangulate(rays, R, t, options, observed=observed, ray_covariances=covs), track_ids
 
 
 def run(options: ReconstructOptions, camera: SphereCamera, tracks: Tracks, masks: dict | None = None,
@@ -108,8 +114,8 @@ def run(options: ReconstructOptions, camera: SphereCamera, tracks: Tracks, masks
         log.info("%d observations outside the image or the model's domain were dropped", n_invalid)
     tracks = tracks.subset(valid)
     rays = rays[valid]
-    covs = ray_covariances(camera, rays)  # pixel noise on the rays, for the two-view refinement
-    state = _State(tracks, rays)
+    covs = ray_covariances(camera, rays, options.sigma_px)  # pixel noise on the rays
+    state = _State(tracks, rays, covs)
     images = [im for im in tracks.image_names()]
     if len(images) < 2:
         return ReconstructResult(False, f"need at least two images with valid observations, got {len(images)}", None,

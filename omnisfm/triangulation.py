@@ -254,8 +254,18 @@ def triangulate_linear(
 # ---------------------------------------------------------------------------
 
 
-def _residuals_and_jacobian(X, r, B, R, t, m):
-    """f (N, V, 2) log-map residuals and J (N, V, 2, 3) = df/dX (masked)."""
+def _whitening(B: np.ndarray, ray_covariances: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """W (N, V, 2, 2) with W^T W = (B^T Sigma B)^-1: W f is the tangent residual f in noise sigmas.
+
+    Sigma (N, V, 3, 3) is each ray's covariance (omnisfm.lifting.ray_covariances); unobserved
+    entries (mask m False) get W = I."""
+    C = np.einsum("nvia,nvij,nvjb->nvab", B, np.where(m[..., None, None], ray_covariances, np.eye(3)), B)
+    return np.linalg.inv(np.linalg.cholesky(C))
+
+
+def _residuals_and_jacobian(X, r, B, R, t, m, W=None):
+    """f (N, V, 2) log-map residuals and J (N, V, 2, 3) = df/dX (masked); whitened by W
+    (N, V, 2, 2) when given."""
     p = np.einsum("nvij,nj->nvi", R, X) + t
     rho = np.linalg.norm(p, axis=-1)
     rho_safe = np.where(rho > 0, rho, 1.0)
@@ -271,7 +281,17 @@ def _residuals_and_jacobian(X, r, B, R, t, m):
     wm = m.astype(float)
     f = f * wm[..., None]
     J = J * wm[..., None, None]
+    if W is not None:
+        f = np.einsum("nvab,nvb->nva", W, f)
+        J = np.einsum("nvab,nvbk->nvak", W, J)
     return f, J
+
+
+def _check_covariances(ray_covariances, n: int, v: int) -> np.ndarray:
+    cov = np.asarray(ray_covariances, dtype=float)
+    if cov.shape != (n, v, 3, 3):
+        raise ValueError(f"ray_covariances must have shape ({n}, {v}, 3, 3) like the rays; got {cov.shape}")
+    return cov
 
 
 def refine_points(
@@ -281,12 +301,16 @@ def refine_points(
     t_cams_from_world: np.ndarray,
     observed: np.ndarray | None = None,
     max_iterations: int = 15,
+    ray_covariances: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Vectorised Levenberg-Marquardt refinement of the angular error.
 
     Minimises, per point, ``sum_i |f_i(X)|^2`` where ``f_i`` is the log-map
     residual (module docstring), whose norm is the angle between the observed
-    ray in camera i and the direction from camera i's centre to X.
+    ray in camera i and the direction from camera i's centre to X; with
+    ``ray_covariances`` (N, V, 3, 3) ``sum_i |W_i f_i|^2``, each residual in
+    units of its ray's noise (``W_i^T W_i`` the inverse of the ray's tangent
+    covariance): the maximum-likelihood point for that noise.
 
     Parameters
     ----------
@@ -298,7 +322,8 @@ def refine_points(
     -------
     points_in_world (N, 3) and the Gauss-Newton information ``J^T J``
     (N, 3, 3) in rad^-2 world^-2 at the solution (multiply by
-    ``1 / sigma^2`` for the inverse covariance).
+    ``1 / sigma^2`` for the inverse covariance); with ``ray_covariances``
+    the inverse covariance itself (world^-2).
     """
     X = np.array(points_in_world, dtype=float)
     r, _ = _as_batch_rays(rays_in_cams)
@@ -308,9 +333,10 @@ def refine_points(
     R, t = _broadcast_cameras(R_cams_from_world, t_cams_from_world, n, v)
     m = _as_mask(observed, n, v)
     B = tangent_basis(r)
+    W = None if ray_covariances is None else _whitening(B, _check_covariances(ray_covariances, n, v), m)
     active = np.all(np.isfinite(X), axis=1)
     mu = np.full(n, 1e-4)
-    f, J = _residuals_and_jacobian(np.where(active[:, None], X, 0.0), r, B, R, t, m)
+    f, J = _residuals_and_jacobian(np.where(active[:, None], X, 0.0), r, B, R, t, m, W)
     cost = np.sum(f**2, axis=(1, 2))
     for _ in range(max_iterations):
         if not np.any(active):
@@ -321,7 +347,7 @@ def refine_points(
         delta = -_safe_solve(Hd, g)
         ok = active & np.all(np.isfinite(delta), axis=1)
         Xn = np.where(ok[:, None], X + np.where(ok[:, None], delta, 0.0), X)
-        fn, Jn = _residuals_and_jacobian(np.where(np.isfinite(Xn), Xn, 0.0), r, B, R, t, m)
+        fn, Jn = _residuals_and_jacobian(np.where(np.isfinite(Xn), Xn, 0.0), r, B, R, t, m, W)
         cn = np.sum(fn**2, axis=(1, 2))
         better = ok & (cn <= cost)
         X[better] = Xn[better]
@@ -371,7 +397,8 @@ class TriangulationOptions:
         the point between the directions to two camera centres) is smaller.
     max_error_deg : reject points whose RMS angular error exceeds this.
     sigma_rad : angular noise (radians, per tangent axis) of a ray, used for
-        the covariance ``sigma^2 (J^T J)^-1``.
+        the covariance ``sigma^2 (J^T J)^-1`` when no ray covariances are
+        given to :func:`triangulate`.
     method : initialisation, ``"linear"`` (DLT on rays) or ``"midpoint"``.
     refine : run the angular Levenberg-Marquardt refinement.
     max_iterations : refinement iterations.
@@ -458,6 +485,7 @@ def triangulate(
     t_cams_from_world: np.ndarray,
     options: TriangulationOptions | None = None,
     observed: np.ndarray | None = None,
+    ray_covariances: np.ndarray | None = None,
 ) -> TriangulationResult:
     """Triangulate N points seen in V views, with quality checks.
 
@@ -465,6 +493,11 @@ def triangulate(
     checks (depth along every observed ray > 0, triangulation angle >=
     ``min_angle_deg``, RMS angular error <= ``max_error_deg``) -> covariance
     ``sigma_rad^2 (J^T J)^-1`` from the Gauss-Newton information.
+
+    With ``ray_covariances`` (N, V, 3, 3), each ray's noise covariance
+    (:func:`omnisfm.lifting.ray_covariances` for pixel noise), the refinement
+    weights every residual by its ray's noise (:func:`refine_points`) and
+    the covariance is ``(J^T W^T W J)^-1``; the error check stays angular.
 
     Parameters
     ----------
@@ -498,6 +531,15 @@ def triangulate(
     R = np.where(finite_in[:, None, None, None], R, np.eye(3))
     t = np.where(finite_in[:, None, None], t, 0.0)
     enough = m.sum(axis=1) >= 2
+    B = tangent_basis(r)
+    W = cov_in = None
+    if ray_covariances is not None:
+        cov_in = _check_covariances(ray_covariances, n, v)
+        C = np.einsum("nvia,nvij,nvjb->nvab", B, np.where(np.isfinite(cov_in), cov_in, 0.0), B)
+        pd = (C[..., 0, 0] > 0) & (np.linalg.det(C) > 0) & np.all(np.isfinite(cov_in), axis=(2, 3))
+        finite_in &= np.all(pd | ~m, axis=1)  # a ray's covariance must be finite and span its tangent plane
+        cov_in = np.where((finite_in[:, None] & m)[..., None, None], cov_in, np.eye(3))
+        W = _whitening(B, cov_in, m)
 
     centers = -np.einsum("nvji,nvj->nvi", R, t)
     if opt.method == "linear":
@@ -517,10 +559,12 @@ def triangulate(
     good_init = np.all(np.isfinite(X), axis=1)
     if opt.refine:
         to_refine = good_init & front0
-        Xr, _ = refine_points(np.where(to_refine[:, None], X, np.nan), r, R, t, m, opt.max_iterations)
+        Xr, _ = refine_points(np.where(to_refine[:, None], X, np.nan), r, R, t, m, opt.max_iterations, cov_in)
         X = np.where(to_refine[:, None], Xr, X)
     Xz = np.where(np.isfinite(X), X, 0.0)
-    f, J = _residuals_and_jacobian(Xz, r, B=tangent_basis(r), R=R, t=t, m=m)
+    f, J = _residuals_and_jacobian(Xz, r, B, R, t, m)
+    if W is not None:
+        J = np.einsum("nvab,nvbk->nvak", W, J)
     H = np.einsum("nvai,nvaj->nij", J, J)
     nv = np.maximum(m.sum(axis=1), 1)
     rms = np.sqrt(np.sum(f**2, axis=(1, 2)) / nv)
@@ -533,7 +577,7 @@ def triangulate(
         ev = np.linalg.eigvalsh(H[okH])
         inv_ok = ev[:, 0] > 1e-14 * np.maximum(ev[:, -1], 1e-300)
         idx = np.flatnonzero(okH)[inv_ok]
-        cov[idx] = opt.sigma_rad**2 * np.linalg.inv(H[idx])
+        cov[idx] = (opt.sigma_rad**2 if W is None else 1.0) * np.linalg.inv(H[idx])
 
     reason = np.full(n, "ok", dtype=object)
     # order matters: the first failing check is reported

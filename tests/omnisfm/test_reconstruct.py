@@ -31,6 +31,18 @@ def _check_against_truth(scene, rec, max_rot_deg, max_center_rel):
     return np.median(err / depth)
 
 
+def _rms_reprojection_px(rec, cam):
+    index = rec.point_index()
+    d = []
+    for name, im in rec.images.items():
+        sel = rec.obs_image == name
+        X = rec.points_in_world[[index[int(t)] for t in rec.obs_track[sel]]]
+        px, ok = cam.project_world(X, im.R_cam_from_world, im.t_cam_from_world)
+        assert ok.all()
+        d.append(np.linalg.norm(px - rec.obs_pixels[sel], axis=1))
+    return float(np.sqrt(np.mean(np.concatenate(d) ** 2)))
+
+
 @pytest.mark.parametrize("xi", [0.0, 0.6, 1.0])
 def test_reconstructs_scene_with_points_behind(xi):
     cam = default_camera(xi=xi, f={0.0: 250.0, 0.6: 120.0, 1.0: 250.0}[xi])
@@ -45,7 +57,9 @@ def test_reconstructs_scene_with_points_behind(xi):
     # asserted in the refinement tests): every pose and point right to within a few percent.
     rel = _check_against_truth(scene, rec, max_rot_deg=1.0, max_center_rel=0.1)
     assert rel < 0.03
-    assert np.sqrt(np.mean(rec.error_deg**2)) < 0.5
+    # reprojection residuals at the noise level: below the RMS distance sqrt(2) px of the added 1 px
+    # noise itself (the fit absorbs part of it), far above zero
+    assert 0.8 < _rms_reprojection_px(rec, cam) < np.sqrt(2)
 
 
 def test_outliers_are_rejected():

@@ -165,3 +165,45 @@ def test_non_finite_and_shape_errors():
         triangulate(rays, np.zeros((3, 3, 3)), np.zeros((3, 3)))
     with pytest.raises(ValueError, match=r"\(5, 2\)"):
         triangulate(np.zeros((5, 2)), R, t)
+
+
+@pytest.mark.parametrize("v", [2, 3])
+def test_covariance_from_pixel_noise(v):
+    # seed SEED+40+v: 1 px pixel noise through a catadioptric camera (xi 0.9, f 300), where one
+    # pixel spans 0.36 deg at the centre and ~0.1 deg at the rim. With the rays' covariances the
+    # point covariances match the errors (Mahalanobis^2 ~ chi^2 with 3 dof) and the points are at
+    # least as accurate as with equal angular weights; the centre's angular sigma for every ray
+    # overstates the uncertainty.
+    from calib.camera import SphereCamera
+    from omnisfm.lifting import lift_pixels, ray_covariances
+
+    cam = SphereCamera(width=1000, height=1000, xi=0.9, fx=300.0, fy=300.0, cx=500.0, cy=500.0)
+    rng = np.random.default_rng(SEED + 40 + v)
+    R, t, C, X, _ = make_scene(rng, 1500, v)
+    P = np.einsum("vij,nj->nvi", R, X) + t
+    px, ok = cam.project(P.reshape(-1, 3))
+    ok &= cam.in_image(px, -5)
+    rays, ok2 = lift_pixels(cam, px + rng.normal(size=px.shape))
+    keep = (ok & ok2).reshape(-1, v).all(axis=1)
+    rays = rays.reshape(-1, v, 3)[keep]
+    covs = ray_covariances(cam, rays.reshape(-1, 3)).reshape(-1, v, 3, 3)
+    X = X[keep]
+    sigma_centre = (1 + cam.xi) / cam.fx
+    opts = TriangulationOptions(sigma_rad=sigma_centre, max_error_deg=2.0, min_angle_deg=2.0)
+    w = triangulate(rays, R, t, opts, ray_covariances=covs)
+    u = triangulate(rays, R, t, opts)
+    good = w.success & u.success
+    assert good.sum() > max(300, 0.9 * keep.sum())
+    ew, eu = w.points_in_world[good] - X[good], u.points_in_world[good] - X[good]
+    m2w = np.einsum("ni,nij,nj->n", ew, np.linalg.inv(w.covariance[good]), ew)
+    m2u = np.einsum("ni,nij,nj->n", eu, np.linalg.inv(u.covariance[good]), eu)
+    assert 2.6 < m2w.mean() < 3.4
+    assert m2u.mean() < 2.0  # overstated
+    assert np.sqrt(np.mean(ew ** 2)) < 1.02 * np.sqrt(np.mean(eu ** 2))
+    with pytest.raises(ValueError, match="ray_covariances"):
+        triangulate(rays, R, t, opts, ray_covariances=covs[:, :1])
+    bad = covs.copy()
+    bad[0, 0] = np.nan
+    bad[1, 0] = 0.0
+    res = triangulate(rays, R, t, opts, ray_covariances=bad)
+    assert res.reason[0] == res.reason[1] == "non-finite input"
