@@ -37,7 +37,8 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from .triangulation import angular_residuals, tangent_basis
+from .relative_pose import ROBUST_SCALE_SIGMA
+from .triangulation import angular_residuals, tangent_basis, whitening
 
 logger = logging.getLogger(__name__)
 
@@ -277,18 +278,23 @@ def _point_spread(points: np.ndarray) -> float:
     return float(s[1] / s[0]) if s[0] > 0 else 0.0
 
 
-def _refine(R0, t0, rays, points, thr):
-    """Minimise the log-map angular residuals over ``R = exp([w]_x) R0``, ``t = t0 + dt``."""
+def _refine(R0, t0, rays, points, thr, covariances=None):
+    """Minimise the log-map angular residuals over ``R = exp([w]_x) R0``, ``t = t0 + dt``; with the
+    rays' covariances (N, 3, 3) each residual is whitened to noise sigmas (Cauchy scale
+    ROBUST_SCALE_SIGMA), else Cauchy scale half the inlier threshold."""
     B = tangent_basis(rays)
+    W = None if covariances is None else whitening(B, covariances)
 
     def unpack(p):
         return Rotation.from_rotvec(p[:3]).as_matrix() @ R0, t0 + p[3:]
 
     def fun(p):
         R, t = unpack(p)
-        return angular_residuals(rays, points @ R.T + t, B).ravel()
+        f = angular_residuals(rays, points @ R.T + t, B)
+        return (f if W is None else np.einsum("nab,nb->na", W, f)).ravel()
 
-    sol = least_squares(fun, np.zeros(6), method="trf", loss="cauchy", f_scale=0.5 * thr)
+    sol = least_squares(fun, np.zeros(6), method="trf", loss="cauchy",
+                        f_scale=0.5 * thr if W is None else ROBUST_SCALE_SIGMA)
     return unpack(sol.x)
 
 
@@ -296,6 +302,8 @@ def estimate_absolute_pose(
     rays_in_cam: np.ndarray,
     points_in_world: np.ndarray,
     options: AbsolutePoseOptions | None = None,
+    *,
+    covariances: np.ndarray | None = None,
 ) -> AbsolutePoseResult:
     """Robust absolute pose: P3P-on-rays RANSAC + angular refinement.
 
@@ -304,6 +312,10 @@ def estimate_absolute_pose(
     rays_in_cam : (N, 3) observed rays in the camera frame (normalised here).
     points_in_world : (N, 3) corresponding world points.
     options : :class:`AbsolutePoseOptions`.
+    covariances : optional (N, 3, 3) noise covariances of the rays
+        (:func:`omnisfm.lifting.ray_covariances`): the refinement then weights
+        each residual by its ray's (pixel) noise; RANSAC and the inlier test
+        stay angular.
 
     Returns
     -------
@@ -319,6 +331,12 @@ def estimate_absolute_pose(
     n = rays.shape[0]
     if not (np.all(np.isfinite(rays)) and np.all(np.isfinite(pts))):
         return _fail(n, "input contains NaN or inf")
+    if covariances is not None:
+        covariances = np.asarray(covariances, dtype=float)
+        if covariances.shape != (n, 3, 3):
+            raise ValueError(f"covariances must have shape ({n}, 3, 3) like the rays; got {covariances.shape}")
+        if not np.isfinite(covariances).all():
+            return _fail(n, "ray covariances contain NaN or inf (rays outside the camera model's domain?)")
     if n < 4:
         return _fail(n, f"too few points: {n} < 4")
     norms = np.linalg.norm(rays, axis=1)
@@ -355,7 +373,7 @@ def estimate_absolute_pose(
         for _ in range(5):
             if np.count_nonzero(mask) < 4:
                 break
-            R, t = _refine(R, t, rays[mask], pts[mask], thr)
+            R, t = _refine(R, t, rays[mask], pts[mask], thr, None if covariances is None else covariances[mask])
             new_mask = absolute_angular_errors(R, t, rays, pts) <= thr
             if np.count_nonzero(new_mask) < 4 or np.array_equal(new_mask, mask):
                 break

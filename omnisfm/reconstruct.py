@@ -11,7 +11,7 @@
    thresholds);
 4. recompute every point from all its registered rays and report.
 Every ray carries the covariance of sigma_px pixels of noise (omnisfm.lifting.ray_covariances):
-the two-view refinement and the triangulation weight their residuals by it (one pixel spans
+the two-view and absolute pose refinements and the triangulation weight their residuals by it (one pixel spans
 several times less angle at the rim of a catadioptric image than at its centre), and the point
 covariances are those of that pixel noise.
 
@@ -176,8 +176,8 @@ def run(options: ReconstructOptions, camera: SphereCamera, tracks: Tracks, masks
             deferred[im] = f"sees only {counts[im]} triangulated points"
             continue
         ts = [t for t in state.by_image[im] if t in state.points]
-        ab = estimate_absolute_pose(rays[[state.by_image[im][t] for t in ts]], np.array([state.points[t] for t in ts]),
-                                    abs_opts)
+        k = [state.by_image[im][t] for t in ts]
+        ab = estimate_absolute_pose(rays[k], np.array([state.points[t] for t in ts]), abs_opts, covariances=covs[k])
         if not ab.success:
             unregistered[im] = ab.message
             continue

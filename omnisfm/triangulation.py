@@ -33,6 +33,7 @@ __all__ = [
     "TriangulatedPoint",
     "tangent_basis",
     "angular_residuals",
+    "whitening",
     "triangulate_midpoint",
     "triangulate_linear",
     "refine_points",
@@ -254,13 +255,17 @@ def triangulate_linear(
 # ---------------------------------------------------------------------------
 
 
-def _whitening(B: np.ndarray, ray_covariances: np.ndarray, m: np.ndarray) -> np.ndarray:
-    """W (N, V, 2, 2) with W^T W = (B^T Sigma B)^-1: W f is the tangent residual f in noise sigmas.
-
-    Sigma (N, V, 3, 3) is each ray's covariance (omnisfm.lifting.ray_covariances); unobserved
-    entries (mask m False) get W = I."""
-    C = np.einsum("nvia,nvij,nvjb->nvab", B, np.where(m[..., None, None], ray_covariances, np.eye(3)), B)
+def whitening(basis: np.ndarray, ray_covariances: np.ndarray) -> np.ndarray:
+    """W (..., 2, 2) with W^T W = (B^T Sigma B)^-1 for tangent bases B (..., 3, 2) of rays with
+    covariances Sigma (..., 3, 3) (omnisfm.lifting.ray_covariances): W f expresses a tangent
+    residual f (radians, in the basis B) in units of the ray's noise."""
+    C = np.einsum("...ia,...ij,...jb->...ab", basis, ray_covariances, basis)
     return np.linalg.inv(np.linalg.cholesky(C))
+
+
+def _whitening(B: np.ndarray, ray_covariances: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """:func:`whitening` for (N, V) rays; unobserved entries (mask m False) get W = I."""
+    return whitening(B, np.where(m[..., None, None], ray_covariances, np.eye(3)))
 
 
 def _residuals_and_jacobian(X, r, B, R, t, m, W=None):

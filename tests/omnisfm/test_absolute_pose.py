@@ -140,3 +140,37 @@ def test_shape_errors():
         estimate_absolute_pose(np.ones((5, 3)), np.ones((4, 3)))
     with pytest.raises(ValueError, match=r"\(4, 3\)"):
         p3p(np.ones((4, 3)), np.ones((4, 3)))
+
+
+def test_covariance_weighted_with_pixel_noise():
+    # seeds SEED+50..: 1 px pixel noise through a catadioptric camera (xi 0.9, f 300), 30 %
+    # random outliers; with the rays' covariances the pose is right and, over 10 scenes, at least
+    # as accurate (RMS) as with equal angular weights.
+    from calib.camera import SphereCamera
+    from omnisfm.lifting import lift_pixels, ray_covariances
+
+    cam = SphereCamera(width=1000, height=1000, xi=0.9, fx=300.0, fy=300.0, cx=500.0, cy=500.0)
+    ew, eu = [], []
+    for k in range(10):
+        rng = np.random.default_rng(SEED + 50 + k)
+        R, t, rays, Xw = make_scene(rng, 600)
+        px, ok = cam.project(rays)
+        ok &= cam.in_image(px, -2)
+        px, Xw = px[ok][:200], Xw[ok][:200]
+        noisy = px + rng.normal(size=px.shape)
+        out = rng.random(len(px)) < 0.3
+        noisy[out] = rng.uniform(100, 900, size=(out.sum(), 2))
+        r, ok = lift_pixels(cam, noisy)
+        r, Xw = r[ok], Xw[ok]
+        opts = AbsolutePoseOptions(max_angular_error_deg=1.1, seed=np.random.default_rng(SEED))
+        w = estimate_absolute_pose(r, Xw, opts, covariances=ray_covariances(cam, r))
+        u = estimate_absolute_pose(r, Xw, opts)
+        assert w.success and u.success
+        ew.append(rot_err_deg(w.R_cam_from_world, R))
+        eu.append(rot_err_deg(u.R_cam_from_world, R))
+    assert max(ew) < 0.1  # measured: 0.011-0.056 deg
+    assert np.sqrt(np.mean(np.square(ew))) < 1.02 * np.sqrt(np.mean(np.square(eu)))
+    with pytest.raises(ValueError, match=r"\(5, 3, 3\)"):
+        estimate_absolute_pose(r, Xw, covariances=np.zeros((5, 3, 3)))
+    res = estimate_absolute_pose(r, Xw, covariances=np.full((len(r), 3, 3), np.nan))
+    assert not res.success and "covariances" in res.message
