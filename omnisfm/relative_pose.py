@@ -439,6 +439,9 @@ class RelativePoseOptions:
     min_ray_spread : minimum ratio of the second to the first singular value
         of the ray scatter (both images); below it all rays are on one line
         through the centre and the problem is degenerate.
+    max_normalized_error : with ray covariances, an inlier's Sampson error
+        must also be within this many noise sigmas (besides the angular
+        threshold).
     """
 
     max_angular_error_deg: float = 0.5
@@ -451,6 +454,7 @@ class RelativePoseOptions:
     minimal_solver: str = "five_point"
     pure_rotation_ratio: float = 0.9
     min_ray_spread: float = 1e-3
+    max_normalized_error: float = 4.0
 
 
 @dataclass(frozen=True)
@@ -643,7 +647,19 @@ def estimate_relative_pose(
     if best_mask is None or best_count < sample_size:
         return _fail(n, f"RANSAC found no model with at least {sample_size} inliers", it)
 
-    R, t, mask = best_R, best_t, best_mask
+    def inliers(R, t):
+        """Angular error within the threshold, in front along both rays and, with covariances,
+        a normalised Sampson error within max_normalized_error sigmas (near the rim of a
+        catadioptric image the angular threshold spans many noise sigmas: an outlier lying within
+        it but far off in sigmas would otherwise pull the refinement)."""
+        E = _skew(t) @ R
+        ok = (epipolar_angular_errors(E, rays1, rays2).max(axis=1) <= thr) & _in_front(R, t, rays1, rays2, parallel_cos)
+        if cov1 is not None:
+            ok &= np.abs(angular_sampson_errors(E, rays1, rays2, cov1, cov2)) <= opt.max_normalized_error
+        return ok
+
+    R, t = best_R, best_t
+    mask = best_mask if cov1 is None else inliers(R, t)
     if opt.refine:
         # refine on the inliers, recompute the inliers, repeat until stable
         for _ in range(5):
@@ -653,15 +669,13 @@ def estimate_relative_pose(
                 R, t = _refine(R, t, rays1[mask], rays2[mask], 0.5 * thr)
             else:
                 R, t = _refine(R, t, rays1[mask], rays2[mask], ROBUST_SCALE_SIGMA, cov1[mask], cov2[mask])
-            E = _skew(t) @ R
-            err = epipolar_angular_errors(E, rays1, rays2).max(axis=1)
-            new_mask = (err <= thr) & _in_front(R, t, rays1, rays2, parallel_cos)
+            new_mask = inliers(R, t)
             if np.count_nonzero(new_mask) < 5 or np.array_equal(new_mask, mask):
                 break
             mask = new_mask
     E = _skew(t) @ R
     residuals = np.rad2deg(epipolar_angular_errors(E, rays1, rays2).max(axis=1))
-    mask = (residuals <= opt.max_angular_error_deg) & _in_front(R, t, rays1, rays2, parallel_cos)
+    mask = inliers(R, t)
     n_in = int(np.count_nonzero(mask))
 
     # chance level: a random ray pair is within thr of an epipolar plane with
