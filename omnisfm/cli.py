@@ -351,7 +351,7 @@ def _stage_progress(label: str):
 @click.option("--tracks", "tracks_path", type=click.Path(dir_okay=False), help="CSV image,track,u,v[,plane].")
 @click.option("--images", "images_dir", type=click.Path(file_okay=False), help="Folder of images (SIFT matching).")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Reconstruction folder.")
-@click.option("--sigma-px", default=1.0, show_default=True, type=float, help="Pixel noise (sets the thresholds).")
+@click.option("--sigma-px", default=1.0, show_default=True, type=float, help="Pixel noise: sets the thresholds and weights every ray by its pixel noise.")
 @click.option("--threshold-deg", type=float, help="Angular inlier threshold (default: from --sigma-px).")
 @click.option("--min-angle-deg", default=1.0, show_default=True, type=float, help="Minimum triangulation angle.")
 @click.option("--mask", "mask_spec", default="auto", show_default=True,
