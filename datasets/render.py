@@ -174,3 +174,47 @@ def visible_corners(camera: SphereCamera, target: Target, R_cam_from_target, t_c
             if f < 0 or board_faces[f].label != labels[i]:
                 valid[i] = False
     return ids[valid], labels[valid], px[valid], P[valid]
+
+
+def visible_markers(camera: SphereCamera, target: Target, R_cam_from_target, t_cam_from_target,
+                    mirror_radius: float | None = None, blind_radius: float | None = None, center=None,
+                    margin_px: float = 4.0, partly: bool = False) -> set[int]:
+    """Ids of the ChArUco markers that are fully visible: their whole outline (6 points per side)
+    projects into the image, inside the mirror and outside the blind disc by `margin_px`, and is
+    not occluded by another face. partly=True: the markers of which any point of a 7 x 7 grid
+    over the marker (outline included) is visible so (margin 0): a detected id outside this set is
+    a false id. The ground truth for marker detection tests."""
+    R = np.asarray(R_cam_from_target, float)
+    t = np.asarray(t_cam_from_target, float)
+    cxm, cym = (camera.cx, camera.cy) if center is None else (float(center[0]), float(center[1]))
+    margin = 0.0 if partly else float(margin_px)
+    s = np.linspace(0, 1, 6 if not partly else 7)
+    if partly:
+        a, b = (x.ravel() for x in np.meshgrid(s, s))
+    else:  # the outline: the four sides
+        a = np.r_[s, np.ones_like(s), s[::-1], np.zeros_like(s)]
+        b = np.r_[np.zeros_like(s), s, np.ones_like(s), s[::-1]]
+    board_faces = [f for f in target.faces if f.kind != "points"]
+    out: set[int] = set()
+    for fi, f in enumerate(board_faces):
+        if f.kind != "charuco":
+            continue
+        board = f.charuco_board()
+        for mid, obj in zip(np.asarray(board.getIds()).ravel(), board.getObjPoints()):
+            P = np.asarray(obj, float).reshape(4, 3)  # corners in order: (0, 0), (1, 0), (1, 1), (0, 1)
+            X = P[0] + a[:, None] * (P[1] - P[0]) + b[:, None] * (P[3] - P[0])
+            px, ok = camera.project_world(X @ f.R_target_from_face.T + f.t_target_from_face, R, t)
+            ok &= camera.in_image(px, margin=-margin)
+            r = np.hypot(px[:, 0] - cxm, px[:, 1] - cym)
+            if mirror_radius is not None:
+                ok &= r < mirror_radius - margin
+            if blind_radius is not None:
+                ok &= r > blind_radius + margin
+            if not (ok.any() if partly else ok.all()):
+                continue
+            idx = np.full(len(px), -2)
+            idx[ok] = trace(camera, target, R, t, px[ok])[0]
+            hit = idx == fi
+            if hit.any() if partly else hit.all():
+                out.add(int(mid))
+    return out
