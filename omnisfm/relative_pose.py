@@ -566,14 +566,16 @@ def estimate_relative_pose(
     rays_in_cam1, rays_in_cam2 : (N, 3) matched rays (normalised internally).
     options : :class:`RelativePoseOptions`.
     covariances : optional ``(cov1, cov2)``, each (N, 3, 3), the rays' noise
-        covariances (:func:`omnisfm.lifting.ray_covariances`; their overall
-        scale does not matter). The refinement then weights each match by
-        its pixel noise (Cauchy scale ``ROBUST_SCALE_SIGMA`` noise sigmas)
-        instead of treating all rays as equally noisy in angle (Cauchy scale
-        half the inlier threshold); RANSAC and the inlier test stay angular.
-        On 1000 px catadioptric pairs (xi 0.9, f 300; one pixel spans 0.36 deg
-        at the centre and about 0.1 deg at the rim) this lowers the
-        translation error by about 20 % (``scripts/bench_two_view.py``).
+        covariances (:func:`omnisfm.lifting.ray_covariances` with the true
+        pixel sigma). The refinement then weights each match by its pixel
+        noise (Cauchy scale ``ROBUST_SCALE_SIGMA`` noise sigmas) instead of
+        treating all rays as equally noisy in angle (Cauchy scale half the
+        inlier threshold), and inliers must also lie within
+        ``options.max_normalized_error`` sigmas; RANSAC stays angular. On
+        1000 px catadioptric pairs (xi 0.9, f 300; one pixel spans 0.36 deg
+        at the centre and about 0.1 deg at the rim) the RMS rotation and
+        translation errors fall from 1.19x and 1.25x the Cramer-Rao bound to
+        1.02x and 1.03x (``scripts/bench_two_view.py --pairs 100``).
 
     Returns
     -------
