@@ -77,8 +77,9 @@ def coverage(det, cam, R, t, target):
     vis = visible_markers(cam, target, R, t, rim, blind, margin_px=4.0)
     partly = visible_markers(cam, target, R, t, rim, blind, partly=True)
     truth = marker_truth(cam, target, R, t)
-    misplaced = sorted(set(int(m) for m, c in zip(det.marker_ids, det.marker_corners) if int(m) in partly and (
-        list(det.marker_ids).count(m) > 1 or np.linalg.norm(c.mean(axis=0) - truth[int(m)][0]) > 0.5 * truth[int(m)][1])))
+    ids = [int(m) for m in det.marker_ids]
+    misplaced = sorted(set(m for m, c in zip(ids, det.marker_corners) if m in partly and (
+        ids.count(m) > 1 or np.linalg.norm(c.mean(axis=0) - truth[m][0]) > 0.5 * truth[m][1])))
     return vis, sorted(vis - found), sorted(found - partly), misplaced
 
 

@@ -8,11 +8,11 @@ import pytest
 from calib import so3
 from calib.camera import SphereCamera
 from calib.correspondences import InputError, read_csv, write_csv
-from calib.detect import (_charuco_geometry, detect_charuco_opencv, detect_image, detect_images, draw_detections,
-                          estimate_mirror_mask)
+from calib.detect import (_aruco_detector, _charuco_geometry, detect_charuco_opencv, detect_image, detect_images,
+                          draw_detections, estimate_mirror_mask)
 from calib.targets import load_target
-from datasets.render import render, trace
-from datasets.simulate import camera_pose
+from datasets.render import render, trace, visible_markers
+from datasets.simulate import camera_pose, look_at
 
 DATASETS = Path(__file__).resolve().parents[2].parent / "shared" / "datasets"
 CATA = SphereCamera(width=1000, height=1000, xi=0.9, fx=300, fy=300, cx=500, cy=500, k1=-0.05, k2=0.01,
@@ -82,6 +82,35 @@ def test_charuco_detection_on_rendered_catadioptric_image(scenes, scene):
     pts, labels = tgt.lookup(det.ids)
     assert np.array_equal(det.points, pts) and list(det.labels) == list(labels)
     assert len(np.unique(det.ids)) == len(det.ids)
+
+
+def test_no_fully_visible_marker_missed_at_800_px():
+    """800 x 800, f 240, xi 0.9 (markers of 9 to 16 px, about 2 px per code cell), two views of
+    scripts/rendered_calibration.py, noise seed 1: ArUco alone misses 57 (first view) and 48, 102
+    and 117 (second); the marker retry finds every fully visible marker, with its corners near
+    the truth, and reports no marker that is not visible, no id twice and none misplaced."""
+    tgt = load_target("corner-charuco")
+    cam = SphereCamera(width=800, height=800, xi=0.9, fx=240, fy=240, cx=402.3, cy=398.3)
+    rim, blind = 392.0, 40.0
+    aruco_missed = 0
+    for c in ([1, 1, 1.1], [1.15, 0.95, 1]):
+        R, t = look_at(0.45 * np.array(c) / np.linalg.norm(c))
+        im = render(cam, tgt, R, t, supersample=2, blur_sigma=0.6, noise_sigma=2.0, mirror_radius=rim,
+                    blind_radius=blind, seed=1)
+        det = detect_image(im, tgt)
+        vis = visible_markers(cam, tgt, R, t, rim, blind, margin_px=4.0)
+        partly = visible_markers(cam, tgt, R, t, rim, blind, partly=True)
+        found = [int(m) for m in det.marker_ids]
+        assert len(vis) == 108 and vis <= set(found), sorted(vis - set(found))
+        assert set(found) <= partly and len(found) == len(set(found))
+        for m, mc in zip(found, det.marker_corners):
+            f = tgt.faces[[k for k, fc in enumerate(tgt.faces) if m in fc.marker_ids][0]]
+            obj = np.asarray(f.charuco_board().getObjPoints())[list(f.marker_ids).index(m)]
+            truth, _ = cam.project_world(obj @ f.R_target_from_face.T + f.t_target_from_face, R, t)
+            assert np.linalg.norm(mc - truth, axis=1).max() < 4.0, m  # ArUco's corners are up to 3 px off
+        _, ids, _ = _aruco_detector("DICT_4X4_250").detectMarkers(im)
+        aruco_missed += len(vis - set(np.ravel(ids).tolist()))
+    assert aruco_missed >= 3  # the case the retry is for
 
 
 def test_more_corners_than_plain_charuco_detector(scenes):
