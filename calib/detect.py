@@ -43,12 +43,12 @@ blurred ones; about 2 px per code cell at 800 px images):
 Retried markers are appended to marker_corners / marker_ids (their corners: the prediction, or
 ArUco's in the crop); the chessboard corners are unchanged (an extra grow round seeded by them
 added 2 corners in 18 views at 800 px). Measured with scripts/detection_coverage.py (rendered,
-blur 0.6 px, noise 2, vignetting 0.15; fully visible = whole outline inside the rim and outside
-the blind spot by 4 px, unoccluded; 6 views each, 3 of them random; xi 0.8, 0.9, 1.0): before,
-ArUco alone missed 45 of 1916 fully visible markers at 800 px / f 240, 0 of 1920 at 1000 px /
-f 300 and 2 of 1924 at 1300 px / f 400, and reported 27 false or misplaced ids over the 54
-views; with the retry: none missed, no false or misplaced id (the same with 8 x 8
-supersampling).
+2 x 2 samples per pixel, blur 0.6 px, noise 2, vignetting 0.15; fully visible = whole outline
+inside the rim and outside the blind spot by 4 px, unoccluded; the benchmark's 3 views and 3
+random ones per case, xi 0.8, 0.9 and 1.0): before, ArUco alone missed 45 of 1916 fully
+visible markers at 800 px / f 240, 0 of 1920 at 1000 px / f 300 and 2 of 1924 at 1300 px /
+f 400, and reported 28 false or misplaced ids in the 54 views; with the retry none is missed
+and no false or misplaced id reported.
 
 Checkerboard faces: cv2.findChessboardCornersSB (then the classic cv2.findChessboardCorners with
 cv2.cornerSubPix as a fall-back), one face after the other from the largest; a found board is
