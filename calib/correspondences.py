@@ -16,13 +16,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from calib.errors import InputError
+
 REQUIRED = ("image", "X", "Y", "Z", "u", "v")
 OPTIONAL = ("plane",)
 HEADER = ("image", "plane", "X", "Y", "Z", "u", "v")
-
-
-class InputError(ValueError):
-    """Bad user input; the message is one line that names the problem."""
 
 
 @dataclass(frozen=True)

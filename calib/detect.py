@@ -27,7 +27,9 @@ have no 180-degree ambiguity.
 
 Markers: ids on no face of the dictionary and ids ArUco reads twice are dropped before the
 corners are predicted (misreads: a marker read as a foreign id, or as the id of another visible
-marker). Then a marker-level retry finds the markers ArUco missed (small, sheared,
+marker), and after it the markers more than half a side from where the face's accepted corners
+(or other markers) put them (`_markers_on_grid`: e.g. a marker read as the id of one on another
+face, hidden). Then a marker-level retry finds the markers ArUco missed (small, sheared,
 blurred ones; about 2 px per code cell at 800 px images):
   * `_retry_markers`: where the local homography of accepted corners (the square's own four, or
     its neighbours within 1.5 or 2.5 squares; where they are too few, all corners and markers
@@ -83,7 +85,8 @@ from typing import Callable
 import cv2
 import numpy as np
 
-from calib.correspondences import Correspondences, InputError
+from calib.correspondences import Correspondences
+from calib.errors import InputError
 from calib.targets import Target, dictionary_by_name, load_target
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".pgm", ".ppm", ".pnm", ".bmp", ".tif", ".tiff", ".webp")
@@ -431,8 +434,9 @@ def _detect_charuco_faces(gray, faces, dist, det: ImageDetection):
                 keep[retry[good]] = True
             acc = {int(j): R[k] for k, j in enumerate(js) if keep[k]}
             _grow_grid(gray, inner, border, f.square, acc, dist, quad)
-            # ArUco's markers, then those it missed.
+            # ArUco's markers where the grid puts them, then those it missed.
             found = {int(m): c.reshape(4, 2) for c, m in zip(corners, mids) if int(m) in geo}
+            found = _markers_on_grid(f, geo, inner, acc, found)
             found.update(_retry_markers(gray, f, geo, inner, acc, found, dist))
             found.update(_retry_markers_upscaled(gray, f, geo, inner, acc, found, detector))
             det.marker_corners += list(found.values())
@@ -520,6 +524,28 @@ def _best_fit(cells, bright, code, border):
     e = ((cells > thr[:, None, None]) != code).sum(axis=(1, 2))
     k = int(np.lexsort((np.abs(x - code).sum(axis=(1, 2)), e))[0])
     return k, thr[k], dark[k]
+
+
+def _markers_on_grid(face, geo, inner, acc: dict, found: dict, tol: float = 0.5) -> dict:
+    """`found` (id -> marker corners) without the markers more than `tol` marker sides from where
+    the face's accepted corners (where they are too few, its other markers) put them: misreads
+    of a marker elsewhere, e.g. on another face. Markers nothing predicts are kept."""
+    js = sorted(acc)
+    A_obj, A_px = inner[js].reshape(-1, 2), np.array([acc[j] for j in js]).reshape(-1, 2)
+    out = {}
+    for mid, c in found.items():
+        obj = geo[mid][0]
+        H = _local_homography(A_obj, A_px, obj.mean(axis=0), face.square)
+        if H is None:
+            others = {m: v for m, v in found.items() if m != mid}
+            H = _anchor_homography(*_anchors(inner, acc, geo, others), obj.mean(axis=0), face.square)
+        if H is not None:
+            p = cv2.perspectiveTransform(obj.reshape(-1, 1, 2).astype(np.float64), H).reshape(-1, 2)
+            side = np.linalg.norm(p - np.roll(p, 1, axis=0), axis=1).mean()
+            if not np.linalg.norm(c.mean(axis=0) - p.mean(axis=0)) <= tol * side:
+                continue
+        out[mid] = c
+    return out
 
 
 def _retry_markers(gray, face, geo, inner, acc: dict, have, dist, min_contrast: float = 30.0):

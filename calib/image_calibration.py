@@ -19,7 +19,8 @@ from typing import Callable
 import numpy as np
 
 from calib import calibrate as C
-from calib.correspondences import Correspondences, InputError
+from calib.correspondences import Correspondences
+from calib.errors import InputError
 from calib.dlt import MIN_POINTS
 
 log = logging.getLogger(__name__)

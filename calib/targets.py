@@ -76,7 +76,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from calib.correspondences import InputError
+from calib.errors import InputError
 
 TARGETS_DIR = Path(__file__).resolve().parent / "targets"
 DEFAULT_TARGET = "corner-charuco"

@@ -653,7 +653,7 @@ def view(path, save_path):
 
 def main(argv=None) -> int:
     """Entry point: run the command, turning bad input into one line and exit status 2."""
-    from calib.correspondences import InputError
+    from calib.errors import InputError
 
     try:
         cli.main(args=argv, prog_name="omnisfm", standalone_mode=False)

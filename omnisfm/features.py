@@ -107,7 +107,7 @@ def read_image_folder(folder) -> dict[str, np.ndarray]:
     folder, an unreadable image or mixed image sizes."""
     from pathlib import Path
 
-    from calib.correspondences import InputError
+    from calib.errors import InputError
 
     folder = Path(folder)
     if not folder.is_dir():

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from calib.correspondences import InputError
+from calib.errors import InputError
 from omnisfm.reconstruction import Reconstruction
 
 log = logging.getLogger(__name__)

@@ -31,7 +31,7 @@ import yaml
 from scipy.spatial.transform import Rotation
 
 from calib.camera import SphereCamera
-from calib.correspondences import InputError
+from calib.errors import InputError
 from calib.fileio import camera_from_dict, camera_to_dict
 
 IMAGES_HEADER = ("image", "qw", "qx", "qy", "qz", "tx", "ty", "tz", "camera")

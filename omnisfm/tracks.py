@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from calib.correspondences import InputError
+from calib.errors import InputError
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,8 @@ import pytest
 
 from calib import so3
 from calib.camera import SphereCamera
-from calib.correspondences import InputError, read_csv, write_csv
+from calib.correspondences import read_csv, write_csv
+from calib.errors import InputError
 from calib.detect import (_aruco_detector, _charuco_geometry, detect_charuco_opencv, detect_image, detect_images,
                           draw_detections, estimate_mirror_mask)
 from calib.targets import load_target

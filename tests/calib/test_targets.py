@@ -5,7 +5,7 @@ import cv2
 import numpy as np
 import pytest
 
-from calib.correspondences import InputError
+from calib.errors import InputError
 from calib.targets import (DEFAULT_TARGET, load_target, render_board_images, render_printable, shipped_targets)
 
 

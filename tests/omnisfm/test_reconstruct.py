@@ -189,7 +189,7 @@ def test_export_colmap_is_exact_on_kept_observations(tmp_path, capsys):
     ("image,track,u,v\na,1,nan,3\n", "non-finite"),
 ])
 def test_bad_tracks_csv(tmp_path, content, msg):
-    from calib.correspondences import InputError
+    from calib.errors import InputError
     from omnisfm.tracks import read_tracks_csv
 
     (tmp_path / "t.csv").write_text(content)
