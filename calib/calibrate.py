@@ -19,14 +19,14 @@ from typing import Callable
 
 import numpy as np
 
-from calib import so3
-from calib._blas import single_threaded_blas
-from calib.camera import INTRINSIC_NAMES, N_INTRINSICS, SphereCamera, pose_jacobian, project_in_cam
-from calib.correspondences import Correspondences
-from calib.lm import levenberg_marquardt
-from calib.dlt import MIN_POINTS, DegenerateTargetError, decompose_pcata, estimate_pcata
-from calib.planar_init import initialise_planar, plane_frame, planar_pose_from_rays
-from calib.pinhole_dlt import estimate_pinhole
+from calib.camera import so3
+from calib.optim.blas import single_threaded_blas
+from calib.camera.sphere import INTRINSIC_NAMES, N_INTRINSICS, SphereCamera, pose_jacobian, project_in_cam
+from calib.io.correspondences import Correspondences
+from calib.optim.lm import levenberg_marquardt
+from calib.dlt.lifted_dlt import MIN_POINTS, DegenerateTargetError, decompose_pcata, estimate_pcata
+from calib.dlt.planar import initialise_planar, plane_frame, planar_pose_from_rays
+from calib.dlt.pinhole import estimate_pinhole
 
 log = logging.getLogger(__name__)
 

@@ -19,9 +19,9 @@ from typing import Callable
 import numpy as np
 
 from calib import calibrate as C
-from calib.correspondences import Correspondences
+from calib.io.correspondences import Correspondences
 from calib.errors import InputError
-from calib.dlt import MIN_POINTS
+from calib.dlt.lifted_dlt import MIN_POINTS
 
 log = logging.getLogger(__name__)
 
@@ -59,7 +59,7 @@ def _subset(corr: Correspondences, keep: np.ndarray) -> Correspondences:
 
 def run(options: ImageCalibrationOptions, images, target, mask=None,
         progress: Callable[[str, int, int], None] | None = None) -> ImageCalibration:
-    from calib.detect import detect_images
+    from calib.detect.detector import detect_images
 
     def det_progress(i, n, name):
         if progress:

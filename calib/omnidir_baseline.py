@@ -11,8 +11,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from calib.camera import SphereCamera
-from calib.correspondences import Correspondences
+from calib.camera.sphere import SphereCamera
+from calib.io.correspondences import Correspondences
 
 
 @dataclass(frozen=True)

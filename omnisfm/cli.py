@@ -112,9 +112,10 @@ def simulate(out_dir, xi, focal, distance, rotation, noise, n_images, size, k1, 
     """Simulate the seed's three-plane target: DIR/correspondences.csv and DIR/truth.yaml."""
     import yaml
 
-    from calib.correspondences import write_csv
-    from calib.fileio import atomic_write_text, camera_to_dict
-    from datasets.simulate import seed_setup
+    from calib.io.correspondences import write_csv
+    from calib.io.atomic import atomic_write_text
+    from calib.io.calibration import camera_to_dict
+    from calib.sim.three_planes import seed_setup
 
     if not (distance > 0 and noise >= 0 and focal > 0 and xi >= 0):
         _fail("need --distance > 0, --noise >= 0, --f > 0 and --xi >= 0")
@@ -130,7 +131,7 @@ def simulate(out_dir, xi, focal, distance, rotation, noise, n_images, size, k1, 
                        for name, (R, t) in sim.poses.items()}
     out = Path(out_dir)
     if rrd_path:
-        from omnisfm import viz
+        from omnisfm.viz import log as viz
 
         with viz.recording(rrd_path) as rec:
             viz.log_correspondences(rec, sim.correspondences, sim.poses)
@@ -161,8 +162,8 @@ def calibrate(corr_path, image_size, images_dir, target_spec, mask_path, out_pat
               robust_loss, robust_scale, report_dir, rrd_path):
     """Calibrate from 3D-2D correspondences, or from images of a target."""
     from calib import calibrate as C
-    from calib.correspondences import read_csv
-    from calib.fileio import write_calibration
+    from calib.io.correspondences import read_csv
+    from calib.io.calibration import write_calibration
 
     if (corr_path is None) == (images_dir is None):
         _fail("give exactly one of --correspondences and --images")
@@ -186,7 +187,7 @@ def calibrate(corr_path, image_size, images_dir, target_spec, mask_path, out_pat
         result = C.run(options, corr, progress=progress)
     else:
         from calib import image_calibration as IC
-        from calib.targets import DEFAULT_TARGET, load_target
+        from calib.targets.definitions import DEFAULT_TARGET, load_target
 
         target = load_target(target_spec or DEFAULT_TARGET)
         mask = _read_mask(mask_path) if mask_path else None
@@ -198,7 +199,7 @@ def calibrate(corr_path, image_size, images_dir, target_spec, mask_path, out_pat
         result, corr = detection.result, detection.correspondences
     _end_progress(progress)
     if rrd_path:
-        from omnisfm import viz
+        from omnisfm.viz import log as viz
 
         images = None
         if images_dir:
@@ -209,7 +210,7 @@ def calibrate(corr_path, image_size, images_dir, target_spec, mask_path, out_pat
         with viz.recording(rrd_path) as rec:
             viz.log_calibration(rec, result, corr, images=images)
     if report_dir:
-        from omnisfm.report import write_calibration_report
+        from omnisfm.viz.report import write_calibration_report
 
         write_calibration_report(report_dir, result, corr)
     write_calibration(out_path, result)
@@ -235,7 +236,7 @@ def _first_image_size(folder) -> tuple[int, int]:
     """(W, H) of the images of a folder (the detector checks that they all agree)."""
     import cv2
 
-    from omnisfm.features import IMAGE_SUFFIXES
+    from omnisfm.sfm.features import IMAGE_SUFFIXES
 
     p = Path(folder)
     if not p.is_dir():
@@ -263,9 +264,9 @@ def detect(images_dir, target_spec, mask_path, out_path, pictures_dir, rrd_path)
 
     import cv2
 
-    from calib.correspondences import write_csv
-    from calib.detect import detect_images, draw_detections
-    from calib.targets import DEFAULT_TARGET, load_target
+    from calib.io.correspondences import write_csv
+    from calib.detect.detector import detect_images, draw_detections
+    from calib.targets.definitions import DEFAULT_TARGET, load_target
 
     target = load_target(target_spec or DEFAULT_TARGET)
     corr, report = detect_images(images_dir, target, mask=_read_mask(mask_path) if mask_path else None)
@@ -280,7 +281,7 @@ def detect(images_dir, target_spec, mask_path, out_path, pictures_dir, rrd_path)
                 img = cv2.imread(d.path, cv2.IMREAD_COLOR)
                 cv2.imwrite(str(tmp / (Path(d.name).stem + ".png")), draw_detections(img, d))
         if rrd_path:
-            from omnisfm import viz
+            from omnisfm.viz import log as viz
 
             imgs = {d.name: cv2.imread(d.path, cv2.IMREAD_COLOR) for d in report.images if d.status == "ok"}
             with viz.recording(rrd_path) as rec:
@@ -306,7 +307,7 @@ def target():
 @click.option("--dpi", default=150, show_default=True, type=click.IntRange(30, 1200))
 def target_render(name, out_path, dpi):
     """Write a printable image of a target's boards (with the face layout)."""
-    from calib.targets import DEFAULT_TARGET, load_target, render_printable
+    from calib.targets.definitions import DEFAULT_TARGET, load_target, render_printable
 
     t = load_target(name or DEFAULT_TARGET)
     path = render_printable(t, out_path, dpi)
@@ -316,7 +317,7 @@ def target_render(name, out_path, dpi):
 @target.command("list")
 def target_list():
     """The targets shipped with omnisfm."""
-    from calib.targets import shipped_targets
+    from calib.targets.definitions import shipped_targets
 
     for n in shipped_targets():
         click.echo(n)
@@ -366,9 +367,9 @@ def _stage_progress(label: str):
 def reconstruct(calib_path, tracks_path, images_dir, out_dir, sigma_px, threshold_deg, min_angle_deg, mask_spec,
                 guided, no_refine, refine_intrinsics, rrd_path, seed):
     """Reconstruct cameras and points from 2D tracks or from images."""
-    from calib.fileio import read_calibration
-    from omnisfm import reconstruct as RC
-    from omnisfm import reconstruction as recon_io
+    from calib.io.calibration import read_calibration
+    from omnisfm.sfm import incremental as RC
+    from omnisfm.io import reconstruction as recon_io
 
     if (tracks_path is None) == (images_dir is None):
         _fail("give exactly one of --tracks and --images")
@@ -378,18 +379,18 @@ def reconstruct(calib_path, tracks_path, images_dir, out_dir, sigma_px, threshol
     progress = _stage_progress("reconstruct")
     images = None
     if tracks_path:
-        from omnisfm.tracks import read_tracks_csv
+        from omnisfm.sfm.tracks import read_tracks_csv
 
         tracks = read_tracks_csv(tracks_path)
     else:
-        from omnisfm.features import MatchingOptions, match_images, read_image_folder
+        from omnisfm.sfm.features import MatchingOptions, match_images, read_image_folder
 
         images = read_image_folder(images_dir)
         h, w = next(iter(images.values())).shape[:2]
         if (w, h) != (camera.width, camera.height):
             _fail(f"the images are {w} x {h} but the calibration is for {camera.width} x {camera.height}")
         if mask_spec == "auto":
-            from omnisfm.features import scene_mask
+            from omnisfm.sfm.features import scene_mask
 
             mask, desc = scene_mask(images)
             log.info("mask: %s", desc)
@@ -415,7 +416,7 @@ def reconstruct(calib_path, tracks_path, images_dir, out_dir, sigma_px, threshol
     if not no_refine:
         refined = _refine(rec, _refine_options(refine_intrinsics, None, 2.0, 4.0, sigma_px))
     if rrd_path:
-        from omnisfm import viz
+        from omnisfm.viz import log as viz
 
         with viz.recording(rrd_path) as rr_rec:
             viz.log_reconstruction(rr_rec, rec, images=images, registration_order=result.registration_order)
@@ -430,8 +431,8 @@ def reconstruct(calib_path, tracks_path, images_dir, out_dir, sigma_px, threshol
 
 
 def _refine_options(free: str, robust: str | None, robust_scale: float, outlier_px: float | None, sigma_px: float):
-    from omnisfm import bundle as B
-    from omnisfm import refine as RF
+    from omnisfm.bundle import adjust as B
+    from omnisfm.sfm import refine as RF
 
     names = tuple(n.strip() for n in free.split(",") if n.strip())
     return RF.RefineOptions(free_intrinsics=names, loss=B.Loss(robust) if robust else B.Loss.LINEAR,
@@ -439,7 +440,7 @@ def _refine_options(free: str, robust: str | None, robust_scale: float, outlier_
 
 
 def _refine(rec, options):
-    from omnisfm import refine as RF
+    from omnisfm.sfm import refine as RF
 
     progress = _iteration_progress("refine")
     res = RF.run(options, rec, progress=progress)
@@ -473,14 +474,14 @@ def _print_refinement(res) -> None:
 @rerun_options
 def refine(recon_dir, out_dir, refine_intrinsics, robust, robust_scale, outlier_px, sigma_px, rrd_path):
     """Jointly refine poses, points and intrinsics (GTSAM factor graph, full field of view)."""
-    from omnisfm import reconstruction as recon_io
+    from omnisfm.io import reconstruction as recon_io
 
     if robust_scale <= 0 or sigma_px <= 0 or outlier_px < 0:
         _fail("--robust-scale and --sigma-px must be positive, --outlier-px not negative")
     rec = recon_io.read(recon_dir)
     res = _refine(rec, _refine_options(refine_intrinsics, robust, robust_scale, outlier_px or None, sigma_px))
     if rrd_path:
-        from omnisfm import viz
+        from omnisfm.viz import log as viz
 
         with viz.recording(rrd_path) as rr_rec:
             viz.log_refinement(rr_rec, rec, res)
@@ -506,8 +507,8 @@ def export_colmap(recon_dir, out_dir, text):
     import shutil
     import tempfile
 
-    from omnisfm import colmap_export
-    from omnisfm import reconstruction as recon_io
+    from omnisfm.io import colmap as colmap_export
+    from omnisfm.io import reconstruction as recon_io
 
     rec = recon_io.read(recon_dir)
     out = Path(out_dir)
@@ -535,9 +536,9 @@ def measure_planes(recon_dir, target_spec, out_path, distances, rrd_path):
     """Fit the planes of a reconstructed target or scene and measure the angles between them."""
     import yaml
 
-    from calib.fileio import atomic_write_text
+    from calib.io.atomic import atomic_write_text
     from omnisfm import measure as M
-    from omnisfm import reconstruction as recon_io
+    from omnisfm.io import reconstruction as recon_io
 
     rec = recon_io.read(recon_dir)
     pairs = []
@@ -549,14 +550,14 @@ def measure_planes(recon_dir, target_spec, out_path, distances, rrd_path):
         pairs.append((a, b))
     target_points = target_labels = None
     if target_spec:
-        from calib.targets import load_target
+        from calib.targets.definitions import load_target
 
         tg = load_target(target_spec)
         target_points = {int(i): p for i, p in zip(tg.ids, tg.points)}
         target_labels = {int(i): str(lab) for i, lab in zip(tg.ids, tg.labels)}
     res = M.run(M.MeasureOptions(distances=tuple(pairs)), rec, target_points, target_labels)
     if rrd_path:
-        from omnisfm import viz
+        from omnisfm.viz import log as viz
 
         with viz.recording(rrd_path) as rr_rec:
             viz.log_reconstruction(rr_rec, rec, n_ray_tracks=0)
@@ -589,10 +590,11 @@ def demo(out_dir, quick, seed):
 
     import yaml
 
-    from calib.fileio import atomic_write_text, write_calibration
+    from calib.io.atomic import atomic_write_text
+    from calib.io.calibration import write_calibration
     from omnisfm import demo as D
-    from omnisfm import reconstruction as recon_io
-    from omnisfm import viz
+    from omnisfm.io import reconstruction as recon_io
+    from omnisfm.viz import log as viz
 
     t0 = time.perf_counter()
     out = Path(out_dir)
@@ -626,7 +628,7 @@ def view(path, save_path):
     """Open a recording (.rrd), or log a calibration (calib.yaml) or reconstruction folder and open it."""
     import tempfile
 
-    from omnisfm import viz
+    from omnisfm.viz import log as viz
 
     p = Path(path)
     if not p.exists():
@@ -637,11 +639,11 @@ def view(path, save_path):
         rrd = Path(save_path) if save_path else Path(tempfile.mkdtemp(prefix="omnisfm_view_")) / "view.rrd"
         with viz.recording(rrd) as rec:
             if p.is_dir():
-                from omnisfm import reconstruction as recon_io
+                from omnisfm.io import reconstruction as recon_io
 
                 viz.log_reconstruction(rec, recon_io.read(p))
             else:
-                from calib.fileio import read_calibration
+                from calib.io.calibration import read_calibration
 
                 cam, d = read_calibration(p)
                 viz.log_calibration_file(rec, cam, d)

@@ -20,10 +20,10 @@ import numpy as np
 
 from calib import calibrate as C
 from calib import image_calibration as IC
-from calib.camera import SphereCamera
-from calib.targets import DEFAULT_TARGET, load_target
-from datasets.render import render
-from datasets.simulate import look_at
+from calib.camera.sphere import SphereCamera
+from calib.targets.definitions import DEFAULT_TARGET, load_target
+from calib.sim.render import render
+from calib.sim.three_planes import look_at
 
 log = logging.getLogger(__name__)
 
@@ -81,9 +81,9 @@ def view_centres(n: int, distance: float = 0.45) -> list[np.ndarray]:
 
 def run_case(case: CameraCase, options: DemoOptions, workdir: Path, progress=None) -> CaseResult:
     from omnisfm import measure as M
-    from omnisfm import reconstruct as RC
-    from omnisfm import refine as RF
-    from omnisfm.tracks import Tracks
+    from omnisfm.sfm import incremental as RC
+    from omnisfm.sfm import refine as RF
+    from omnisfm.sfm.tracks import Tracks
 
     target = load_target(DEFAULT_TARGET)
     n_views = 3 if options.quick else 5

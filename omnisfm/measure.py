@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from calib.errors import InputError
-from omnisfm.reconstruction import Reconstruction
+from omnisfm.io.reconstruction import Reconstruction
 
 log = logging.getLogger(__name__)
 
@@ -161,7 +161,7 @@ def run(options: MeasureOptions, recon: Reconstruction, target_points: dict[int,
         if len(common) < 4:
             raise InputError(f"the target matches only {len(common)} reconstructed points (need 4): "
                              "do the track ids follow the target's corner ids?")
-        from datasets.scenes import similarity_align
+        from omnisfm.geometry.similarity import similarity_align
 
         T = np.array([target_points[int(ids[i])] for i in common])
         s, R, t = similarity_align(X[common], T)

@@ -17,7 +17,7 @@ import numpy as np
 
 from calib import calibrate as C
 from calib.omnidir_baseline import calibrate_omnidir, planar_views
-from datasets.simulate import seed_setup
+from calib.sim.three_planes import seed_setup
 
 
 def main(argv=None) -> int:

@@ -27,9 +27,9 @@ import time
 
 import numpy as np
 
-from calib import so3
-from calib.camera import SphereCamera, project_in_cam
-from omnisfm import bundle
+from calib.camera import so3
+from calib.camera.sphere import SphereCamera, project_in_cam
+from omnisfm.bundle import adjust as bundle
 
 SEED = 7
 XI, F = 0.9, 300.0

@@ -28,11 +28,11 @@ import time
 
 import numpy as np
 
-from calib import so3
-from calib.camera import SphereCamera
-from omnisfm.colmap_export import eucm_params
-from omnisfm.lifting import lift_pixels, ray_covariances
-from omnisfm.relative_pose import RelativePoseOptions, estimate_relative_pose
+from calib.camera import so3
+from calib.camera.sphere import SphereCamera
+from omnisfm.io.colmap import eucm_params
+from calib.camera.rays import lift_pixels, ray_covariances
+from omnisfm.geometry.relative_pose import RelativePoseOptions, estimate_relative_pose
 
 
 def make_pair(cam, n, outliers, noise, rng, baseline=0.5):

@@ -21,10 +21,10 @@ import time
 
 import numpy as np
 
-from calib import so3
-from datasets.scenes import behind_fraction, default_camera, random_scene
-from omnisfm import reconstruct as RC
-from omnisfm import refine as RF
+from calib.camera import so3
+from omnisfm.sim.scenes import behind_fraction, default_camera, random_scene
+from omnisfm.sfm import incremental as RC
+from omnisfm.sfm import refine as RF
 
 NAMES = ("xi", "fx", "fy", "cx", "cy")
 

@@ -22,12 +22,12 @@ import sys
 
 import numpy as np
 
-from calib import so3
-from calib.camera import SphereCamera
-from calib.detect import detect_image
-from calib.targets import load_target
-from datasets.render import render, visible_markers
-from datasets.simulate import look_at
+from calib.camera import so3
+from calib.camera.sphere import SphereCamera
+from calib.detect.detector import detect_image
+from calib.targets.definitions import load_target
+from calib.sim.render import render, visible_markers
+from calib.sim.three_planes import look_at
 
 BENCH_CENTRES = ([1, 1, 1.1], [1.15, 0.95, 1], [0.9, 1.2, 1])
 

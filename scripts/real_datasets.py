@@ -37,10 +37,10 @@ import numpy as np
 
 from calib import calibrate as C
 from calib import image_calibration as IC
-from calib.camera import N_INTRINSICS, SphereCamera
-from calib.correspondences import Correspondences
+from calib.camera.sphere import N_INTRINSICS, SphereCamera
+from calib.io.correspondences import Correspondences
 from calib.omnidir_baseline import planar_views
-from calib.planar_init import planar_pose_from_rays, plane_frame
+from calib.dlt.planar import planar_pose_from_rays, plane_frame
 
 DATASETS = Path(__file__).resolve().parents[1].parent / "shared" / "datasets"
 

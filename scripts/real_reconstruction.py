@@ -55,16 +55,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from calib import calibrate as C  # noqa: E402
 from calib import image_calibration as IC  # noqa: E402
-from calib.detect import estimate_mirror_mask  # noqa: E402
-from calib.targets import load_target  # noqa: E402
-from omnisfm import features as F  # noqa: E402
-from omnisfm import reconstruct as RC  # noqa: E402
-from omnisfm import reconstruction as RIO  # noqa: E402
-from omnisfm import refine as RF  # noqa: E402
-from omnisfm import viz  # noqa: E402
-from omnisfm.lifting import angle_between_deg, lift_pixels, ray_covariances  # noqa: E402
-from omnisfm.relative_pose import RelativePoseOptions, estimate_relative_pose  # noqa: E402
-from omnisfm.triangulation import TriangulationOptions, triangulate  # noqa: E402
+from calib.detect.detector import estimate_mirror_mask  # noqa: E402
+from calib.targets.definitions import load_target  # noqa: E402
+from omnisfm.sfm import features as F  # noqa: E402
+from omnisfm.sfm import incremental as RC  # noqa: E402
+from omnisfm.io import reconstruction as RIO  # noqa: E402
+from omnisfm.sfm import refine as RF  # noqa: E402
+from omnisfm.viz import log as viz  # noqa: E402
+from calib.camera.rays import angle_between_deg, lift_pixels, ray_covariances  # noqa: E402
+from omnisfm.geometry.relative_pose import RelativePoseOptions, estimate_relative_pose  # noqa: E402
+from omnisfm.geometry.triangulation import TriangulationOptions, triangulate  # noqa: E402
 
 DATASETS = Path(__file__).resolve().parents[1].parent / "shared" / "datasets"
 

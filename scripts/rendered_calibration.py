@@ -21,10 +21,10 @@ import numpy as np
 
 from calib import calibrate as C
 from calib import image_calibration as IC
-from calib.camera import SphereCamera, ray_angles_deg
-from calib.targets import load_target
-from datasets.render import render, visible_corners
-from datasets.simulate import look_at
+from calib.camera.sphere import SphereCamera, ray_angles_deg
+from calib.targets.definitions import load_target
+from calib.sim.render import render, visible_corners
+from calib.sim.three_planes import look_at
 
 CENTRES = [np.array(v) / np.linalg.norm(v) for v in ([1, 1, 1.1], [1.15, 0.95, 1], [0.9, 1.2, 1])]
 

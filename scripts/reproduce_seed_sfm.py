@@ -20,13 +20,13 @@ import time
 import numpy as np
 
 from calib import calibrate as C
-from calib._blas import single_threaded_blas
-from datasets.seed_sfm import ANGLES_DEG, seed_camera, seed_sfm_poses, seed_sfm_target
-from datasets.simulate import simulate
+from calib.optim.blas import single_threaded_blas
+from omnisfm.sim.target_views import ANGLES_DEG, seed_camera, seed_sfm_poses, seed_sfm_target
+from calib.sim.three_planes import simulate
 from omnisfm import measure as M
-from omnisfm import reconstruct as RC
-from omnisfm import refine as RF
-from omnisfm.tracks import Tracks
+from omnisfm.sfm import incremental as RC
+from omnisfm.sfm import refine as RF
+from omnisfm.sfm.tracks import Tracks
 
 SEED_ANGLE_ERR, SEED_POINT_ERR = 0.86, 1.03
 
@@ -69,8 +69,8 @@ def rendered_trial(seed, distance, baseline):
     import cv2
 
     from calib import image_calibration as IC
-    from calib.targets import load_target
-    from datasets.render import render
+    from calib.targets.definitions import load_target
+    from calib.sim.render import render
 
     target = load_target("corner-charuco")
     cam = seed_camera()

@@ -26,12 +26,12 @@ from pathlib import Path
 import numpy as np
 
 from calib import calibrate as C
-from calib import so3
-from calib._blas import single_threaded_blas
-from calib.camera import SphereCamera, ray_angles_deg
-from calib.dlt import decompose_pcata, estimate_pcata
+from calib.camera import so3
+from calib.optim.blas import single_threaded_blas
+from calib.camera.sphere import SphereCamera, ray_angles_deg
+from calib.dlt.lifted_dlt import decompose_pcata, estimate_pcata
 from calib.omnidir_baseline import calibrate_omnidir
-from datasets.simulate import camera_pose, seed_target, simulate
+from calib.sim.three_planes import camera_pose, seed_target, simulate
 
 RANGES_XI_F = {1: ((0.96, 360.0), (0.84, 300.0)), 2: ((0.84, 300.0), (0.72, 250.0)), 3: ((0.72, 250.0), (0.60, 210.0))}
 RANGES_DIST = {1: (0.40, 0.50), 2: (0.50, 0.60), 3: (0.60, 0.70)}

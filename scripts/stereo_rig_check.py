@@ -46,12 +46,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from calib import calibrate as C  # noqa: E402
 from calib import image_calibration as IC  # noqa: E402
-from calib.camera import SphereCamera  # noqa: E402
-from calib.targets import load_target  # noqa: E402
-from omnisfm import bundle as B  # noqa: E402
-from omnisfm.lifting import lift_pixels, ray_covariances  # noqa: E402
-from omnisfm.relative_pose import RelativePoseOptions, estimate_relative_pose  # noqa: E402
-from omnisfm.triangulation import TriangulationOptions, triangulate  # noqa: E402
+from calib.camera.sphere import SphereCamera  # noqa: E402
+from calib.targets.definitions import load_target  # noqa: E402
+from omnisfm.bundle import adjust as B  # noqa: E402
+from calib.camera.rays import lift_pixels, ray_covariances  # noqa: E402
+from omnisfm.geometry.relative_pose import RelativePoseOptions, estimate_relative_pose  # noqa: E402
+from omnisfm.geometry.triangulation import TriangulationOptions, triangulate  # noqa: E402
 
 DATASETS = Path(__file__).resolve().parents[1].parent / "shared" / "datasets"
 JY_DIR = DATASETS / "opencv_fisheye_stereo_JY"

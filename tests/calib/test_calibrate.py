@@ -4,9 +4,9 @@ import pytest
 from scipy.optimize import least_squares
 
 from calib import calibrate as C
-from calib.camera import ray_angles_deg
-from calib.mirror import mirror_from_sphere, psi_from_xi, real_focal_length, sphere_from_mirror
-from datasets.simulate import seed_setup
+from calib.camera.sphere import ray_angles_deg
+from calib.camera.mirror import mirror_from_sphere, psi_from_xi, real_focal_length, sphere_from_mirror
+from calib.sim.three_planes import seed_setup
 
 
 def _run(sim, **opts):
@@ -104,7 +104,7 @@ def test_degenerate_image_named():
     sim = seed_setup(xi=0.9, f=330)
     corr = sim.correspondences
     keep = corr.plane != "z0"
-    from calib.correspondences import Correspondences
+    from calib.io.correspondences import Correspondences
     two = Correspondences(corr.image[keep], corr.plane[keep], corr.points[keep], corr.pixels[keep])
     with pytest.raises(ValueError, match="image img00: degenerate target"):
         C.run(C.CalibrationOptions(width=1000, height=1000), two)
@@ -120,7 +120,7 @@ def test_real_system_relations():
 
 
 def _board_views(cam, n_views, seed, noise=0.5):
-    from calib import so3
+    from calib.camera import so3
 
     rng = np.random.default_rng(seed)
     g = np.arange(9) * 0.04
@@ -140,7 +140,7 @@ def _board_views(cam, n_views, seed, noise=0.5):
         img += [name] * int(v.sum())
         pts.append(board[v])
         px.append(p[v] + rng.normal(scale=noise, size=(int(v.sum()), 2)))
-    from calib.correspondences import Correspondences
+    from calib.io.correspondences import Correspondences
 
     return Correspondences(np.array(img, dtype=object), np.full(len(img), "", dtype=object), np.vstack(pts),
                            np.vstack(px)), poses
@@ -148,7 +148,7 @@ def _board_views(cam, n_views, seed, noise=0.5):
 
 @pytest.mark.parametrize("xi", [0.85, 1.0, 0.3])
 def test_planar_boards_calibrate(xi):
-    from calib.camera import SphereCamera
+    from calib.camera.sphere import SphereCamera
 
     cam = SphereCamera(width=1280, height=1024, xi=xi, fx=330, fy=332, cx=650, cy=500)
     corr, poses = _board_views(cam, 8, seed=12)
@@ -162,7 +162,7 @@ def test_planar_boards_calibrate(xi):
 
 
 def test_too_few_planar_views_refused():
-    from calib.camera import SphereCamera
+    from calib.camera.sphere import SphereCamera
 
     cam = SphereCamera(width=1280, height=1024, xi=0.9, fx=330, fy=330, cx=640, cy=512)
     corr, _ = _board_views(cam, 2, seed=3)

@@ -3,8 +3,8 @@ import cv2
 import numpy as np
 import pytest
 
-from calib import so3
-from calib.camera import INTRINSIC_NAMES, SphereCamera, pose_jacobian, project_in_cam
+from calib.camera import so3
+from calib.camera.sphere import INTRINSIC_NAMES, SphereCamera, pose_jacobian, project_in_cam
 
 SEED = 20261213
 

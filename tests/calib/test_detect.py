@@ -5,15 +5,14 @@ import cv2
 import numpy as np
 import pytest
 
-from calib import so3
-from calib.camera import SphereCamera
-from calib.correspondences import read_csv, write_csv
+from calib.camera import so3
+from calib.camera.sphere import SphereCamera
+from calib.io.correspondences import read_csv, write_csv
 from calib.errors import InputError
-from calib.detect import (_aruco_detector, _charuco_geometry, detect_charuco_opencv, detect_image, detect_images,
-                          draw_detections, estimate_mirror_mask)
-from calib.targets import load_target
-from datasets.render import render, trace, visible_markers
-from datasets.simulate import camera_pose, look_at
+from calib.detect.detector import _aruco_detector, _charuco_geometry, detect_charuco_opencv, detect_image, detect_images, draw_detections, estimate_mirror_mask
+from calib.targets.definitions import load_target
+from calib.sim.render import render, trace, visible_markers
+from calib.sim.three_planes import camera_pose, look_at
 
 DATASETS = Path(__file__).resolve().parents[2].parent / "shared" / "datasets"
 CATA = SphereCamera(width=1000, height=1000, xi=0.9, fx=300, fy=300, cx=500, cy=500, k1=-0.05, k2=0.01,

@@ -2,9 +2,10 @@
 import numpy as np
 import pytest
 
-from calib import dlt, lifted
-from calib.camera import SphereCamera
-from datasets.simulate import camera_pose, seed_target
+from calib.dlt import lifted_dlt as dlt
+from calib.dlt import lifted
+from calib.camera.sphere import SphereCamera
+from calib.sim.three_planes import camera_pose, seed_target
 
 SEED = 11
 
@@ -86,7 +87,7 @@ def test_too_few_points():
 
 def test_xi0_lifted_system_is_degenerate_and_pinhole_dlt_recovers():
     """At xi = 0 the lifted system has a 12-dimensional null space (sym(P3 (x) G) for any G)."""
-    from calib.pinhole_dlt import estimate_pinhole
+    from calib.dlt.pinhole import estimate_pinhole
 
     sv = dlt.estimate_pcata(*_setup(0.5)[3:]).singular_values
     cam, R, t, X, px = _setup(0.0, fx=300, fy=300)

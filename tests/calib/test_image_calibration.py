@@ -6,10 +6,10 @@ import pytest
 
 from calib import calibrate as C
 from calib import image_calibration as IC
-from calib.camera import SphereCamera, ray_angles_deg
-from calib.targets import load_target
-from datasets.render import render
-from datasets.simulate import look_at
+from calib.camera.sphere import SphereCamera, ray_angles_deg
+from calib.targets.definitions import load_target
+from calib.sim.render import render
+from calib.sim.three_planes import look_at
 from omnisfm.cli import main
 
 

@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from calib import lifted
-from calib.so3 import exp, skew
+from calib.dlt import lifted
+from calib.camera.so3 import exp, skew
 
 SEED = 7
 

@@ -5,11 +5,11 @@ import cv2
 import numpy as np
 import pytest
 
-from calib import so3
-from calib.camera import SphereCamera
-from calib.targets import load_target
-from datasets.render import render, trace, visible_corners
-from datasets.simulate import camera_pose
+from calib.camera import so3
+from calib.camera.sphere import SphereCamera
+from calib.targets.definitions import load_target
+from calib.sim.render import render, trace, visible_corners
+from calib.sim.three_planes import camera_pose
 
 CATA = SphereCamera(width=320, height=240, xi=0.9, fx=278, fy=274, cx=161.3, cy=118.7, k1=-0.05, k2=0.01,
                     p1=0.001, p2=-0.0005, tilt_x=0.01, tilt_y=-0.01)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from calib.errors import InputError
-from calib.targets import (DEFAULT_TARGET, load_target, render_board_images, render_printable, shipped_targets)
+from calib.targets.definitions import DEFAULT_TARGET, load_target, render_board_images, render_printable, shipped_targets
 
 
 def test_shipped_targets_load():

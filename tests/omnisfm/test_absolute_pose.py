@@ -10,13 +10,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from datasets.scenes import perturb_rays as perturb
-from omnisfm.absolute_pose import (
-    AbsolutePoseOptions,
-    absolute_angular_errors,
-    estimate_absolute_pose,
-    p3p,
-)
+from omnisfm.sim.scenes import perturb_rays as perturb
+from omnisfm.geometry.absolute_pose import AbsolutePoseOptions, absolute_angular_errors, estimate_absolute_pose, p3p
 
 SEED = 4242
 SIGMA = 1.0 / 300.0
@@ -146,8 +141,8 @@ def test_covariance_weighted_with_pixel_noise():
     # seeds SEED+50..: 1 px pixel noise through a catadioptric camera (xi 0.9, f 300), 30 %
     # random outliers; with the rays' covariances the pose is right and, over 10 scenes, at least
     # as accurate (RMS) as with equal angular weights.
-    from calib.camera import SphereCamera
-    from omnisfm.lifting import lift_pixels, ray_covariances
+    from calib.camera.sphere import SphereCamera
+    from calib.camera.rays import lift_pixels, ray_covariances
 
     cam = SphereCamera(width=1000, height=1000, xi=0.9, fx=300.0, fy=300.0, cx=500.0, cy=500.0)
     ew, eu = [], []

@@ -13,15 +13,10 @@ import numpy as np
 import pytest
 from scipy.optimize import least_squares
 
-from calib import so3
-from calib.camera import SphereCamera, project_in_cam
-from omnisfm import bundle
-from omnisfm.sphere_factor import (
-    FactorLayout,
-    SphereObservationCache,
-    cam_from_world_from_pose3,
-    pose3_from_cam_from_world,
-)
+from calib.camera import so3
+from calib.camera.sphere import SphereCamera, project_in_cam
+from omnisfm.bundle import adjust as bundle
+from omnisfm.bundle.factor import FactorLayout, SphereObservationCache, cam_from_world_from_pose3, pose3_from_cam_from_world
 
 XI, F = 0.9, 300.0
 
@@ -155,7 +150,7 @@ def test_jacobians_match_numerical_derivatives_in_front_of_and_behind_the_image_
 def test_robust_loss_is_applied_per_observation_inside_the_point_factor():
     # seed 0, Huber (k = 2 px, sigma 0.5 px): one observation of a point moved by 30 px; the other
     # rows of that point keep weight 1 (a gtsam Robust model over the factor would down-weight all)
-    from omnisfm.sphere_factor import RobustLoss
+    from omnisfm.bundle.factor import RobustLoss
 
     cam, poses, X, oi, op, uv, zneg = scene(0)
     uv = uv.copy()
@@ -474,7 +469,7 @@ def test_vectorised_cost_equals_the_graph_error():
 def _round_at(prob, opts, state_prob):
     """The round (graph, Values) run() would build for `prob` at the state of `state_prob`
     (image 0 fixed, every point free, camera-distance or point-distance gauge from prob)."""
-    from omnisfm.sphere_factor import RobustLoss
+    from omnisfm.bundle.factor import RobustLoss
 
     n, P = prob.n_images, len(prob.points_in_world)
     R = np.array([p[0] for p in state_prob.poses])
@@ -508,7 +503,7 @@ def test_schur_covariances_equal_the_inverse_information_and_gtsam_marginals(gau
     # the Schur-complement covariances equal the blocks of the inverse of the graph's full dense
     # information (GTSAM's linearize().hessian()) and, for the camera gauge, gtsam.Marginals (GTSAM
     # finds the stiff point-distance prior's system indeterminate)
-    from omnisfm.sphere_factor import intrinsics_key, point_key, pose_key
+    from omnisfm.bundle.factor import intrinsics_key, point_key, pose_key
 
     prob = _small()
     kw = dict(loss=bundle.Loss.HUBER, loss_scale_px=1.5, relative_tolerance=1e-13)

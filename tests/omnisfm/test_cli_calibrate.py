@@ -3,9 +3,9 @@ import numpy as np
 import pytest
 import yaml
 
-from calib.fileio import read_calibration
+from calib.io.calibration import read_calibration
 from omnisfm.cli import main
-from omnisfm.viz import read_entities
+from omnisfm.viz.log import read_entities
 
 HEADER = "image,plane,X,Y,Z,u,v\n"
 

@@ -2,13 +2,13 @@
 import cv2
 import numpy as np
 
-from calib.camera import SphereCamera
-from calib.correspondences import read_csv
-from calib.targets import load_target
-from datasets.render import render
-from datasets.simulate import look_at
+from calib.camera.sphere import SphereCamera
+from calib.io.correspondences import read_csv
+from calib.targets.definitions import load_target
+from calib.sim.render import render
+from calib.sim.three_planes import look_at
 from omnisfm.cli import main
-from omnisfm.viz import read_entities
+from omnisfm.viz.log import read_entities
 
 
 def test_detect_writes_csv_pictures_and_recording(tmp_path, capsys):
@@ -77,7 +77,7 @@ def test_reconstruct_from_real_images(tmp_path, capsys):
                  "--out", str(tmp_path / "recon")]) == 0
     out = capsys.readouterr().out
     assert "images registered 5" in out
-    from omnisfm.reconstruction import read
+    from omnisfm.io.reconstruction import read
 
     rec = read(tmp_path / "recon")
     assert len(rec.track_ids) > 150 and rec.summary["refinement"]["final_rms_px"] < 1.5

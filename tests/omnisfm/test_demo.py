@@ -2,7 +2,7 @@
 import yaml
 
 from omnisfm.cli import main
-from omnisfm.viz import read_entities
+from omnisfm.viz.log import read_entities
 
 
 def test_demo_quick(tmp_path, capsys):

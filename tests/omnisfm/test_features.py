@@ -1,9 +1,9 @@
 """Matching primitives: ratio/mutual descriptor matching and guided matching on rays (seeded)."""
 import numpy as np
 
-from calib import so3
-from omnisfm.features import _one_to_one, guided_matches, match_descriptors
-from omnisfm.relative_pose import essential_from_pose
+from calib.camera import so3
+from omnisfm.sfm.features import _one_to_one, guided_matches, match_descriptors
+from omnisfm.geometry.relative_pose import essential_from_pose
 
 SEED = 23
 

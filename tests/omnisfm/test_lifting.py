@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from calib.camera import SphereCamera
-from omnisfm.lifting import lift_pixels, project_rays, ray_covariances
+from calib.camera.sphere import SphereCamera
+from calib.camera.rays import lift_pixels, project_rays, ray_covariances
 
 SEED = 20261213
 CAM = SphereCamera(width=1000, height=1000, xi=0.9, fx=300.0, fy=305.0, cx=502.0, cy=497.0, k1=-0.05, k2=0.01,

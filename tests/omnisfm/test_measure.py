@@ -3,11 +3,11 @@ import numpy as np
 import pytest
 import yaml
 
-from calib.camera import SphereCamera
+from calib.camera.sphere import SphereCamera
 from omnisfm import measure as M
-from omnisfm import reconstruction as recon_io
+from omnisfm.io import reconstruction as recon_io
 from omnisfm.cli import main
-from omnisfm.reconstruction import ImagePose, Reconstruction
+from omnisfm.io.reconstruction import ImagePose, Reconstruction
 
 SEED = 17
 
@@ -73,7 +73,7 @@ def test_target_alignment_gives_mm_errors():
     rec = _recon(normals, noise=0.0)
     target = {int(t): x for t, x in zip(rec.track_ids, rec.points_in_world)}
     # the reconstruction in another frame and scale
-    from calib.so3 import exp
+    from calib.camera.so3 import exp
     R = exp(np.array([0.3, -0.2, 0.5]))
     moved = Reconstruction(rec.cameras, rec.images, rec.track_ids, 2.5 * rec.points_in_world @ R.T + 1.0, rec.colors,
                            rec.error_deg, rec.plane, rec.obs_image, rec.obs_track, rec.obs_pixels)
@@ -101,7 +101,7 @@ def test_measure_planes_command(tmp_path, capsys):
     assert [p["label"] for p in d["planes"]] == ["f0", "f1", "f2"]
     assert all({"label", "normal", "n_points", "rms_mm"} <= set(p) for p in d["planes"])
     assert len(d["angles"]) == 3 and all({"planes", "deg", "sigma_deg"} <= set(a) for a in d["angles"])
-    from omnisfm.viz import read_entities
+    from omnisfm.viz.log import read_entities
     ents = read_entities(tmp_path / "m.rrd")
     assert {"/world/planes/f0", "/world/planes/f1", "/world/planes/f2", "/world/planes/points"} <= set(ents)
     capsys.readouterr()

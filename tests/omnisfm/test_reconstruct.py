@@ -4,12 +4,14 @@ import numpy as np
 import pytest
 import yaml
 
-from calib.fileio import atomic_write_text, camera_to_dict
-from datasets.scenes import behind_fraction, default_camera, random_scene, similarity_align
-from omnisfm import reconstruct as RC
-from omnisfm import reconstruction as recon_io
+from calib.io.atomic import atomic_write_text
+from calib.io.calibration import camera_to_dict
+from omnisfm.sim.scenes import behind_fraction, default_camera, random_scene
+from omnisfm.geometry.similarity import similarity_align
+from omnisfm.sfm import incremental as RC
+from omnisfm.io import reconstruction as recon_io
 from omnisfm.cli import main
-from omnisfm.tracks import Tracks, tracks_from_matches, write_tracks_csv
+from omnisfm.sfm.tracks import Tracks, tracks_from_matches, write_tracks_csv
 
 
 def _rot_err_deg(Ra, Rb):
@@ -142,7 +144,7 @@ def test_reconstruct_command(tmp_path, capsys):
                "--out", str(tmp_path / "recon"), "--rerun", str(tmp_path / "r.rrd")])
     out = capsys.readouterr().out
     assert rc == 0 and "images registered 4" in out and "mean track length" in out
-    from omnisfm.viz import read_entities
+    from omnisfm.viz.log import read_entities
 
     ents = read_entities(tmp_path / "r.rrd")
     assert sum(e.startswith("/world/cameras/") for e in ents) == 4 and "/world/points" in ents
@@ -190,7 +192,7 @@ def test_export_colmap_is_exact_on_kept_observations(tmp_path, capsys):
 ])
 def test_bad_tracks_csv(tmp_path, content, msg):
     from calib.errors import InputError
-    from omnisfm.tracks import read_tracks_csv
+    from omnisfm.sfm.tracks import read_tracks_csv
 
     (tmp_path / "t.csv").write_text(content)
     with pytest.raises(InputError, match=msg):

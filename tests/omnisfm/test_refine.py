@@ -3,14 +3,16 @@ import numpy as np
 import pytest
 import yaml
 
-from calib.fileio import atomic_write_text, camera_to_dict
-from datasets.scenes import behind_fraction, default_camera, random_scene, similarity_align
-from omnisfm import bundle as B
-from omnisfm import reconstruct as RC
-from omnisfm import reconstruction as recon_io
-from omnisfm import refine as RF
+from calib.io.atomic import atomic_write_text
+from calib.io.calibration import camera_to_dict
+from omnisfm.sim.scenes import behind_fraction, default_camera, random_scene
+from omnisfm.geometry.similarity import similarity_align
+from omnisfm.bundle import adjust as B
+from omnisfm.sfm import incremental as RC
+from omnisfm.io import reconstruction as recon_io
+from omnisfm.sfm import refine as RF
 from omnisfm.cli import main
-from omnisfm.tracks import write_tracks_csv
+from omnisfm.sfm.tracks import write_tracks_csv
 
 
 def _errors(scene, rec):
@@ -84,7 +86,7 @@ def test_refine_command(tmp_path, capsys):
     assert rc == 0 and "refined: RMS" in out and "fx" in out
     doc = yaml.safe_load((tmp_path / "ref" / "cameras.yaml").read_text())
     assert set(doc["cameras"][0]["std"]) == {"fx", "fy"}
-    from omnisfm.viz import read_entities
+    from omnisfm.viz.log import read_entities
 
     ents = read_entities(tmp_path / "r.rrd")
     assert {"/world/before/points", "/world/points", "/world/residuals", "/world/covariance"} <= set(ents)

@@ -11,16 +11,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from datasets.scenes import perturb_rays
-from omnisfm.relative_pose import (
-    RelativePoseOptions,
-    angular_sampson_errors,
-    decompose_essential,
-    essential_eight_point,
-    essential_five_point,
-    essential_from_pose,
-    estimate_relative_pose,
-)
+from omnisfm.sim.scenes import perturb_rays
+from omnisfm.geometry.relative_pose import RelativePoseOptions, angular_sampson_errors, decompose_essential, essential_eight_point, essential_five_point, essential_from_pose, estimate_relative_pose
 
 SEED = 20240611
 SIGMA_1PX = 1.0 / 300.0  # rad per tangent axis: 1 px at f = 300 px
@@ -249,8 +241,8 @@ def test_antipodal_partner_rays_rejected_by_chirality():
 def _pixel_noise_pair(seed, xi=1.0, n=200, outliers=0.3):
     """Points all around, 1 px pixel noise through a 1000 px sphere camera (xi = 1, f = 200: about
     40 % of the observations have z < 0), 30 % of the second view's pixels replaced by random ones."""
-    from calib.camera import SphereCamera
-    from omnisfm.lifting import lift_pixels
+    from calib.camera.sphere import SphereCamera
+    from calib.camera.rays import lift_pixels
 
     rng = np.random.default_rng(seed)
     cam = SphereCamera(width=1000, height=1000, xi=xi, fx=200.0, fy=200.0, cx=500.0, cy=500.0)
@@ -274,7 +266,7 @@ def test_covariance_weighted_refinement_pixel_noise():
     # seeds SEED+20..: with the rays' pixel-noise covariances the refinement is the first-order ML
     # estimate: its normalised Sampson residuals of the true inliers have unit variance, and over
     # 12 pairs its errors are no larger than the unweighted (angular) refinement's.
-    from omnisfm.lifting import ray_covariances
+    from calib.camera.rays import ray_covariances
 
     err_w, err_u = [], []
     for k in range(12):

@@ -11,16 +11,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from omnisfm.triangulation import (
-    TriangulationOptions,
-    angular_residuals,
-    refine_point,
-    tangent_basis,
-    triangulate,
-    triangulate_linear,
-    triangulate_midpoint,
-    triangulate_tracks,
-)
+from omnisfm.geometry.triangulation import TriangulationOptions, angular_residuals, refine_point, tangent_basis, triangulate, triangulate_linear, triangulate_midpoint, triangulate_tracks
 
 SEED = 777
 SIGMA = 1.0 / 300.0
@@ -174,8 +165,8 @@ def test_covariance_from_pixel_noise(v):
     # point covariances match the errors (Mahalanobis^2 ~ chi^2 with 3 dof) and the points are at
     # least as accurate as with equal angular weights; the centre's angular sigma for every ray
     # overstates the uncertainty.
-    from calib.camera import SphereCamera
-    from omnisfm.lifting import lift_pixels, ray_covariances
+    from calib.camera.sphere import SphereCamera
+    from calib.camera.rays import lift_pixels, ray_covariances
 
     cam = SphereCamera(width=1000, height=1000, xi=0.9, fx=300.0, fy=300.0, cx=500.0, cy=500.0)
     rng = np.random.default_rng(SEED + 40 + v)

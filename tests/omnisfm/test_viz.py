@@ -4,12 +4,12 @@ import numpy as np
 import pytest
 
 from calib import calibrate as C
-from datasets.scenes import default_camera, random_scene
-from datasets.simulate import seed_setup
+from omnisfm.sim.scenes import default_camera, random_scene
+from calib.sim.three_planes import seed_setup
 from omnisfm import measure as M
-from omnisfm import reconstruct as RC
-from omnisfm import refine as RF
-from omnisfm import viz
+from omnisfm.sfm import incremental as RC
+from omnisfm.sfm import refine as RF
+from omnisfm.viz import log as viz
 
 
 def test_calibration_recording(tmp_path):
