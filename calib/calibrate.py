@@ -19,6 +19,8 @@ from typing import Callable
 
 import numpy as np
 
+from calib.errors import InputError
+
 from calib.camera import so3
 from calib.optim.blas import single_threaded_blas
 from calib.camera.sphere import INTRINSIC_NAMES, N_INTRINSICS, SphereCamera, pose_jacobian, project_in_cam
@@ -59,9 +61,9 @@ class CalibrationOptions:
 
     def __post_init__(self):
         if self.width <= 0 or self.height <= 0:
-            raise ValueError(f"image size must be positive, got {self.width} x {self.height}")
+            raise InputError(f"image size must be positive, got {self.width} x {self.height}")
         if self.tilt and self.distortion is Distortion.RADTAN:
-            raise ValueError("tilt and tangential distortion cannot be estimated together (seed 000 Sect. 5.2): "
+            raise InputError("tilt and tangential distortion cannot be estimated together (seed 000 Sect. 5.2): "
                              "use --distortion radial or none with --tilt")
 
     def free_mask(self) -> np.ndarray:
@@ -220,7 +222,7 @@ def _initialise(views: list[_View], width: int, height: int):
     planar = []
     for i, v in enumerate(views):
         if len(v.points) < MIN_POINTS:
-            raise ValueError(f"image {v.image}: the calibration needs at least {MIN_POINTS} correspondences, "
+            raise InputError(f"image {v.image}: the calibration needs at least {MIN_POINTS} correspondences, "
                              f"got {len(v.points)}")
         if _is_planar(v.points):
             planar.append(i)

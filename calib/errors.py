@@ -7,8 +7,13 @@ is a bug in the project (exit status 1).
 
 from __future__ import annotations
 
-__all__ = ["InputError"]
+__all__ = ["InputError", "DegenerateTargetError"]
 
 
 class InputError(ValueError):
     """Bad user input; the message is one line that names the problem."""
+
+
+class DegenerateTargetError(InputError):
+    """The target points do not determine the calibration: for the lifted DLT (Puig et al. 2011,
+    Sect. 4.1) they lie on one quadric (one or two planes, a sphere...)."""

@@ -1,7 +1,8 @@
 """The `omnisfm` command. It only parses arguments, builds options and calls the stages.
 
-Errors in the input end with a one-line message on stderr and exit status 2; no output file is
-written then (every file is written atomically).
+Errors in the input (calib.errors.InputError) end with a one-line message on stderr and exit
+status 2; no output file is written then (every file is written atomically). Any other exception
+is a bug: a short message saying so and exit status 1 (the traceback with --debug).
 """
 from __future__ import annotations
 
@@ -15,18 +16,17 @@ import numpy as np
 log = logging.getLogger("omnisfm")
 
 
-class UserError(Exception):
-    """Bad input: reported as one line, exit status 2."""
-
-
 def _fail(msg: str):
-    raise UserError(msg)
+    from calib.errors import InputError
+
+    raise InputError(msg)
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.option("-v", "--verbose", count=True, help="More log output (-v info, -vv debug).")
 @click.option("-q", "--quiet", is_flag=True, help="Only errors.")
-def cli(verbose: int, quiet: bool):
+@click.option("--debug", is_flag=True, help="Show the traceback of an internal error.")
+def cli(verbose: int, quiet: bool, debug: bool):
     """Calibration and structure from motion for omnidirectional (catadioptric, fisheye) cameras."""
     level = logging.ERROR if quiet else (logging.WARNING, logging.INFO, logging.DEBUG)[min(verbose, 2)]
     logging.basicConfig(level=level, format="%(levelname)s: %(message)s", stream=sys.stderr)
@@ -368,63 +368,50 @@ def reconstruct(calib_path, tracks_path, images_dir, out_dir, sigma_px, threshol
                 guided, no_refine, refine_intrinsics, rrd_path, seed):
     """Reconstruct cameras and points from 2D tracks or from images."""
     from calib.io.calibration import read_calibration
-    from omnisfm.sfm import incremental as RC
     from omnisfm.io import reconstruction as recon_io
+    from omnisfm.sfm import incremental as RC
+    from omnisfm.sfm import pipeline as P
+    from omnisfm.sfm.features import MatchingOptions, read_image_folder
 
     if (tracks_path is None) == (images_dir is None):
         _fail("give exactly one of --tracks and --images")
     if sigma_px <= 0 or (threshold_deg is not None and threshold_deg <= 0) or min_angle_deg < 0:
         _fail("--sigma-px and --threshold-deg must be positive, --min-angle-deg not negative")
     camera, _ = read_calibration(calib_path)
-    progress = _stage_progress("reconstruct")
-    images = None
+    tracks = images = mask = None
     if tracks_path:
         from omnisfm.sfm.tracks import read_tracks_csv
 
         tracks = read_tracks_csv(tracks_path)
     else:
-        from omnisfm.sfm.features import MatchingOptions, match_images, read_image_folder
-
         images = read_image_folder(images_dir)
-        h, w = next(iter(images.values())).shape[:2]
-        if (w, h) != (camera.width, camera.height):
-            _fail(f"the images are {w} x {h} but the calibration is for {camera.width} x {camera.height}")
-        if mask_spec == "auto":
-            from omnisfm.sfm.features import scene_mask
-
-            mask, desc = scene_mask(images)
-            log.info("mask: %s", desc)
-        elif mask_spec == "none":
-            mask = None
-        else:
-            mask = _read_mask(mask_spec)
-            if mask.shape != (h, w):
-                _fail(f"the mask {mask_spec} is {mask.shape[1]} x {mask.shape[0]}, the images {w} x {h}")
-        masks = None if mask is None else {n: mask for n in images}
-        tracks, report = match_images(MatchingOptions(seed=seed, guided=guided), camera, images, masks, progress=progress)
-        if len(tracks) == 0:
-            why = sorted({str(v).split(":")[0] for v in report.values()})
-            _fail(f"no image pair in {images_dir} has enough verified matches ({'; '.join(why[:3])})")
-    options = RC.ReconstructOptions(max_angular_error_deg=threshold_deg, min_triangulation_angle_deg=min_angle_deg,
-                                    sigma_px=sigma_px, seed=seed)
-    result = RC.run(options, camera, tracks, progress=progress)
+    mode = {"auto": P.MaskMode.AUTO, "none": P.MaskMode.NONE}.get(mask_spec, P.MaskMode.GIVEN)
+    if mode is P.MaskMode.GIVEN:
+        mask = _read_mask(mask_spec)
+    options = P.PipelineOptions(
+        matching=MatchingOptions(seed=seed, guided=guided), mask=mode,
+        reconstruct=RC.ReconstructOptions(max_angular_error_deg=threshold_deg, min_triangulation_angle_deg=min_angle_deg,
+                                          sigma_px=sigma_px, seed=seed),
+        refine=None if no_refine else _refine_options(refine_intrinsics, None, 2.0, 4.0, sigma_px))
+    progress = _stage_progress("reconstruct")
+    result = P.run(options, P.PipelineInputs(camera=camera, images=images, tracks=tracks, mask=mask), progress=progress)
     _end_progress(progress)
+    if result.mask_description and images is not None:
+        log.info("mask: %s", result.mask_description)
     if not result.success:
-        _fail(f"reconstruction failed: {result.message}")
-    rec = result.reconstruction
-    refined = None
-    if not no_refine:
-        refined = _refine(rec, _refine_options(refine_intrinsics, None, 2.0, 4.0, sigma_px))
+        _fail(result.message)
+    rec = result.reconstruction.reconstruction
+    refined = result.refinement
     if rrd_path:
         from omnisfm.viz import log as viz
 
         with viz.recording(rrd_path) as rr_rec:
-            viz.log_reconstruction(rr_rec, rec, images=images, registration_order=result.registration_order)
+            viz.log_reconstruction(rr_rec, rec, images=images, registration_order=result.reconstruction.registration_order)
             if refined is not None:
                 viz.log_refinement(rr_rec, rec, refined)
-    final = rec if refined is None else refined.reconstruction
+    final = result.final
     recon_io.write(out_dir, final)
-    _print_reconstruction(final, result.message)
+    _print_reconstruction(final, result.reconstruction.message)
     if refined is not None:
         _print_refinement(refined)
     click.echo(f"wrote {out_dir}" + (f" and {rrd_path}" if rrd_path else ""))
@@ -654,11 +641,13 @@ def view(path, save_path):
 
 
 def main(argv=None) -> int:
-    """Entry point: run the command, turning bad input into one line and exit status 2."""
+    """Entry point: run the command. Bad input: one line, exit status 2. Anything else is a bug:
+    one line saying so, exit status 1, the traceback with --debug."""
     from calib.errors import InputError
 
+    args = list(sys.argv[1:] if argv is None else argv)
     try:
-        cli.main(args=argv, prog_name="omnisfm", standalone_mode=False)
+        cli.main(args=args, prog_name="omnisfm", standalone_mode=False)
     except click.exceptions.Abort:
         click.echo("aborted", err=True)
         return 1
@@ -667,10 +656,17 @@ def main(argv=None) -> int:
     except click.ClickException as e:
         e.show()
         return 2
-    except (UserError, InputError, ValueError, OSError, np.linalg.LinAlgError) as e:
+    except InputError as e:
         msg = " ".join(str(e).split()) or type(e).__name__
         click.echo(f"omnisfm: error: {msg}", err=True)
         return 2
+    except Exception as e:  # a bug in omnisfm, not in the input
+        if "--debug" in args:
+            raise
+        msg = " ".join(str(e).split())
+        click.echo(f"omnisfm: internal error (a bug in omnisfm, please report it): {type(e).__name__}: {msg} "
+                   f"(run with --debug for the traceback)", err=True)
+        return 1
     return 0
 
 

@@ -24,6 +24,11 @@ from calib.camera.sphere import SphereCamera
 from calib.targets.definitions import DEFAULT_TARGET, load_target
 from calib.sim.render import render
 from calib.sim.three_planes import look_at
+from omnisfm import measure as M
+from omnisfm.sfm import incremental as RC
+from omnisfm.sfm import pipeline as P
+from omnisfm.sfm import refine as RF
+from omnisfm.sfm.tracks import Tracks
 
 log = logging.getLogger(__name__)
 
@@ -47,8 +52,8 @@ class CameraCase:
 class CaseResult:
     case: CameraCase
     calibration: IC.ImageCalibration
-    refined: object  # omnisfm.refine.RefineResult
-    measurements: object  # omnisfm.measure.Measurements
+    refined: RF.RefineResult
+    measurements: M.Measurements
     images: dict[str, np.ndarray]
     rows: list[tuple[str, float, float]] = field(default_factory=list)  # (quantity, truth, estimate)
 
@@ -80,16 +85,13 @@ def view_centres(n: int, distance: float = 0.45) -> list[np.ndarray]:
 
 
 def run_case(case: CameraCase, options: DemoOptions, workdir: Path, progress=None) -> CaseResult:
-    from omnisfm import measure as M
-    from omnisfm.sfm import incremental as RC
-    from omnisfm.sfm import refine as RF
-    from omnisfm.sfm.tracks import Tracks
-
+    """Render one camera's views, calibrate from them, and run the pipeline on the detected
+    corners as tracks (a corner id is a track id)."""
     target = load_target(DEFAULT_TARGET)
     n_views = 3 if options.quick else 5
     folder = workdir / case.name
     folder.mkdir(parents=True, exist_ok=True)
-    images, truth_poses = {}, {}
+    images = {}
     for k, C0 in enumerate(view_centres(n_views)):
         R, t = look_at(C0, up=(0.0, 0.0, 1.0))
         name = f"view{k}.png"
@@ -98,22 +100,21 @@ def run_case(case: CameraCase, options: DemoOptions, workdir: Path, progress=Non
                      blind_radius=case.blind_radius, seed=options.seed * 100 + k)
         cv2.imwrite(str(folder / name), img)
         images[name] = img
-        truth_poses[name] = (R, t)
         if progress:
             progress(f"{case.name}: render", k + 1, n_views)
     copts = C.CalibrationOptions(width=case.camera.width, height=case.camera.height, distortion=case.distortion)
     cal = IC.run(IC.ImageCalibrationOptions(calibration=copts), folder, target)
     corr = cal.correspondences
     tracks = Tracks(corr.image.copy(), cal.corner_ids.astype(int), corr.pixels.copy(), corr.plane.copy())
-    rec = RC.run(RC.ReconstructOptions(sigma_px=0.5, seed=options.seed), cal.result.camera, tracks)
-    if not rec.success:
-        raise RuntimeError(f"{case.name}: reconstruction failed: {rec.message}")
-    ref = RF.run(RF.RefineOptions(free_intrinsics=(), pixel_sigma=0.5), rec.reconstruction)
-    if not ref.success:
-        raise RuntimeError(f"{case.name}: refinement failed: {ref.message}")
-    tp = {int(i): p for i, p in zip(target.ids, target.points)}
-    tl = {int(i): str(lab) for i, lab in zip(target.ids, target.labels)}
-    meas = M.run(M.MeasureOptions(), ref.reconstruction, tp, tl)
+    popts = P.PipelineOptions(mask=P.MaskMode.NONE, reconstruct=RC.ReconstructOptions(sigma_px=0.5, seed=options.seed),
+                              refine=RF.RefineOptions(free_intrinsics=(), pixel_sigma=0.5), measure=M.MeasureOptions())
+    inputs = P.PipelineInputs(camera=cal.result.camera, tracks=tracks,
+                              target_points={int(i): p for i, p in zip(target.ids, target.points)},
+                              target_labels={int(i): str(lab) for i, lab in zip(target.ids, target.labels)})
+    out = P.run(popts, inputs)
+    if not out.success:
+        raise RuntimeError(f"{case.name}: {out.message}")
+    ref, meas = out.refinement, out.measurements
     res = CaseResult(case, cal, ref, meas, images)
     est = cal.result.camera
     for n in ("xi", "fx", "fy", "cx", "cy") + (("k1", "k2") if case.distortion is not C.Distortion.NONE else ()):

@@ -59,6 +59,8 @@ from calib.detect.detector import estimate_mirror_mask  # noqa: E402
 from calib.targets.definitions import load_target  # noqa: E402
 from omnisfm.sfm import features as F  # noqa: E402
 from omnisfm.sfm import incremental as RC  # noqa: E402
+from omnisfm.sfm import pipeline as P  # noqa: E402
+from omnisfm.sfm.masks import scene_mask  # noqa: E402
 from omnisfm.io import reconstruction as RIO  # noqa: E402
 from omnisfm.sfm import refine as RF  # noqa: E402
 from omnisfm.viz import log as viz  # noqa: E402
@@ -172,9 +174,8 @@ def run_multi_view(key: str, out: Path, seed: int) -> None:
           + (f"; not used: {', '.join(f'{k} ({v})' for k, v in ic.unusable.items())}" if ic.unusable else ""))
     print(f"xi {cam.xi:.4f}, fx {cam.fx:.2f}, fy {cam.fy:.2f}, cx {cam.cx:.2f}, cy {cam.cy:.2f}, k1 {cam.k1:.4f}, "
           f"k2 {cam.k2:.4f}, p1 {cam.p1:.5f}, p2 {cam.p2:.5f}\n")
-    masks = None
     if catadioptric:
-        m, desc = F.scene_mask(images)
+        m, desc = scene_mask(images)
         print(f"Mirror mask: {desc}\n")
     else:  # a circular fisheye: the image circle, when estimate_mirror_mask finds one
         m, circ = estimate_mirror_mask([cv2.cvtColor(im, cv2.COLOR_BGR2GRAY) for im in images.values()])
@@ -182,29 +183,29 @@ def run_multi_view(key: str, out: Path, seed: int) -> None:
         print("Image-circle mask: " + ("none found" if m is None else
                                        f"estimate_mirror_mask, centre ({circ[0]:.1f}, {circ[1]:.1f}), radius "
                                        f"{circ[2]:.1f} px") + "\n")
-    if m is not None:
-        masks = {n: m for n in names}
     t0 = time.time()
-    tracks, report = F.match_images(F.MatchingOptions(seed=seed), cam, images, masks)
-    verified = [v for v in report.values() if isinstance(v, int)]
-    dropped = {k: v for k, v in report.items() if not isinstance(v, int)}
+    out_p = P.run(P.PipelineOptions(matching=F.MatchingOptions(seed=seed), mask=P.MaskMode.NONE if m is None else P.MaskMode.GIVEN,
+                                    reconstruct=RC.ReconstructOptions(seed=seed), refine=RF.RefineOptions()),
+                  P.PipelineInputs(camera=cam, images=images, mask=m))
+    tracks, report = out_p.tracks, out_p.matching
+    verified = [p.n_verified for p in report.pairs if p.used]
     reasons: dict[str, list[str]] = {}
-    for k, v in dropped.items():
-        reasons.setdefault(str(v).split(":")[0], []).append(k.replace(".jpg", "").replace("|", "-"))
-    print(f"Matching: {len(report)} pairs, {len(verified)} verified (median {np.median(verified):.0f} matches), "
-          f"{len(dropped)} dropped{(' (' + '; '.join(f'{r}: {len(v)} pairs' for r, v in reasons.items()) + ')') if dropped else ''}; "
-          f"{len(set(tracks.track.tolist()))} tracks ({time.time() - t0:.0f} s)\n")
+    for pr in report.pairs:
+        if not pr.used:
+            reasons.setdefault(pr.reason.split(":")[0], []).append(f"{pr.image_a}-{pr.image_b}".replace(".jpg", ""))
+    n_dropped = len(report.pairs) - len(verified)
+    print(f"Matching: {len(report.pairs)} pairs, {len(verified)} verified (median {np.median(verified):.0f} matches), "
+          f"{n_dropped} dropped{(' (' + '; '.join(f'{r}: {len(v)} pairs' for r, v in reasons.items()) + ')') if n_dropped else ''}; "
+          f"{len(set(tracks.track.tolist()))} tracks\n")
     for r, v in reasons.items():
         print(f"- dropped, {r}: {', '.join(v)}")
     if reasons:
         print()
-    t0 = time.time()
-    res = RC.run(RC.ReconstructOptions(seed=seed), cam, tracks, masks)
-    if not res.success:
-        print(f"reconstruction failed: {res.message}")
+    res, ref = out_p.reconstruction, out_p.refinement
+    if res is None or not res.success:
+        print(f"reconstruction failed: {out_p.message}")
         return
     rec = res.reconstruction
-    ref = RF.run(RF.RefineOptions(), rec)
     print(f"{res.message}; {ref.message} ({time.time() - t0:.0f} s)\n")
     print("| stage | images registered | points | mean track length | observations | RMS angular error (deg) "
           "| RMS reprojection error (px) |")

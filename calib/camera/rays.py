@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from calib.errors import InputError
+
 from calib.camera.sphere import SphereCamera, angle_between_deg, check_points  # noqa: F401 (angle_between_deg re-exported)
 
 
@@ -22,7 +24,7 @@ def lift_pixels(camera: SphereCamera, pixels: np.ndarray, mask: np.ndarray | Non
     if mask is not None:
         mask = np.asarray(mask, dtype=bool)
         if mask.shape != (camera.height, camera.width):
-            raise ValueError(f"mask shape {mask.shape} does not match the {camera.width} x {camera.height} image")
+            raise InputError(f"mask shape {mask.shape} does not match the {camera.width} x {camera.height} image")
         finite = np.nan_to_num(px, nan=0.0, posinf=0.0, neginf=0.0)
         iu = np.clip(np.rint(finite[:, 0]), 0, camera.width - 1).astype(int)
         iv = np.clip(np.rint(finite[:, 1]), 0, camera.height - 1).astype(int)

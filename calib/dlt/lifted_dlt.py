@@ -22,6 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from calib.errors import DegenerateTargetError
+
 from calib.dlt import lifted
 from calib.camera import so3
 from calib.camera.sphere import SphereCamera, check_points
@@ -29,10 +31,6 @@ from calib.camera.sphere import SphereCamera, check_points
 log = logging.getLogger(__name__)
 
 MIN_POINTS = 20
-
-
-class DegenerateTargetError(ValueError):
-    """The target points do not determine P_cata (they lie on one quadric: one or two planes...)."""
 
 
 def X_xi(xi: float) -> np.ndarray:

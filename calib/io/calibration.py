@@ -17,6 +17,7 @@ import numpy as np
 import yaml
 
 from calib.camera.sphere import INTRINSIC_NAMES, SphereCamera
+from calib.errors import InputError
 from calib.io.atomic import atomic_write_text
 
 
@@ -28,7 +29,7 @@ def camera_to_dict(camera: SphereCamera) -> dict:
 
 def camera_from_dict(d: dict, where: str = "calibration") -> SphereCamera:
     if not isinstance(d, dict) or d.get("model") != "sphere":
-        raise ValueError(f"{where}: not a sphere-model calibration (need 'model: sphere')")
+        raise InputError(f"{where}: not a sphere-model calibration (need 'model: sphere')")
     try:
         vals = {n: float(d.get(n, 0.0)) for n in INTRINSIC_NAMES}
         for n in ("xi", "fx", "fy", "cx", "cy"):
@@ -36,9 +37,9 @@ def camera_from_dict(d: dict, where: str = "calibration") -> SphereCamera:
                 raise KeyError(n)
         return SphereCamera(width=int(d["image_width"]), height=int(d["image_height"]), **vals)
     except KeyError as e:
-        raise ValueError(f"{where}: missing field {e.args[0]}") from None
+        raise InputError(f"{where}: missing field {e.args[0]}") from None
     except (TypeError, ValueError) as e:
-        raise ValueError(f"{where}: bad value ({e})") from None
+        raise InputError(f"{where}: bad value ({e})") from None
 
 
 def write_calibration(path, result) -> None:
@@ -62,5 +63,5 @@ def read_calibration(path) -> tuple[SphereCamera, dict]:
         with open(path, encoding="utf-8") as f:
             d = yaml.safe_load(f)
     except (OSError, yaml.YAMLError) as e:
-        raise ValueError(f"cannot read calibration {path}: {getattr(e, 'strerror', None) or e}") from None
+        raise InputError(f"cannot read calibration {path}: {getattr(e, 'strerror', None) or e}") from None
     return camera_from_dict(d, str(path)), d

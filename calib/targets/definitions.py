@@ -104,7 +104,7 @@ def dictionary_by_name(name: str):
 
     attr = getattr(cv2.aruco, str(name), None) if str(name).startswith("DICT_") else None
     if not isinstance(attr, int):
-        raise ValueError(f"unknown ArUco dictionary {name!r} (use an OpenCV name such as DICT_4X4_250)")
+        raise InputError(f"unknown ArUco dictionary {name!r} (use an OpenCV name such as DICT_4X4_250)")
     return cv2.aruco.getPredefinedDictionary(attr)
 
 

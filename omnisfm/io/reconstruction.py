@@ -72,7 +72,7 @@ class Reconstruction:
         shapes = (self.points_in_world.shape, self.colors.shape, self.error_deg.shape, self.plane.shape,
                   self.obs_image.shape, self.obs_pixels.shape)
         if shapes != ((P, 3), (P, 3), (P,), (P,), (M,), (M, 2)):
-            raise ValueError(f"inconsistent reconstruction arrays: {P} tracks, {M} observations, shapes {shapes}")
+            raise InputError(f"inconsistent reconstruction arrays: {P} tracks, {M} observations, shapes {shapes}")
 
     @property
     def n_obs(self) -> np.ndarray:
@@ -95,7 +95,7 @@ def R_from_quat(q) -> np.ndarray:
     w, x, y, z = (float(v) for v in q)
     n = np.sqrt(w * w + x * x + y * y + z * z)
     if not np.isfinite(n) or abs(n - 1) > 1e-3:
-        raise ValueError(f"quaternion ({w}, {x}, {y}, {z}) is not a unit quaternion")
+        raise InputError(f"quaternion ({w}, {x}, {y}, {z}) is not a unit quaternion")
     return Rotation.from_quat([x, y, z, w]).as_matrix()
 
 

@@ -16,6 +16,8 @@ from typing import Callable
 
 import numpy as np
 
+from calib.errors import InputError
+
 from calib.camera.sphere import INTRINSIC_NAMES
 from omnisfm.bundle import adjust as B
 from calib.camera.rays import angle_between_deg
@@ -38,9 +40,9 @@ class RefineOptions:
     def __post_init__(self):
         unknown = [n for n in self.free_intrinsics if n not in INTRINSIC_NAMES]
         if unknown:
-            raise ValueError(f"unknown intrinsic(s) {', '.join(unknown)}; choose from {', '.join(INTRINSIC_NAMES)}")
+            raise InputError(f"unknown intrinsic(s) {', '.join(unknown)}; choose from {', '.join(INTRINSIC_NAMES)}")
         if self.outlier_threshold_px is not None and self.outlier_threshold_px <= 0:
-            raise ValueError("the outlier threshold must be positive")
+            raise InputError("the outlier threshold must be positive")
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,155 @@
+"""The reconstruction pipeline: images or tracks -> reconstruction -> refined reconstruction ->
+measurements, each step after the first optional. It only chains the stages
+(:mod:`omnisfm.sfm.features`, :mod:`omnisfm.sfm.incremental`, :mod:`omnisfm.sfm.refine`,
+:mod:`omnisfm.measure`); the command line, the demo and the scripts call it.
+
+Bad input (both or neither of images and tracks, images of another size than the calibration, a
+mask of the wrong size) raises :class:`calib.errors.InputError`. A stage that fails on valid input
+(no image pair with enough verified matches, no initial pair, a refinement that does not
+converge) ends the run with ``success`` False, the failing stage's message, and the results of the
+stages before it.
+"""
+from __future__ import annotations
+
+import enum
+import logging
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from calib.camera.sphere import SphereCamera
+from calib.errors import InputError
+from omnisfm import measure as M
+from omnisfm.io.reconstruction import Reconstruction
+from omnisfm.sfm import incremental as RC
+from omnisfm.sfm import refine as RF
+from omnisfm.sfm.features import MatchingOptions, MatchingReport, match_images
+from omnisfm.sfm.masks import scene_mask
+from omnisfm.sfm.tracks import Tracks
+
+__all__ = ["MaskMode", "PipelineOptions", "PipelineInputs", "PipelineResult", "run"]
+
+log = logging.getLogger(__name__)
+
+Progress = Callable[[str, int, int], None]
+
+
+class MaskMode(enum.Enum):
+    """Where the scene is visible in images: found from the images (mirror disc, image circle or
+    the rim of a moving catadioptric camera), the whole image, or the mask given in the inputs."""
+    AUTO = "auto"
+    NONE = "none"
+    GIVEN = "given"
+
+
+@dataclass(frozen=True, kw_only=True)
+class PipelineOptions:
+    matching: MatchingOptions = MatchingOptions()
+    mask: MaskMode = MaskMode.AUTO
+    reconstruct: RC.ReconstructOptions = RC.ReconstructOptions()
+    refine: RF.RefineOptions | None = RF.RefineOptions()  # None: no joint refinement
+    measure: M.MeasureOptions | None = None  # None: no measurement
+
+
+@dataclass(frozen=True)
+class PipelineInputs:
+    """One calibrated camera and either its images (name -> (H, W[, 3]) uint8, in the order they
+    were taken) or 2D tracks. `mask` (H, W) bool with MaskMode.GIVEN; `target_points` (track id ->
+    (3,) metres) and `target_labels` (track id -> face) for measuring against a known target."""
+    camera: SphereCamera
+    images: dict[str, np.ndarray] | None = None
+    tracks: Tracks | None = None
+    mask: np.ndarray | None = None
+    target_points: dict[int, np.ndarray] | None = None
+    target_labels: dict[int, str] | None = None
+
+
+@dataclass(frozen=True)
+class PipelineResult:
+    success: bool
+    message: str  # the last stage's message, or why the run stopped
+    tracks: Tracks | None = None
+    matching: MatchingReport | None = None  # with images
+    mask: np.ndarray | None = None  # (H, W) bool, where features were taken
+    mask_description: str = ""
+    reconstruction: RC.ReconstructResult | None = None
+    refinement: RF.RefineResult | None = None
+    measurements: M.Measurements | None = None
+
+    @property
+    def final(self) -> Reconstruction | None:
+        """The refined reconstruction when there is one, else the incremental one."""
+        if self.refinement is not None and self.refinement.success:
+            return self.refinement.reconstruction
+        return None if self.reconstruction is None else self.reconstruction.reconstruction
+
+
+def _mask(options: PipelineOptions, inputs: PipelineInputs) -> tuple[np.ndarray | None, str]:
+    h, w = inputs.camera.height, inputs.camera.width
+    if options.mask is MaskMode.NONE:
+        return None, "no mask"
+    if options.mask is MaskMode.GIVEN:
+        if inputs.mask is None:
+            raise InputError("the mask mode is 'given' but no mask was given")
+        m = np.asarray(inputs.mask)
+        if m.shape != (h, w):
+            raise InputError(f"the mask is {m.shape[1] if m.ndim > 1 else '?'} x {m.shape[0]}, the camera {w} x {h}")
+        return m.astype(bool), "given"
+    if inputs.images is None:
+        return None, "no images to find a mask in"
+    return scene_mask(inputs.images)
+
+
+def _check(inputs: PipelineInputs) -> None:
+    if (inputs.images is None) == (inputs.tracks is None):
+        raise InputError("give exactly one of images and tracks")
+    if inputs.images is not None:
+        if not inputs.images:
+            raise InputError("no images")
+        cam = inputs.camera
+        for name, im in inputs.images.items():
+            h, w = im.shape[:2]
+            if (w, h) != (cam.width, cam.height):
+                raise InputError(f"image {name} is {w} x {h} but the calibration is for {cam.width} x {cam.height}")
+
+
+def run(options: PipelineOptions, inputs: PipelineInputs, progress: Progress | None = None) -> PipelineResult:
+    """Run the chain; progress(stage, done, total) with stage one of "features", "matching",
+    "registration" (and the incremental stage's own), "refine" (iterations)."""
+    _check(inputs)
+    mask, mask_desc = _mask(options, inputs)
+    if mask is not None:
+        log.info("mask: %s", mask_desc)
+    report = None
+    if inputs.images is not None:
+        masks = None if mask is None else {n: mask for n in inputs.images}
+        tracks, report = match_images(options.matching, inputs.camera, inputs.images, masks, progress=progress)
+        if len(tracks) == 0:
+            why = "; ".join(report.reasons()[:3])
+            return PipelineResult(False, f"no image pair has enough verified matches ({why})", tracks, report,
+                                  mask, mask_desc)
+    else:
+        tracks = inputs.tracks
+    masks = None if mask is None else {n: mask for n in tracks.image_names()}
+    rec = RC.run(options.reconstruct, inputs.camera, tracks, masks, progress=progress)
+    partial = dict(tracks=tracks, matching=report, mask=mask, mask_description=mask_desc, reconstruction=rec)
+    if not rec.success:
+        return PipelineResult(False, f"reconstruction failed: {rec.message}", **partial)
+    refined = None
+    if options.refine is not None:
+        it_progress = None
+        if progress is not None:
+            def it_progress(iteration: int, cost: float) -> None:
+                progress("refine", iteration, options.refine.max_iterations)
+        refined = RF.run(options.refine, rec.reconstruction, progress=it_progress)
+        for w in refined.warnings:
+            log.warning(w)
+        if not refined.success:
+            return PipelineResult(False, f"refinement failed: {refined.message}", **partial, refinement=refined)
+    meas = None
+    final = rec.reconstruction if refined is None else refined.reconstruction
+    if options.measure is not None:
+        meas = M.run(options.measure, final, inputs.target_points, inputs.target_labels)
+    message = rec.message if refined is None else f"{rec.message}; {refined.message}"
+    return PipelineResult(True, message, **partial, refinement=refined, measurements=meas)
