@@ -50,6 +50,7 @@ from calib.camera.sphere import SphereCamera  # noqa: E402
 from calib.targets.definitions import load_target  # noqa: E402
 from omnisfm.bundle import adjust as B  # noqa: E402
 from calib.camera.rays import lift_pixels, ray_covariances  # noqa: E402
+from omnisfm.geometry.ransac import RansacOptions  # noqa: E402
 from omnisfm.geometry.relative_pose import RelativePoseOptions, estimate_relative_pose  # noqa: E402
 from omnisfm.geometry.triangulation import TriangulationOptions, triangulate  # noqa: E402
 
@@ -177,7 +178,7 @@ def two_view(rig: Rig, name: str, seed: int = 0, free_intrinsics: tuple = ()) ->
     # pure_rotation_ratio > 1: no zero-baseline test. A board far from the rig spans a small angle,
     # and a rotation alone then explains most corners within 3 px (stereo_pair_025: 92 %) although
     # the full model fits them all; the baseline is known to be nonzero here.
-    rel = estimate_relative_pose(r1, r2, RelativePoseOptions(max_angular_error_deg=thr, seed=seed,
+    rel = estimate_relative_pose(r1, r2, RelativePoseOptions(max_angular_error_deg=thr, ransac=RansacOptions(seed=seed),
                                                              pure_rotation_ratio=1.01),
                                  covariances=(ray_covariances(rig.left, r1), ray_covariances(rig.right, r2)))
     if not rel.success:

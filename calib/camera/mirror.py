@@ -1,4 +1,4 @@
-"""Relations between a real hyper-catadioptric system and the sphere model (seed 000 Sect. 4.3).
+"""Relations between a real hyper-catadioptric system and the sphere model (Puig et al. 2011, Sect. 4.3).
 
 A hyperbolic mirror with foci distance d and latus rectum 4p maps to (eq. 30)
     xi = d / sqrt(d^2 + 4 p^2),   psi = (d + 2 p) / sqrt(d^2 + 4 p^2),

@@ -1,4 +1,4 @@
-"""The sphere camera model (Geyer-Daniilidis / Mei), seed 000 Sect. 2.2 and 3.3.
+"""The sphere camera model (Geyer-Daniilidis / Mei), Puig et al. 2011, Sect. 2.2 and 3.3.
 
 Convention, used by every stage and every file of the project:
 
@@ -13,7 +13,7 @@ Convention, used by every stage and every file of the project:
                                                               top-left pixel)
 
 The physically true image point is q+ (s as above); the second image point q- of the sphere
-model comes from the antipode -s (seed 000 Sect. 2.2). Validity is decided on the ray, by the sign
+model comes from the antipode -s (Puig et al. 2011, Sect. 2.2). Validity is decided on the ray, by the sign
 of the denominator p_z, never by z > 0: with xi > 0 the camera sees points behind its image plane.
 
 xi = 0 is the pinhole camera, xi = 1 the para-catadioptric one. The intrinsic parameter vector has
@@ -52,7 +52,7 @@ class Projection(NamedTuple):
 
 
 def tilt_matrix(tilt_x: float, tilt_y: float) -> np.ndarray:
-    """R_p = Ry(tilt_y) Rx(tilt_x) (seed 000 Sect. 3.3), (3, 3)."""
+    """R_p = Ry(tilt_y) Rx(tilt_x) (Puig et al. 2011, Sect. 3.3), (3, 3)."""
     return so3.rot_y(tilt_y) @ so3.rot_x(tilt_x)
 
 

@@ -1,4 +1,4 @@
-"""Lifted coordinates (seed 000 Sect. 2.3-2.4): the Veronese map, the S and D matrices and lifted
+"""Lifted coordinates (Puig et al. 2011, Sect. 2.3-2.4): the Veronese map, the S and D matrices and lifted
 matrices.
 
 For q in P^(n-1), lift(q) = v_sym(q q^T), the lower triangle of q q^T taken row by row (eq. 4):

@@ -1,4 +1,4 @@
-"""The generic catadioptric projection matrix P_cata and its lifted DLT (seed 000 Sect. 3).
+"""The generic catadioptric projection matrix P_cata and its lifted DLT (Puig et al. 2011, Sect. 3).
 
 P_cata (6 x 10) maps the lifted target point lift(Q) (Q = (X, Y, Z, 1)) to v_sym of the dual
 conic of the two image points q+ q-^T + q- q+^T (eqs. 9-13):
@@ -6,7 +6,7 @@ conic of the two image points q+ q-^T + q- q+^T (eqs. 9-13):
     P_cata = K_hat X_xi R_hat (I_6  T_6x4) = lift(K) X_xi lift([R | t])
 
 where (I_6 T_6x4) is exactly the lifting of [I | -C] with C the camera centre in target
-coordinates, so R_hat (I T) = lift([R | -R C]) = lift([R | t]) with x_cam = R X + t (MATH-NOTES).
+coordinates, so R_hat (I T) = lift([R | -R C]) = lift([R | t]) with x_cam = R X + t (docs/conventions.md).
 
 Estimation (eqs. 14-15): each correspondence gives lift([q]_x) P_cata lift(Q) = 0, six equations
 of rank 3 in the 60 entries; >= 20 points on >= 3 planes (no quadric through all of them) are
@@ -78,7 +78,7 @@ def check_target_geometry(points_in_target: np.ndarray, rel_tol: float = 1e-7) -
         else:
             what = ("the target points lie on one quadric (for example two planes); "
                     "points on at least three planes are needed")
-        raise DegenerateTargetError(f"degenerate target: {what} (seed 000 Sect. 4.1), so the lifted DLT cannot be solved")
+        raise DegenerateTargetError(f"degenerate target: {what} (Puig et al. 2011, Sect. 4.1), so the lifted DLT cannot be solved")
 
 
 @dataclass(frozen=True)
@@ -153,7 +153,7 @@ def decompose_pcata(P_cata: np.ndarray, width: int, height: int) -> Decompositio
     """Intrinsics (xi, fx, fy, cx, cy) in closed form and the pose from P_cata (Sect. 3.2).
 
     Intrinsics from M = P_s D^-1 P_s^T ~ K_hat X_xi D^-1 X_xi^T K_hat^T (eq. 17) with the corrected
-    entries of MATH-NOTES (w = 2 xi^4 + (1 - xi^2)^2):
+    entries of docs/conventions.md (w = 2 xi^4 + (1 - xi^2)^2):
         M16 = lam (cx^2 w - fx^2 xi^2), M44 = lam (fx^2/2 + cx^2 w), M46 = lam cx w,
         M56 = lam cy w, M55 = lam (fy^2/2 + cy^2 w), M36 = lam (cy^2 w - fy^2 xi^2), M66 = lam w,
     cx = M46/M66, cy = M56/M66, xi^2 = (M16/M66 - cx^2) / (-2 (M44/M66 - cx^2)) (averaged with the

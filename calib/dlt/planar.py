@@ -1,6 +1,6 @@
 """Initialisation of the sphere model from planar boards (one plane per view).
 
-The lifted DLT cannot use a single plane (one plane is a degenerate quadric, seed 000 Sect. 4.1),
+The lifted DLT cannot use a single plane (one plane is a degenerate quadric, Puig et al. 2011, Sect. 4.1),
 so planar views are initialised differently, with no user input:
 
 1. Start from the para-catadioptric model xi = 1 with the principal point at the image centre

@@ -1,8 +1,8 @@
-"""Simulated calibration data after seed 000 Sect. 5 (Fig. 3).
+"""Simulated calibration data after Puig et al. 2011, Sect. 5 (Fig. 3).
 
 The target: three mutually perpendicular 50 x 50 cm faces meeting at the origin (the planes
 x = 0, y = 0 and z = 0 of the target frame, spanning [0, 0.5] m), each with 11 x 11 points at
-5 cm, 363 points in all (points on the shared edges belong to two faces, as in the seed).
+5 cm, 363 points in all (points on the shared edges belong to two faces, as in Puig et al. 2011).
 
 A camera is placed on the diagonal of the corner at `distance` metres from it, its optical axis
 (z) pointing at the corner, then turned by `rotation_deg` away from the diagonal (about an axis
@@ -23,8 +23,8 @@ from calib.io.correspondences import Correspondences
 FACES = ("x0", "y0", "z0")
 
 
-def seed_target(size: float = 0.5, n: int = 11) -> tuple[np.ndarray, np.ndarray]:
-    """The seed's three-plane target: points (3 n^2, 3) in metres and their face labels."""
+def puig_target(size: float = 0.5, n: int = 11) -> tuple[np.ndarray, np.ndarray]:
+    """Puig et al.'s three-plane target: points (3 n^2, 3) in metres and their face labels."""
     g = np.linspace(0.0, size, n)
     a, b = (m.ravel() for m in np.meshgrid(g, g))
     z = np.zeros_like(a)
@@ -72,9 +72,9 @@ class Simulation:
 
 def simulate(camera: SphereCamera, poses: dict[str, tuple[np.ndarray, np.ndarray]], noise_px: float,
              rng: np.random.Generator, points: np.ndarray | None = None, labels: np.ndarray | None = None) -> Simulation:
-    """Project the target (default: seed_target()) into every pose and add Gaussian pixel noise."""
+    """Project the target (default: puig_target()) into every pose and add Gaussian pixel noise."""
     if points is None:
-        points, labels = seed_target()
+        points, labels = puig_target()
     if labels is None:
         labels = np.full(len(points), "", dtype=object)
     img, pl, P, uv = [], [], [], []
@@ -91,10 +91,10 @@ def simulate(camera: SphereCamera, poses: dict[str, tuple[np.ndarray, np.ndarray
     return Simulation(corr, camera, dict(poses), noise_px)
 
 
-def seed_setup(*, xi: float = 0.96, f: float = 360.0, distance: float = 0.45, noise_px: float = 1.0, n_images: int = 1,
+def puig_setup(*, xi: float = 0.96, f: float = 360.0, distance: float = 0.45, noise_px: float = 1.0, n_images: int = 1,
                rotation_deg: float = 0.0, size: int = 1000, seed: int = 0, fy: float | None = None,
                **distortion) -> Simulation:
-    """The seed's Sect. 5 setup: 1000 x 1000 image, c = (500, 500), one or more views.
+    """Puig et al.'s Sect. 5 setup: 1000 x 1000 image, c = (500, 500), one or more views.
 
     Extra views are at the same distance, turned by 10 degrees more each and rolled, so that they
     differ. `distortion` passes k1, k2, p1, p2, tilt_x, tilt_y to the camera."""

@@ -1,7 +1,7 @@
 """Export a reconstruction as a COLMAP model through pycolmap.
 
 Cameras become COLMAP's EUCM model with beta = 1, which is exactly the sphere model without
-distortion (MATH-NOTES): alpha = xi / (1 + xi), fx_eucm = fx / (1 + xi), fy_eucm = fy / (1 + xi),
+distortion (docs/conventions.md): alpha = xi / (1 + xi), fx_eucm = fx / (1 + xi), fy_eucm = fy / (1 + xi),
 same cx, cy. What COLMAP cannot represent is left out and reported, never silently changed:
   - distortion (k1, k2, p1, p2), tilt and skew are dropped (the exported camera is then an
     approximation; the report names the parameters);

@@ -1,1 +1,15 @@
-"""TODO"""
+"""Structure from motion: features and matching on rays, tracks, scene masks, the
+incremental mapper, the refinement stage and the pipeline that chains them."""
+from calib.lazy import lazy_exports
+
+__all__, __getattr__, __dir__ = lazy_exports(__name__, {
+    "features": "omnisfm.sfm.features",
+    "tracks": "omnisfm.sfm.tracks",
+    "masks": "omnisfm.sfm.masks",
+    "incremental": "omnisfm.sfm.incremental",
+    "refine": "omnisfm.sfm.refine",
+    "pipeline": "omnisfm.sfm.pipeline",
+    "Tracks": "omnisfm.sfm.tracks",
+    "MatchingOptions": "omnisfm.sfm.features",
+    "MatchingReport": "omnisfm.sfm.features",
+})

@@ -1,8 +1,8 @@
-"""The three-plane target and two-view setup of seed 000 Sect. 6.3 (Fig. 6), in simulation.
+"""The three-plane target and two-view setup of Puig et al. 2011, Sect. 6.3 (Fig. 6), in simulation.
 
 Three planar grids of 210 x 294 mm meet at a corner; each carries 6 x 8 points at 42 mm (144 in
-all). The angles between the planes' normals are the seed's measured ones, alpha = 90.06,
-beta = 89.60, gamma = 90.54 degrees (between faces a-b, a-c and b-c). The camera is the seed's
+all). The angles between the planes' normals are Puig et al.'s measured ones, alpha = 90.06,
+beta = 89.60, gamma = 90.54 degrees (between faces a-b, a-c and b-c). The camera is Puig et al.'s
 hyper-catadioptric one (Table 3: f = 279.84, c = (531.83, 407.98), xi = 0.96, 1024 x 768).
 """
 from __future__ import annotations
@@ -16,7 +16,7 @@ from calib.sim.three_planes import look_at
 ANGLES_DEG = {("a", "b"): 90.06, ("a", "c"): 89.60, ("b", "c"): 90.54}
 
 
-def seed_camera() -> SphereCamera:
+def puig_sfm_camera() -> SphereCamera:
     return SphereCamera(width=1024, height=768, xi=0.96, fx=279.84, fy=279.84, cx=531.83, cy=407.98)
 
 
@@ -31,7 +31,7 @@ def _normals() -> dict[str, np.ndarray]:
     return {"a": na, "b": nb, "c": nc}
 
 
-def seed_sfm_target() -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+def puig_sfm_target() -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
     """Points (144, 3) in metres, face labels (144,) and the unit normals of the faces.
 
     Face k lies in the plane through the origin with normal n_k; its grid spans 210 mm along one
@@ -54,7 +54,7 @@ def seed_sfm_target() -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
     return np.vstack(pts), np.array(labels, dtype=object), normals
 
 
-def seed_sfm_poses(distance: float = 0.40, baseline: float = 0.15) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def puig_sfm_poses(distance: float = 0.40, baseline: float = 0.15) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Two cameras at `distance` from the corner, looking at it from the octant of the faces,
     `baseline` metres apart (Fig. 6b's configuration, approximately)."""
     diag = np.ones(3) / np.sqrt(3)

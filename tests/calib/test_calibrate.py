@@ -6,7 +6,7 @@ from scipy.optimize import least_squares
 from calib import calibrate as C
 from calib.camera.sphere import ray_angles_deg
 from calib.camera.mirror import mirror_from_sphere, psi_from_xi, real_focal_length, sphere_from_mirror
-from calib.sim.three_planes import seed_setup
+from calib.sim.three_planes import puig_setup
 
 
 def _run(sim, **opts):
@@ -15,7 +15,7 @@ def _run(sim, **opts):
 
 @pytest.mark.parametrize("xi,f", [(0.96, 360.0), (1.0, 360.0), (0.0, 300.0), (0.6, 210.0)])
 def test_recovers_truth_within_uncertainty(xi, f):
-    sim = seed_setup(xi=xi, f=f, noise_px=1.0, seed=3)
+    sim = puig_setup(xi=xi, f=f, noise_px=1.0, seed=3)
     res = _run(sim)
     cam = res.camera
     for name in ("xi", "fx", "fy", "cx", "cy"):
@@ -28,7 +28,7 @@ def test_recovers_truth_within_uncertainty(xi, f):
 
 
 def test_noise_free_is_exact_and_pose_recovered():
-    sim = seed_setup(xi=0.8, f=270, noise_px=0.0, n_images=2, rotation_deg=5)
+    sim = puig_setup(xi=0.8, f=270, noise_px=0.0, n_images=2, rotation_deg=5)
     res = _run(sim)
     np.testing.assert_allclose(res.camera.params[:5], sim.camera.params[:5], rtol=1e-8, atol=1e-8)
     for name, (R, t) in sim.poses.items():
@@ -38,7 +38,7 @@ def test_noise_free_is_exact_and_pose_recovered():
 
 
 def test_lm_agrees_with_scipy_least_squares():
-    sim = seed_setup(xi=0.9, f=330, noise_px=1.0, seed=5, n_images=2)
+    sim = puig_setup(xi=0.9, f=330, noise_px=1.0, seed=5, n_images=2)
     views = C._views(sim.correspondences)
     inits = [C.initialise_view(v, 1000, 1000)[0] for v in views]
     free = C.CalibrationOptions(width=1000, height=1000).free_mask()
@@ -52,7 +52,7 @@ def test_lm_agrees_with_scipy_least_squares():
 @pytest.mark.parametrize("distortion,tilt", [(C.Distortion.RADTAN, False), (C.Distortion.RADIAL, True)])
 def test_distortion_and_tilt_rays_match(distortion, tilt):
     extra = dict(k1=-0.05, k2=0.01, p1=1e-3, p2=-5e-4) if not tilt else dict(k1=-0.05, tilt_x=0.01, tilt_y=-0.02)
-    sim = seed_setup(xi=0.9, f=330, noise_px=0.5, seed=8, n_images=3, **extra)
+    sim = puig_setup(xi=0.9, f=330, noise_px=0.5, seed=8, n_images=3, **extra)
     res = _run(sim, distortion=distortion, tilt=tilt)
     plain = _run(sim)  # the same data without the distortion/tilt terms
 
@@ -82,7 +82,7 @@ def test_tilt_with_tangential_is_refused():
 
 
 def test_robust_loss_resists_outliers():
-    sim = seed_setup(xi=0.96, f=360, noise_px=1.0, seed=9)
+    sim = puig_setup(xi=0.96, f=360, noise_px=1.0, seed=9)
     corr = sim.correspondences
     rng = np.random.default_rng(9)
     bad = rng.choice(len(corr), 15, replace=False)
@@ -94,14 +94,14 @@ def test_robust_loss_resists_outliers():
 
 
 def test_correlation_warning():
-    sim = seed_setup(xi=0.9, f=330, noise_px=1.0, seed=2, k1=-0.05)
+    sim = puig_setup(xi=0.9, f=330, noise_px=1.0, seed=2, k1=-0.05)
     res = _run(sim, distortion=C.Distortion.RADIAL)
     assert any("correlated" in w and "xi" in w for w in res.warnings)
     assert res.correlation.shape == (len(res.estimated),) * 2
 
 
 def test_degenerate_image_named():
-    sim = seed_setup(xi=0.9, f=330)
+    sim = puig_setup(xi=0.9, f=330)
     corr = sim.correspondences
     keep = corr.plane != "z0"
     from calib.io.correspondences import Correspondences

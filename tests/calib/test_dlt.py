@@ -5,7 +5,7 @@ import pytest
 from calib.dlt import lifted_dlt as dlt
 from calib.dlt import lifted
 from calib.camera.sphere import SphereCamera
-from calib.sim.three_planes import camera_pose, seed_target
+from calib.sim.three_planes import camera_pose, puig_target
 
 SEED = 11
 
@@ -13,7 +13,7 @@ SEED = 11
 def _setup(xi, fx=360.0, fy=350.0, rotation=0.0):
     cam = SphereCamera(width=1000, height=1000, xi=xi, fx=fx, fy=fy, cx=500.0, cy=510.0)
     R, t = camera_pose(0.45, rotation, azimuth_deg=30, roll_deg=17)
-    X, _ = seed_target()
+    X, _ = puig_target()
     px, valid = cam.project_world(X, R, t)
     valid &= cam.in_image(px)
     return cam, R, t, X[valid], px[valid]
@@ -50,7 +50,7 @@ def test_noise_free_dlt_and_decomposition_recover_truth(xi, rotation):
 
 
 def test_mn_entries_corrected_erratum():
-    """The corrected M entries of MATH-NOTES hold for a composed P_cata (R eliminated)."""
+    """The corrected M entries of docs/conventions.md hold for a composed P_cata (R eliminated)."""
     xi, f, cx, cy = 0.8, 300.0, 420.0, 380.0
     cam = SphereCamera(width=1000, height=1000, xi=xi, fx=f, fy=f, cx=cx, cy=cy)
     P = dlt.compose_pcata(cam, *camera_pose(0.5, 15.0))
@@ -65,7 +65,7 @@ def test_mn_entries_corrected_erratum():
 
 
 def test_one_and_two_planes_are_refused():
-    X, labels = seed_target()
+    X, labels = puig_target()
     with pytest.raises(dlt.DegenerateTargetError, match="one plane"):
         dlt.check_target_geometry(X[labels == "x0"])
     with pytest.raises(dlt.DegenerateTargetError, match="quadric"):

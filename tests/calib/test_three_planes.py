@@ -1,11 +1,11 @@
-"""The seed's simulated setup: target geometry and camera placement (seed 000 Sect. 5)."""
+"""Puig et al.'s simulated setup: target geometry and camera placement (Puig et al. 2011, Sect. 5)."""
 import numpy as np
 
-from calib.sim.three_planes import camera_pose, seed_setup, seed_target
+from calib.sim.three_planes import camera_pose, puig_setup, puig_target
 
 
 def test_seed_target_is_three_faces_of_121_points():
-    pts, labels = seed_target()
+    pts, labels = puig_target()
     assert pts.shape == (363, 3)
     for i, face in enumerate(("x0", "y0", "z0")):
         sel = labels == face
@@ -27,8 +27,8 @@ def test_camera_on_diagonal_looks_at_corner():
 
 
 def test_noise_and_visibility():
-    sim = seed_setup(noise_px=1.0, seed=1)
-    clean = seed_setup(noise_px=0.0, seed=1)
+    sim = puig_setup(noise_px=1.0, seed=1)
+    clean = puig_setup(noise_px=0.0, seed=1)
     assert len(sim.correspondences) >= 350
     cam = sim.camera
     assert cam.in_image(sim.correspondences.pixels).all()

@@ -1,6 +1,6 @@
 # The default target: three perpendicular 50 x 50 cm faces meeting at the origin of the target
 # frame (the planes x = 0, y = 0 and z = 0, sheets spanning [0, 0.5] m, seen from the positive
-# octant), as the seed's three-plane target. Each face is a 9 x 9 ChArUco board (8 x 8 = 64 inner
+# octant), as Puig et al.'s three-plane target. Each face is a 9 x 9 ChArUco board (8 x 8 = 64 inner
 # corners) with its own marker ids, so one face alone identifies itself and there is no
 # 180-degree ambiguity. Corner ids: x0 0..63, y0 64..127, z0 128..191 (row-major per face).
 # (9 x 9 rather than 7 x 7: on rendered catadioptric images of 800-1000 px it gives about 1.8x the

@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
-"""Reproduce seed 000's simulated experiments: Table 1, Table 2 and the three sweeps of Fig. 3.
+"""Reproduce Puig et al.'s (2011) simulated experiments: Table 1, Table 2 and the three sweeps of Fig. 3.
 
-Every node runs `--trials` independent trials (default 100, sigma = 1 px as the seed) of the seed's
-three-plane target (calib/datasets.simulate) and reports, besides the seed's columns:
+Every node runs `--trials` independent trials (default 100, sigma = 1 px as Puig et al. 2011) of Puig et al.'s
+three-plane target (calib.sim.three_planes) and reports, besides Puig et al.'s columns:
   - cv2.omnidir.calibrate on the same points (each face one planar view, distortion fixed);
   - the Cramer-Rao bound of xi and f (f = (fx + fy) / 2, both free) from the Jacobian at the truth,
     and the ratio of the empirical RMS error to it (1.0 = efficient; with 100 trials the ratio
@@ -12,7 +12,7 @@ Errors are 100 |est - true| / true in percent, except at xi = 0 where the xi err
 (x 100). A distortion / tilt table reports ray-angle errors instead (parameters trade off there).
 Markdown goes to stdout, plots (PNG) to --out.
 
-    python scripts/reproduce_seed_tables.py [--trials 100] [--out out/seed_tables] [--quick]
+    python scripts/reproduce_puig_tables.py [--trials 100] [--out out/seed_tables] [--quick]
 """
 from __future__ import annotations
 
@@ -31,7 +31,7 @@ from calib.optim.blas import single_threaded_blas
 from calib.camera.sphere import SphereCamera, ray_angles_deg
 from calib.dlt.lifted_dlt import decompose_pcata, estimate_pcata
 from calib.omnidir_baseline import calibrate_omnidir
-from calib.sim.three_planes import camera_pose, seed_target, simulate
+from calib.sim.three_planes import camera_pose, puig_target, simulate
 
 RANGES_XI_F = {1: ((0.96, 360.0), (0.84, 300.0)), 2: ((0.84, 300.0), (0.72, 250.0)), 3: ((0.72, 250.0), (0.60, 210.0))}
 RANGES_DIST = {1: (0.40, 0.50), 2: (0.50, 0.60), 3: (0.60, 0.70)}
@@ -71,7 +71,7 @@ def run_trial(xi, f, distance, rotation, noise, rng, n_images=1, with_cv=True) -
     cam = SphereCamera(width=1000, height=1000, xi=xi, fx=f, fy=f, cx=500.0, cy=500.0)
     poses = {f"img{i}": camera_pose(distance, rotation + 10 * i, azimuth_deg=rng.uniform(0, 360),
                                     roll_deg=rng.uniform(-180, 180)) for i in range(n_images)}
-    pts, labels = seed_target()
+    pts, labels = puig_target()
     sim = simulate(cam, poses, noise, rng, pts, labels)
     opts = C.CalibrationOptions(width=1000, height=1000)
     v = C._views(sim.correspondences)[0]
@@ -246,13 +246,13 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(args.seed)
     t0 = time.perf_counter()
-    print(f"# Seed 000 simulated experiments ({trials} trials per node, sigma 1 px, seed {args.seed})")
+    print(f"# Puig et al. 2011 simulated experiments ({trials} trials per node, sigma 1 px, seed {args.seed})")
 
     t1 = [sweep_node(f"{int(d * 100)} cm / xi {x} f {f:.0f}", trials, rng, xi_f=(x, f), dist=d)
           for d in (0.45, 0.60) for x, f in ((0.96, 360.0), (0.80, 270.0))]
     print("\n### Table 1: DLT and non-linear estimates (means over trials)\n")
-    print("| node | xi_DLT | f_DLT | xi_nonlin | f_nonlin | err xi % | err f % | converged | RMS px | seed err xi % | "
-          "seed err f % |")
+    print("| node | xi_DLT | f_DLT | xi_nonlin | f_nonlin | err xi % | err f % | converged | RMS px | paper err xi % | "
+          "paper err f % |")
     print("|---" * 11 + "|")
     seed_errs = {0: (0.0, 0.0), 1: (0.0, 0.1), 2: (2.1, 1.4), 3: (2.5, 1.5)}
     for i, nd in enumerate(t1):

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Reproduce seed 000 Sect. 6.3 in simulation: two omnidirectional images of the three-plane
+"""Reproduce Puig et al. 2011, Sect. 6.3 in simulation: two omnidirectional images of the three-plane
 target (210 x 294 mm faces, 144 points, plane angles 90.06 / 89.60 / 90.54 degrees), calibration
 with the calibration stage (lifted DLT + ML on the two images of the known target), rays,
 essential matrix and triangulation (omnisfm.reconstruct), joint refinement of poses and points
@@ -7,8 +7,8 @@ with the calibration fixed (omnisfm.refine), then measure-planes (omnisfm.measur
 target. Reports the mean plane-angle error and the mean point error after a similarity alignment,
 and whether the reported 1-sigma of the angles agrees with the observed scatter.
 
-    python scripts/reproduce_seed_sfm.py [--trials 100] [--noise 1.0] [--distance 0.4] [--baseline 0.15]
-    python scripts/reproduce_seed_sfm.py --rendered [--trials 5]   # through rendering + detection
+    python scripts/reproduce_puig_sfm.py [--trials 100] [--noise 1.0] [--distance 0.4] [--baseline 0.15]
+    python scripts/reproduce_puig_sfm.py --rendered [--trials 5]   # through rendering + detection
 """
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ import numpy as np
 
 from calib import calibrate as C
 from calib.optim.blas import single_threaded_blas
-from omnisfm.sim.target_views import ANGLES_DEG, seed_camera, seed_sfm_poses, seed_sfm_target
+from omnisfm.sim.target_views import ANGLES_DEG, puig_sfm_camera, puig_sfm_poses, puig_sfm_target
 from calib.sim.three_planes import simulate
 from omnisfm import measure as M
 from omnisfm.sfm import incremental as RC
@@ -32,9 +32,9 @@ SEED_ANGLE_ERR, SEED_POINT_ERR = 0.86, 1.03
 
 
 def run_trial(rng, noise, distance, baseline):
-    P, L, _ = seed_sfm_target()
-    cam_true = seed_camera()
-    poses = seed_sfm_poses(distance, baseline)
+    P, L, _ = puig_sfm_target()
+    cam_true = puig_sfm_camera()
+    poses = puig_sfm_poses(distance, baseline)
     sim = simulate(cam_true, poses, noise, rng, P, L)
     corr = sim.correspondences
     calib = C.run(C.CalibrationOptions(width=cam_true.width, height=cam_true.height), corr)
@@ -60,7 +60,7 @@ def run_trial(rng, noise, distance, baseline):
 
 
 def rendered_trial(seed, distance, baseline):
-    """The same through the image pipeline: render the default ChArUco corner target (the seed's
+    """The same through the image pipeline: render the default ChArUco corner target (Puig et al.'s
     geometry is not printable as ChArUco, so the shipped corner target stands in), detect,
     calibrate from the detections, reconstruct from the detected corners, refine, measure."""
     import tempfile
@@ -73,8 +73,8 @@ def rendered_trial(seed, distance, baseline):
     from calib.sim.render import render
 
     target = load_target("corner-charuco")
-    cam = seed_camera()
-    poses = seed_sfm_poses(distance, baseline)
+    cam = puig_sfm_camera()
+    poses = puig_sfm_poses(distance, baseline)
     with tempfile.TemporaryDirectory() as d:
         for k, (name, (R, t)) in enumerate(poses.items()):
             img = render(cam, target, R, t, supersample=2, blur_sigma=0.7, noise_sigma=2.0, seed=seed * 10 + k)
@@ -107,7 +107,7 @@ def main(argv=None) -> int:
     logging.basicConfig(level=logging.ERROR)
     t0 = time.perf_counter()
     if args.rendered:
-        print(f"# Seed 000 Sect. 6.3 through rendered images ({args.trials} trials)\n")
+        print(f"# Puig et al. 2011, Sect. 6.3 through rendered images ({args.trials} trials)\n")
         print("| trial | corners | calib RMS px | angles (deg, true 90 each) | mean point error mm |")
         print("|---|---|---|---|---|")
         errs = []
@@ -132,7 +132,7 @@ def main(argv=None) -> int:
     ae = np.array([r["angle_err"] for r in res])
     asig = np.array([r["angle_sigma"] for r in res])
     pe = np.array([r["point_err_mm"] for r in res])
-    print(f"# Seed 000 Sect. 6.3 in simulation: {args.trials} trials, noise {args.noise} px, cameras "
+    print(f"# Puig et al. 2011, Sect. 6.3 in simulation: {args.trials} trials, noise {args.noise} px, cameras "
           f"{args.distance * 100:.0f} cm from the corner, baseline {args.baseline * 100:.0f} cm\n")
     print(f"trials that reconstructed: {len(res)} / {args.trials}" + (f" (failures: {set(fails)})" if fails else ""))
     print("\n| | alpha (a-b) | beta (a-c) | gamma (b-c) | all |")
@@ -144,9 +144,9 @@ def main(argv=None) -> int:
     z = ae / asig
     print("| std of error / sigma | " + " | ".join(f"{v:.3f}" for v in z.std(0)) + f" | {z.std():.3f} |")
     print(f"\nmean point error after similarity alignment: {pe.mean():.4f} mm (median {np.median(pe):.4f}); "
-          f"seed (real images): {SEED_POINT_ERR} mm")
-    print(f"mean plane-angle error: {np.abs(ae).mean():.4f} deg; seed (real images): {SEED_ANGLE_ERR} deg")
-    print(f"ratios seed / ours: angles {SEED_ANGLE_ERR / np.abs(ae).mean():.1f}x, points {SEED_POINT_ERR / pe.mean():.1f}x "
+          f"Puig et al. 2011 (real images): {SEED_POINT_ERR} mm")
+    print(f"mean plane-angle error: {np.abs(ae).mean():.4f} deg; Puig et al. 2011 (real images): {SEED_ANGLE_ERR} deg")
+    print(f"ratios Puig et al. / ours: angles {SEED_ANGLE_ERR / np.abs(ae).mean():.1f}x, points {SEED_POINT_ERR / pe.mean():.1f}x "
           f"(target >= 4x: below 0.2 deg and 0.25 mm)")
     print(f"calibration RMS {np.mean([r['calib_rms'] for r in res]):.3f} px, xi {np.mean([r['xi'] for r in res]):.4f}; "
           f"{time.perf_counter() - t0:.0f} s")
