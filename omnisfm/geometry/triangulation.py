@@ -257,7 +257,7 @@ def triangulate_linear(
 
 def whitening(basis: np.ndarray, ray_covariances: np.ndarray) -> np.ndarray:
     """W (..., 2, 2) with W^T W = (B^T Sigma B)^-1 for tangent bases B (..., 3, 2) of rays with
-    covariances Sigma (..., 3, 3) (omnisfm.lifting.ray_covariances): W f expresses a tangent
+    covariances Sigma (..., 3, 3) (calib.camera.rays.ray_covariances): W f expresses a tangent
     residual f (radians, in the basis B) in units of the ray's noise."""
     C = np.einsum("...ia,...ij,...jb->...ab", basis, ray_covariances, basis)
     return np.linalg.inv(np.linalg.cholesky(C))
@@ -500,7 +500,7 @@ def triangulate(
     ``sigma_rad^2 (J^T J)^-1`` from the Gauss-Newton information.
 
     With ``ray_covariances`` (N, V, 3, 3), each ray's noise covariance
-    (:func:`omnisfm.lifting.ray_covariances` for pixel noise), the refinement
+    (:func:`calib.camera.rays.ray_covariances` for pixel noise), the refinement
     weights every residual by its ray's noise (:func:`refine_points`) and
     the covariance is ``(J^T W^T W J)^-1``; the error check stays angular.
 
