@@ -112,9 +112,18 @@ def test_public_api_names_resolve():
 
 
 def test_wheel_holds_only_calib_and_omnisfm(tmp_path):
-    """Build the wheel (no dependencies, no network) and read its top-level import packages."""
+    """Build the wheel from a copy of the sources (no dependencies, no network, nothing written
+    into the checkout) and read its top-level import packages."""
+    import shutil
+
+    src = tmp_path / "src"
+    ignore = shutil.ignore_patterns("__pycache__", "*.egg-info", "build")
+    for name in ("calib", "omnisfm", "datasets"):
+        shutil.copytree(ROOT / name, src / name, ignore=ignore)
+    for name in ("pyproject.toml", "README.md"):
+        shutil.copy(ROOT / name, src / name)
     r = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
-                        "-w", str(tmp_path), str(ROOT)], capture_output=True, text=True)
+                        "-w", str(tmp_path), str(src)], capture_output=True, text=True)
     if r.returncode != 0 and "No module named" in r.stderr:
         pytest.skip(f"cannot build a wheel here: {r.stderr.strip().splitlines()[-1]}")
     assert r.returncode == 0, r.stderr
