@@ -102,23 +102,29 @@ def fit_plane(points: np.ndarray, covs: np.ndarray | None = None):
 
 
 def _ransac_planes(X: np.ndarray, options: MeasureOptions) -> list[np.ndarray]:
-    rng = np.random.default_rng(options.seed)
+    """Sequential RANSAC planes: each round takes the plane through 3 sampled points with the most
+    points within the threshold (options.ransac_iterations samples; one generator seeded by
+    options.seed for all rounds), refits it and removes its inliers."""
+    from omnisfm.geometry.ransac import RansacOptions, ransac
+
+    n_iter = options.ransac_iterations
+    ransac_options = RansacOptions(max_iterations=n_iter, min_iterations=n_iter,
+                                   seed=np.random.default_rng(options.seed))
     thr = options.ransac_threshold or 0.01 * float(np.linalg.norm(X.max(0) - X.min(0)))
     remaining = np.arange(len(X))
     out = []
     while len(remaining) >= max(options.min_points, 3) and len(out) < options.max_planes:
-        best = None
         P = X[remaining]
-        for _ in range(options.ransac_iterations):
-            s = P[rng.choice(len(P), 3, replace=False)]
+
+        def plane_through(idx):
+            s = P[idx]
             n = np.cross(s[1] - s[0], s[2] - s[0])
-            if np.linalg.norm(n) < 1e-12:
-                continue
-            n /= np.linalg.norm(n)
-            inl = np.abs((P - s[0]) @ n) < thr
-            if best is None or inl.sum() > best.sum():
-                best = inl
-        if best is None or best.sum() < max(options.min_points, 0.05 * len(X)):
+            return [(n / np.linalg.norm(n), s[0])] if np.linalg.norm(n) >= 1e-12 else []
+
+        found = ransac(3, len(P), plane_through, lambda plane: np.abs((P - plane[1]) @ plane[0]) < thr,
+                       ransac_options)
+        best = found.inlier_mask
+        if not found.success or best.sum() < max(options.min_points, 0.05 * len(X)):
             break
         # refit and take the inliers of the refined plane
         n, d, _, _ = fit_plane(P[best])

@@ -32,6 +32,7 @@ from calib.camera import so3
 from calib.camera.sphere import SphereCamera
 from omnisfm.io.colmap import eucm_params
 from calib.camera.rays import lift_pixels, ray_covariances
+from omnisfm.geometry.ransac import RansacOptions
 from omnisfm.geometry.relative_pose import RelativePoseOptions, estimate_relative_pose
 
 
@@ -109,7 +110,7 @@ def main(argv=None) -> int:
                        cy=args.size / 2)
     pcam = pycolmap.Camera(model="EUCM", width=cam.width, height=cam.height, params=eucm_params(cam))
     deg_per_px = np.degrees((1 + cam.xi) / cam.f if hasattr(cam, "f") else (1 + cam.xi) / cam.fx)
-    opts = RelativePoseOptions(max_angular_error_deg=3 * args.noise * deg_per_px, seed=rng)
+    opts = RelativePoseOptions(max_angular_error_deg=3 * args.noise * deg_per_px, ransac=RansacOptions(seed=rng))
     ropts = pycolmap.RANSACOptions()
     ropts.max_error = 3 * args.noise * np.radians(deg_per_px)  # the ray overload thresholds in radians
     copts = pycolmap.RANSACOptions()

@@ -65,6 +65,7 @@ from omnisfm.io import reconstruction as RIO  # noqa: E402
 from omnisfm.sfm import refine as RF  # noqa: E402
 from omnisfm.viz import log as viz  # noqa: E402
 from calib.camera.rays import angle_between_deg, lift_pixels, ray_covariances  # noqa: E402
+from omnisfm.geometry.ransac import RansacOptions  # noqa: E402
 from omnisfm.geometry.relative_pose import RelativePoseOptions, estimate_relative_pose  # noqa: E402
 from omnisfm.geometry.triangulation import TriangulationOptions, triangulate  # noqa: E402
 
@@ -285,7 +286,7 @@ def run_stereo(seed: int) -> None:
         ok = ok1 & ok2
         m, r1, r2 = m[ok], r1[ok], r2[ok]
         thr = SR.pixel_angle_deg(rig.left, 3.0)
-        rel = estimate_relative_pose(r1, r2, RelativePoseOptions(max_angular_error_deg=thr, seed=rng),
+        rel = estimate_relative_pose(r1, r2, RelativePoseOptions(max_angular_error_deg=thr, ransac=RansacOptions(seed=rng)),
                                      covariances=(ray_covariances(rig.left, r1), ray_covariances(rig.right, r2)))
         bl = rig.board_pixels("left", name)
         on_board = board_region(bl, L.shape, cols, rows)

@@ -8,7 +8,7 @@ Convention: ``x_cam = R_cam_from_world @ x_world + t_cam_from_world``.
 
 Minimal solver
 --------------
-P3P on bearing vectors (Lambda-Twist style).  With unknown depths
+P3P on bearing vectors (after Persson and Nordberg 2018).  With unknown depths
 ``lambda_i > 0`` along rays ``y_i`` the camera-frame points are
 ``lambda_i y_i`` and the law of cosines gives three quadrics
 
@@ -19,7 +19,7 @@ Two homogeneous combinations ``D1 = a23 M12 - a12 M23`` and
 cubic ``det(D1 + g D2) = 0`` gives a degenerate conic (pair of lines) that
 contains all real solutions.  Intersecting each line with the pencil and
 fixing the scale gives up to four depth triples, refined by Gauss-Newton;
-the pose follows from the 3-point rigid alignment (Kabsch).
+the pose follows from the 3-point rigid alignment (Kabsch 1976).
 
 Angular error
 -------------
@@ -32,13 +32,16 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from .relative_pose import ROBUST_SCALE_SIGMA
-from .triangulation import angular_residuals, tangent_basis, whitening
+from omnisfm.geometry.checks import paired_rows
+from omnisfm.geometry.ransac import RansacOptions, RobustEstimate, nan_array, ransac, refine_until_stable
+from omnisfm.geometry.relative_pose import ROBUST_SCALE_SIGMA
+from omnisfm.geometry.triangulation import angular_residuals, tangent_basis, whitening
 
 logger = logging.getLogger(__name__)
 
@@ -52,13 +55,7 @@ __all__ = [
 
 
 def _check_inputs(rays_in_cam, points_in_world) -> tuple[np.ndarray, np.ndarray]:
-    r = np.asarray(rays_in_cam, dtype=float)
-    x = np.asarray(points_in_world, dtype=float)
-    if r.ndim != 2 or r.shape[1] != 3 or r.shape != x.shape:
-        raise ValueError(
-            f"rays_in_cam and points_in_world must both have shape (N, 3); got {r.shape} and {x.shape}"
-        )
-    return r, x
+    return paired_rows(rays_in_cam, points_in_world, "rays_in_cam", "points_in_world")
 
 
 def _adj3(A: np.ndarray) -> np.ndarray:
@@ -219,56 +216,40 @@ class AbsolutePoseOptions:
     """Options of :func:`estimate_absolute_pose`.
 
     max_angular_error_deg : inlier threshold on the ray-to-point angle.
-    confidence, max_iterations, min_iterations : RANSAC control.
+    ransac : :class:`~omnisfm.geometry.ransac.RansacOptions` (iteration
+        bounds, confidence, seed) of the sampling loop.
     min_inliers : minimum number of inliers for success (>= 4).
     refine : nonlinear refinement (least_squares) of the angular error.
-    seed : numpy Generator, int or None.
     min_point_spread : minimum ratio of the second to first singular value
         of the centred world points; below it the points are collinear.
     """
 
     max_angular_error_deg: float = 0.5
-    confidence: float = 0.999
-    max_iterations: int = 1000
-    min_iterations: int = 10
+    ransac: RansacOptions = RansacOptions(max_iterations=1000, min_iterations=10)
     min_inliers: int = 6
     refine: bool = True
-    seed: np.random.Generator | int | None = None
     min_point_spread: float = 1e-4
 
 
 @dataclass(frozen=True)
-class AbsolutePoseResult:
+class AbsolutePoseResult(RobustEstimate):
     """Result of :func:`estimate_absolute_pose`.
 
     ``x_cam = R_cam_from_world @ x_world + t_cam_from_world`` (world units).
     ``residuals_deg`` (N,) angle between each ray and the direction to its
     point under the estimated pose; ``inlier_mask`` (N,) residual below the
-    threshold.  On failure pose fields are NaN and ``message`` says why.
+    threshold; the other fields are those of
+    :class:`~omnisfm.geometry.ransac.RobustEstimate`.  On failure the pose
+    fields are NaN and ``message`` says why.
     """
 
-    success: bool
-    message: str
-    R_cam_from_world: np.ndarray = field(repr=False)
-    t_cam_from_world: np.ndarray = field(repr=False)
-    inlier_mask: np.ndarray = field(repr=False)
-    n_inliers: int
-    residuals_deg: np.ndarray = field(repr=False)
-    iterations: int
+    estimate_name: ClassVar[str] = "absolute pose"
+
+    R_cam_from_world: np.ndarray = field(repr=False, default_factory=nan_array(3, 3))
+    t_cam_from_world: np.ndarray = field(repr=False, default_factory=nan_array(3))
 
 
-def _fail(n: int, message: str, iterations: int = 0, residuals=None, mask=None) -> AbsolutePoseResult:
-    logger.info("absolute pose failed: %s", message)
-    return AbsolutePoseResult(
-        success=False,
-        message=message,
-        R_cam_from_world=np.full((3, 3), np.nan),
-        t_cam_from_world=np.full(3, np.nan),
-        inlier_mask=np.zeros(n, dtype=bool) if mask is None else mask,
-        n_inliers=0 if mask is None else int(np.count_nonzero(mask)),
-        residuals_deg=np.full(n, np.nan) if residuals is None else residuals,
-        iterations=iterations,
-    )
+_fail = AbsolutePoseResult.failure
 
 
 def _point_spread(points: np.ndarray) -> float:
@@ -305,7 +286,12 @@ def estimate_absolute_pose(
     *,
     covariances: np.ndarray | None = None,
 ) -> AbsolutePoseResult:
-    """Robust absolute pose: P3P-on-rays RANSAC + angular refinement.
+    """Robust absolute pose: adaptive RANSAC (:mod:`omnisfm.geometry.ransac`)
+    over :func:`p3p` on rays, inliers by the angular error below
+    ``options.max_angular_error_deg``; the best pose is refined on its inliers
+    (``scipy.optimize.least_squares``, rotation-vector increment, Cauchy loss,
+    log-map angular residuals of :func:`omnisfm.geometry.triangulation.angular_residuals`),
+    the inliers recomputed and the refinement repeated until they are stable.
 
     Parameters
     ----------
@@ -313,7 +299,7 @@ def estimate_absolute_pose(
     points_in_world : (N, 3) corresponding world points.
     options : :class:`AbsolutePoseOptions`.
     covariances : optional (N, 3, 3) noise covariances of the rays
-        (:func:`omnisfm.lifting.ray_covariances`): the refinement then weights
+        (:func:`calib.camera.rays.ray_covariances`): the refinement then weights
         each residual by its ray's (pixel) noise; RANSAC and the inlier test
         stay angular.
 
@@ -347,37 +333,22 @@ def estimate_absolute_pose(
     if spread < opt.min_point_spread:
         return _fail(n, f"degenerate: world points are collinear (spread {spread:.2e})")
 
-    rng = opt.seed if isinstance(opt.seed, np.random.Generator) else np.random.default_rng(opt.seed)
     thr = np.deg2rad(opt.max_angular_error_deg)
-    best_count, best = -1, None
-    max_iter = opt.max_iterations
-    it = 0
-    while it < max_iter:
-        it += 1
-        idx = rng.choice(n, size=3, replace=False)
-        for R, t in p3p(rays[idx], pts[idx]):
-            err = absolute_angular_errors(R, t, rays, pts)
-            c = int(np.count_nonzero(err <= thr))
-            if c > best_count:
-                best_count, best = c, (R, t)
-                w = c / n
-                denom = np.log(max(1e-300, 1.0 - w**3))
-                if denom < 0:
-                    need = int(np.ceil(np.log(1.0 - opt.confidence) / denom))
-                    max_iter = min(opt.max_iterations, max(opt.min_iterations, need))
-    if best is None:
+
+    def inliers(pose):
+        return absolute_angular_errors(*pose, rays, pts) <= thr
+
+    def refit(pose, mask):
+        return _refine(*pose, rays[mask], pts[mask], thr, None if covariances is None else covariances[mask])
+
+    found = ransac(3, n, lambda idx: p3p(rays[idx], pts[idx]), inliers, opt.ransac)
+    it = found.iterations
+    if not found.success:
         return _fail(n, "P3P produced no valid pose in any sample", it)
-    R, t = best
-    mask = absolute_angular_errors(R, t, rays, pts) <= thr
+    R, t = found.model
+    mask = inliers((R, t))
     if opt.refine:
-        for _ in range(5):
-            if np.count_nonzero(mask) < 4:
-                break
-            R, t = _refine(R, t, rays[mask], pts[mask], thr, None if covariances is None else covariances[mask])
-            new_mask = absolute_angular_errors(R, t, rays, pts) <= thr
-            if np.count_nonzero(new_mask) < 4 or np.array_equal(new_mask, mask):
-                break
-            mask = new_mask
+        (R, t), mask = refine_until_stable((R, t), mask, refit, inliers, min_inliers=4)
     residuals = np.rad2deg(absolute_angular_errors(R, t, rays, pts))
     mask = residuals <= opt.max_angular_error_deg
     n_in = int(np.count_nonzero(mask))

@@ -20,21 +20,35 @@ For a match (r1, r2) the epipolar plane of r1 seen in camera 2 has normal
 ``asin(|r2 . n2| / |n2|)``.  Symmetrically ``n1 = E^T r2`` in camera 1.
 The per-match error reported in ``residuals_deg`` is the larger of the two
 angles, in degrees.
+
+Estimation
+----------
+:func:`estimate_relative_pose`: adaptive RANSAC (:mod:`omnisfm.geometry.ransac`)
+over the five-point solver (Nister 2004; Stewenius, Engels and Nister 2006)
+or the linear eight-point solver (Longuet-Higgins 1981) on rays, then
+refinement of the Sampson error (Sampson 1982) of the epipolar constraint
+(:func:`angular_sampson_errors`), optionally weighted by the rays'
+covariances, until the inlier set is stable.
 """
 
 from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
+from omnisfm.geometry.checks import paired_rows
+from omnisfm.geometry.ransac import RansacOptions, RobustEstimate, nan_array, ransac, refine_until_stable
+
 logger = logging.getLogger(__name__)
 
-# Cauchy loss scale of the covariance-weighted refinement, in noise sigmas: 95 % efficiency on
-# Gaussian inliers while outliers that pass the (angular) inlier test weigh little.
+# Cauchy loss scale of the covariance-weighted refinement, in noise sigmas: about 95 % asymptotic
+# efficiency on Gaussian inliers (Holland and Welsch 1977) while outliers that pass the (angular)
+# inlier test weigh little.
 ROBUST_SCALE_SIGMA = 2.4
 
 __all__ = [
@@ -62,13 +76,7 @@ def _skew(v: np.ndarray) -> np.ndarray:
 
 
 def _check_rays(rays1: np.ndarray, rays2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    rays1 = np.asarray(rays1, dtype=float)
-    rays2 = np.asarray(rays2, dtype=float)
-    if rays1.ndim != 2 or rays1.shape[1] != 3 or rays1.shape != rays2.shape:
-        raise ValueError(
-            f"rays1 and rays2 must both have shape (N, 3); got {rays1.shape} and {rays2.shape}"
-        )
-    return rays1, rays2
+    return paired_rows(rays1, rays2, "rays1", "rays2")
 
 
 def _normalize_rows(v: np.ndarray) -> np.ndarray:
@@ -124,7 +132,7 @@ def angular_sampson_errors(E: np.ndarray, rays1: np.ndarray, rays2: np.ndarray,
         angle ``sqrt(d1^2 + d2^2)`` by which both rays must turn to satisfy
         the constraint;
       * with ``cov1``, ``cov2`` (N, 3, 3), e.g. from
-        :func:`omnisfm.lifting.ray_covariances`, it is in units of the noise,
+        :func:`calib.camera.rays.ray_covariances`, it is in units of the noise,
         the first-order maximum-likelihood residual for that (pixel) noise.
     """
     n2 = rays1 @ E.T  # E r1
@@ -184,7 +192,7 @@ def essential_eight_point(
 
 
 # ---------------------------------------------------------------------------
-# minimal five-point solver (Stewenius-style Groebner basis / action matrix)
+# minimal five-point solver (Groebner basis / action matrix, Stewenius et al. 2006)
 # ---------------------------------------------------------------------------
 
 # Monomials in (x, y, z) of degree <= 3.  The 10 cubic monomials come first,
@@ -227,7 +235,8 @@ _X_TIMES_BASIS = [_MONO_INDEX[(m[0] + 1, m[1], m[2])] for m in _BASIS]
 def essential_five_point(rays1: np.ndarray, rays2: np.ndarray) -> list[np.ndarray]:
     """Minimal five-point essential matrix solver on bearing vectors.
 
-    Stewenius/Nister formulation: E lies in the 4-dimensional null space of
+    Formulation of Nister 2004 and Stewenius, Engels and Nister 2006: E lies
+    in the 4-dimensional null space of
     the epipolar constraints ``rays2[i]^T E rays1[i] = 0``,
     ``E = x X + y Y + z Z + W``.  The ten cubic constraints
     ``det(E) = 0`` and ``2 E E^T E - trace(E E^T) E = 0`` are reduced by
@@ -398,7 +407,7 @@ def decompose_essential(
 
 
 def rotation_only_fit(rays1: np.ndarray, rays2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Best rotation ``r2 ~ R r1`` by Kabsch/SVD on unit rays.
+    """Best rotation ``r2 ~ R r1`` by SVD on unit rays (Kabsch 1976).
 
     Returns ``(R_cam2_from_cam1 (3, 3), residuals (N,) in radians)`` where the
     residual is the angle between ``R r1`` and ``r2``.
@@ -427,11 +436,10 @@ class RelativePoseOptions:
 
     max_angular_error_deg : inlier threshold on the angular epipolar error
         (degrees, max over both images).
-    confidence : RANSAC stopping confidence in (0, 1).
-    max_iterations / min_iterations : RANSAC iteration bounds.
+    ransac : :class:`~omnisfm.geometry.ransac.RansacOptions` (iteration
+        bounds, confidence, seed) of the sampling loop.
     min_inliers : minimum number of inliers for success.
-    refine : run nonlinear refinement of the angular epipolar error.
-    seed : numpy Generator, or an int seed, or None (fresh entropy).
+    refine : run nonlinear refinement of the Sampson error.
     minimal_solver : ``"five_point"`` (default) or ``"eight_point"``.
     pure_rotation_ratio : if at least this fraction of the inliers is also
         explained by a rotation-only model within the threshold, the baseline
@@ -445,12 +453,9 @@ class RelativePoseOptions:
     """
 
     max_angular_error_deg: float = 0.5
-    confidence: float = 0.999
-    max_iterations: int = 2000
-    min_iterations: int = 20
+    ransac: RansacOptions = RansacOptions(max_iterations=2000, min_iterations=20)
     min_inliers: int = 15
     refine: bool = True
-    seed: np.random.Generator | int | None = None
     minimal_solver: str = "five_point"
     pure_rotation_ratio: float = 0.9
     min_ray_spread: float = 1e-3
@@ -458,39 +463,25 @@ class RelativePoseOptions:
 
 
 @dataclass(frozen=True)
-class RelativePoseResult:
+class RelativePoseResult(RobustEstimate):
     """Result of :func:`estimate_relative_pose`.
 
     ``x_cam2 = R_cam2_from_cam1 @ x_cam1 + t_cam2_from_cam1`` with
     ``|t_cam2_from_cam1| = 1`` (scale unobservable).  ``residuals_deg`` (N,)
     is the angular epipolar error of every match (degrees), ``inlier_mask``
     (N,) the final inliers (error below threshold and in front of both
-    cameras).  When ``success`` is False the pose fields are NaN unless a
-    partial estimate is meaningful, and ``message`` explains why.
+    cameras); the other fields are those of
+    :class:`~omnisfm.geometry.ransac.RobustEstimate`.  When ``success`` is
+    False the pose fields are NaN and ``message`` explains why.
     """
 
-    success: bool
-    message: str
-    R_cam2_from_cam1: np.ndarray = field(repr=False)
-    t_cam2_from_cam1: np.ndarray = field(repr=False)
-    inlier_mask: np.ndarray = field(repr=False)
-    n_inliers: int
-    residuals_deg: np.ndarray = field(repr=False)
-    iterations: int
+    estimate_name: ClassVar[str] = "relative pose"
+
+    R_cam2_from_cam1: np.ndarray = field(repr=False, default_factory=nan_array(3, 3))
+    t_cam2_from_cam1: np.ndarray = field(repr=False, default_factory=nan_array(3))
 
 
-def _fail(n: int, message: str, iterations: int = 0, residuals=None, mask=None) -> RelativePoseResult:
-    logger.info("relative pose failed: %s", message)
-    return RelativePoseResult(
-        success=False,
-        message=message,
-        R_cam2_from_cam1=np.full((3, 3), np.nan),
-        t_cam2_from_cam1=np.full(3, np.nan),
-        inlier_mask=np.zeros(n, dtype=bool) if mask is None else mask,
-        n_inliers=0 if mask is None else int(np.count_nonzero(mask)),
-        residuals_deg=np.full(n, np.nan) if residuals is None else residuals,
-        iterations=iterations,
-    )
+_fail = RelativePoseResult.failure
 
 
 def _ray_spread(rays: np.ndarray) -> float:
@@ -566,16 +557,13 @@ def estimate_relative_pose(
     rays_in_cam1, rays_in_cam2 : (N, 3) matched rays (normalised internally).
     options : :class:`RelativePoseOptions`.
     covariances : optional ``(cov1, cov2)``, each (N, 3, 3), the rays' noise
-        covariances (:func:`omnisfm.lifting.ray_covariances` with the true
-        pixel sigma). The refinement then weights each match by its pixel
-        noise (Cauchy scale ``ROBUST_SCALE_SIGMA`` noise sigmas) instead of
-        treating all rays as equally noisy in angle (Cauchy scale half the
-        inlier threshold), and inliers must also lie within
-        ``options.max_normalized_error`` sigmas; RANSAC stays angular. On
-        1000 px catadioptric pairs (xi 0.9, f 300; one pixel spans 0.36 deg
-        at the centre and about 0.1 deg at the rim) the RMS rotation and
-        translation errors fall from 1.19x and 1.25x the Cramer-Rao bound to
-        1.02x and 1.03x (``scripts/bench_two_view.py --pairs 100``).
+        covariances (:func:`calib.camera.rays.ray_covariances` with the
+        pixel sigma of the image noise). The refinement then weights each
+        match by its pixel noise (Cauchy scale ``ROBUST_SCALE_SIGMA`` noise
+        sigmas) instead of treating all rays as equally noisy in angle
+        (Cauchy scale half the inlier threshold), and inliers must also lie
+        within ``options.max_normalized_error`` sigmas; RANSAC stays
+        angular.
 
     Returns
     -------
@@ -618,36 +606,24 @@ def estimate_relative_pose(
             f"(ray spread {spread:.2e} < {opt.min_ray_spread:.1e})",
         )
 
-    rng = opt.seed if isinstance(opt.seed, np.random.Generator) else np.random.default_rng(opt.seed)
     thr = np.deg2rad(opt.max_angular_error_deg)
     parallel_cos = float(np.cos(2.0 * thr))
-    best_mask = None
-    best_count = -1
-    best_R = best_t = None
-    max_iter = opt.max_iterations
-    it = 0
-    while it < max_iter:
-        it += 1
-        idx = rng.choice(n, size=sample_size, replace=False)
+
+    def fit_minimal(idx):
         if sample_size == 5:
-            Es = essential_five_point(rays1[idx], rays2[idx])
-        else:
-            Es = [essential_eight_point(rays1[idx], rays2[idx])]
-        for E in Es:
-            err = epipolar_angular_errors(E, rays1, rays2).max(axis=1)
-            if np.count_nonzero(err <= thr) <= best_count:
-                continue  # chirality can only remove inliers
-            mask, _, R, t = _score(E, rays1, rays2, thr, parallel_cos)
-            c = int(np.count_nonzero(mask))
-            if c > best_count:
-                best_count, best_mask, best_R, best_t = c, mask, R, t
-                w = c / n
-                denom = np.log(max(1e-300, 1.0 - w**sample_size))
-                if denom < 0:
-                    need = int(np.ceil(np.log(1.0 - opt.confidence) / denom))
-                    max_iter = min(opt.max_iterations, max(opt.min_iterations, need))
-    if best_mask is None or best_count < sample_size:
+            return essential_five_point(rays1[idx], rays2[idx])
+        return [essential_eight_point(rays1[idx], rays2[idx])]
+
+    def epipolar_count(E):
+        """Upper bound of the inlier count: chirality can only remove inliers."""
+        return int(np.count_nonzero(epipolar_angular_errors(E, rays1, rays2).max(axis=1) <= thr))
+
+    found = ransac(sample_size, n, fit_minimal, lambda E: _score(E, rays1, rays2, thr, parallel_cos)[0], opt.ransac,
+                   upper_bound=epipolar_count)
+    it = found.iterations
+    if not found.success or found.n_inliers < sample_size:
         return _fail(n, f"RANSAC found no model with at least {sample_size} inliers", it)
+    best_mask, _, best_R, best_t = _score(found.model, rays1, rays2, thr, parallel_cos)
 
     def inliers(R, t):
         """Angular error within the threshold, in front along both rays and, with covariances,
@@ -660,21 +636,15 @@ def estimate_relative_pose(
             ok &= np.abs(angular_sampson_errors(E, rays1, rays2, cov1, cov2)) <= opt.max_normalized_error
         return ok
 
+    def refit(pose, mask):
+        if cov1 is None:
+            return _refine(*pose, rays1[mask], rays2[mask], 0.5 * thr)
+        return _refine(*pose, rays1[mask], rays2[mask], ROBUST_SCALE_SIGMA, cov1[mask], cov2[mask])
+
     R, t = best_R, best_t
     mask = best_mask if cov1 is None else inliers(R, t)
     if opt.refine:
-        # refine on the inliers, recompute the inliers, repeat until stable
-        for _ in range(5):
-            if np.count_nonzero(mask) < 5:
-                break
-            if cov1 is None:
-                R, t = _refine(R, t, rays1[mask], rays2[mask], 0.5 * thr)
-            else:
-                R, t = _refine(R, t, rays1[mask], rays2[mask], ROBUST_SCALE_SIGMA, cov1[mask], cov2[mask])
-            new_mask = inliers(R, t)
-            if np.count_nonzero(new_mask) < 5 or np.array_equal(new_mask, mask):
-                break
-            mask = new_mask
+        (R, t), mask = refine_until_stable((R, t), mask, refit, lambda pose: inliers(*pose), min_inliers=5)
     E = _skew(t) @ R
     residuals = np.rad2deg(epipolar_angular_errors(E, rays1, rays2).max(axis=1))
     mask = inliers(R, t)

@@ -180,6 +180,7 @@ def match_images(options: MatchingOptions, camera, images: dict[str, np.ndarray]
     progress(stage, done, total) with stage "features" or "matching". Returns (Tracks,
     MatchingReport)."""
     from calib.camera.rays import lift_pixels
+    from omnisfm.geometry.ransac import RansacOptions
     from omnisfm.geometry.relative_pose import RelativePoseOptions, essential_from_pose, estimate_relative_pose
     from omnisfm.sfm.tracks import tracks_from_matches
 
@@ -195,10 +196,10 @@ def match_images(options: MatchingOptions, camera, images: dict[str, np.ndarray]
     pairs = [(a, b) for i, a in enumerate(names) for b in names[i + 1:]
              if options.window is None or names.index(b) - i <= options.window]
     rng = np.random.default_rng(options.seed)
-    rel_opts = RelativePoseOptions(max_angular_error_deg=options.max_angular_error_deg, seed=rng,
+    rel_opts = RelativePoseOptions(max_angular_error_deg=options.max_angular_error_deg, ransac=RansacOptions(seed=rng),
                                    min_inliers=options.min_matches)
     # with guided matching, a pair only needs a sound pose from its putative matches
-    guided_opts = RelativePoseOptions(max_angular_error_deg=options.max_angular_error_deg, seed=rng,
+    guided_opts = RelativePoseOptions(max_angular_error_deg=options.max_angular_error_deg, ransac=RansacOptions(seed=rng),
                                       min_inliers=max(8, options.min_matches // 2))
     matches, report = {}, []
     for k, (a, b) in enumerate(pairs):

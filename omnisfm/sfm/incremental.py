@@ -20,7 +20,7 @@ The joint refinement (omnisfm.bundle) is a separate stage; pipelines chain the t
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
@@ -29,6 +29,7 @@ from calib.camera.sphere import SphereCamera
 from omnisfm.geometry.absolute_pose import AbsolutePoseOptions, estimate_absolute_pose
 from calib.camera.rays import lift_pixels, ray_covariances
 from omnisfm.io.reconstruction import ImagePose, Reconstruction
+from omnisfm.geometry.ransac import RansacOptions
 from omnisfm.geometry.relative_pose import RelativePoseOptions, estimate_relative_pose
 from omnisfm.sfm.tracks import Tracks
 from omnisfm.geometry.triangulation import TriangulationOptions, triangulate
@@ -126,8 +127,9 @@ def run(options: ReconstructOptions, camera: SphereCamera, tracks: Tracks, masks
     thr_rel, thr_abs = (thr, thr) if thr is not None else (np.degrees(3 * sigma), np.degrees(4 * sigma))
     tri_opts = TriangulationOptions(min_angle_deg=options.min_triangulation_angle_deg, max_error_deg=thr_abs,
                                     sigma_rad=sigma)
-    rel_opts = RelativePoseOptions(max_angular_error_deg=thr_rel, seed=rng)
-    abs_opts = AbsolutePoseOptions(max_angular_error_deg=thr_abs, seed=rng, min_inliers=options.min_registration_points)
+    rel_opts = RelativePoseOptions(max_angular_error_deg=thr_rel, ransac=RansacOptions(seed=rng))
+    abs_opts = AbsolutePoseOptions(max_angular_error_deg=thr_abs, ransac=replace(AbsolutePoseOptions().ransac, seed=rng),
+                                   min_inliers=options.min_registration_points)
 
     # 2. initial pair
     pairs = sorted(((len(state.common(a, b)), a, b) for i, a in enumerate(images) for b in images[i + 1:]),

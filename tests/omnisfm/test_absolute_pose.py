@@ -1,10 +1,12 @@
-"""Tests of omnisfm.absolute_pose.
+"""Tests of omnisfm.geometry.absolute_pose.
 
 Scenes: camera at a random centre ~N(0, 1) with a random orientation; points
 with camera-frame directions uniform on the full sphere (about half with
 z < 0) at distance 2..8.  Noise: Gaussian tangent perturbation of
 SIGMA = 1/300 rad per axis (1 px at f = 300 px).  Seeds fixed.
 """
+
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -15,6 +17,11 @@ from omnisfm.geometry.absolute_pose import AbsolutePoseOptions, absolute_angular
 
 SEED = 4242
 SIGMA = 1.0 / 300.0
+
+
+def seeded(rng):
+    """The estimator's default RANSAC options with the given generator."""
+    return replace(AbsolutePoseOptions().ransac, seed=rng)
 
 
 def normalize(v):
@@ -58,7 +65,7 @@ def test_p3p_collinear_returns_empty():
 def test_estimate_noise_free_exact():
     rng = np.random.default_rng(SEED + 1)
     R, t, rays, Xw = make_scene(rng, 50)
-    res = estimate_absolute_pose(rays, Xw, AbsolutePoseOptions(seed=np.random.default_rng(0)))
+    res = estimate_absolute_pose(rays, Xw, AbsolutePoseOptions(ransac=seeded(np.random.default_rng(0))))
     assert res.success, res.message
     assert rot_err_deg(res.R_cam_from_world, R) < 1e-7
     np.testing.assert_allclose(res.t_cam_from_world, t, atol=1e-8)
@@ -75,7 +82,7 @@ def test_estimate_noisy_with_outliers():
     rays[out] = normalize(rng.normal(size=(n_out, 3)))
     is_out = np.zeros(n, dtype=bool)
     is_out[out] = True
-    opts = AbsolutePoseOptions(max_angular_error_deg=1.0, seed=np.random.default_rng(SEED))
+    opts = AbsolutePoseOptions(max_angular_error_deg=1.0, ransac=seeded(np.random.default_rng(SEED)))
     res = estimate_absolute_pose(rays, Xw, opts)
     assert res.success, res.message
     # measured over 10 scenes: rotation 0.02-0.08 deg, centre 1-4 mm
@@ -109,7 +116,7 @@ def test_degenerate_cases():
     # all outliers
     rr = normalize(rng.normal(size=(100, 3)))
     Xr = rng.normal(size=(100, 3)) * 3
-    opts = AbsolutePoseOptions(seed=np.random.default_rng(0))
+    opts = AbsolutePoseOptions(ransac=seeded(np.random.default_rng(0)))
     assert "too few inliers" in _assert_failed(estimate_absolute_pose(rr, Xr, opts))
 
 
@@ -119,13 +126,13 @@ def test_antipodal_rays_not_accepted():
     # rays (P3P depths > 0, angular test) must reject it.
     rng = np.random.default_rng(SEED + 4)
     R, t, rays, Xw = make_scene(rng, 40)
-    res = estimate_absolute_pose(-rays, Xw, AbsolutePoseOptions(seed=np.random.default_rng(0)))
+    res = estimate_absolute_pose(-rays, Xw, AbsolutePoseOptions(ransac=seeded(np.random.default_rng(0))))
     assert not res.success and "too few inliers" in res.message
     assert res.n_inliers <= 10
     # flipping only some rays: those are outliers, the pose is still exact
     flipped = rays.copy()
     flipped[:8] *= -1.0
-    res = estimate_absolute_pose(flipped, Xw, AbsolutePoseOptions(seed=np.random.default_rng(0)))
+    res = estimate_absolute_pose(flipped, Xw, AbsolutePoseOptions(ransac=seeded(np.random.default_rng(0))))
     assert res.success and not res.inlier_mask[:8].any() and res.inlier_mask[8:].all()
     assert rot_err_deg(res.R_cam_from_world, R) < 1e-7
 
@@ -157,7 +164,7 @@ def test_covariance_weighted_with_pixel_noise():
         noisy[out] = rng.uniform(100, 900, size=(out.sum(), 2))
         r, ok = lift_pixels(cam, noisy)
         r, Xw = r[ok], Xw[ok]
-        opts = AbsolutePoseOptions(max_angular_error_deg=1.1, seed=np.random.default_rng(SEED))
+        opts = AbsolutePoseOptions(max_angular_error_deg=1.1, ransac=seeded(np.random.default_rng(SEED)))
         w = estimate_absolute_pose(r, Xw, opts, covariances=ray_covariances(cam, r))
         u = estimate_absolute_pose(r, Xw, opts)
         assert w.success and u.success

@@ -1,4 +1,4 @@
-"""Tests of omnisfm.relative_pose on synthetic omnidirectional scenes.
+"""Tests of omnisfm.geometry.relative_pose on synthetic omnidirectional scenes.
 
 Scenes: points all around camera 1 (directions uniform on the full sphere,
 so about half of the rays have z < 0), at distances 2..8 baselines; the
@@ -12,6 +12,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from omnisfm.sim.scenes import perturb_rays
+from omnisfm.geometry.ransac import RansacOptions
 from omnisfm.geometry.relative_pose import RelativePoseOptions, angular_sampson_errors, decompose_essential, essential_eight_point, essential_five_point, essential_from_pose, estimate_relative_pose
 
 SEED = 20240611
@@ -108,7 +109,7 @@ def test_estimate_relative_pose_1px_noise_30pct_outliers():
     # the bounds below are set from the 40-scene maximum of this estimator.
     R, t, r1, r2, is_out = _outlier_scene(SEED + 3, SIGMA_1PX)
     assert 0.35 < np.mean(r1[:, 2] < 0) < 0.65
-    opts = RelativePoseOptions(max_angular_error_deg=1.0, seed=np.random.default_rng(SEED))
+    opts = RelativePoseOptions(max_angular_error_deg=1.0, ransac=RansacOptions(seed=np.random.default_rng(SEED)))
     res = estimate_relative_pose(r1, r2, opts)
     assert res.success, res.message
     assert rot_err_deg(res.R_cam2_from_cam1, R) < 0.25
@@ -128,7 +129,7 @@ def test_estimate_relative_pose_low_noise_tight_bounds():
     # sigma = 0.001 rad per axis (1 px at f = 1000 px): the brief's bounds
     # rotation < 0.05 deg and translation < 0.2 deg are met here.
     R, t, r1, r2, is_out = _outlier_scene(SEED + 4, 1e-3)
-    opts = RelativePoseOptions(max_angular_error_deg=0.5, seed=np.random.default_rng(SEED))
+    opts = RelativePoseOptions(max_angular_error_deg=0.5, ransac=RansacOptions(seed=np.random.default_rng(SEED)))
     res = estimate_relative_pose(r1, r2, opts)
     assert res.success, res.message
     assert rot_err_deg(res.R_cam2_from_cam1, R) < 0.05
@@ -142,7 +143,7 @@ def test_estimate_relative_pose_noise_free_both_solvers():
     R, t, r1, r2 = make_scene(rng, 60)
     for solver in ("five_point", "eight_point"):
         res = estimate_relative_pose(
-            r1, r2, RelativePoseOptions(minimal_solver=solver, seed=np.random.default_rng(1))
+            r1, r2, RelativePoseOptions(minimal_solver=solver, ransac=RansacOptions(seed=np.random.default_rng(1)))
         )
         assert res.success, res.message
         assert rot_err_deg(res.R_cam2_from_cam1, R) < 1e-7
@@ -152,8 +153,8 @@ def test_estimate_relative_pose_noise_free_both_solvers():
 
 def test_reproducible_with_seed():
     R, t, r1, r2, _ = _outlier_scene(SEED + 6, SIGMA_1PX)
-    a = estimate_relative_pose(r1, r2, RelativePoseOptions(max_angular_error_deg=1.0, seed=7))
-    b = estimate_relative_pose(r1, r2, RelativePoseOptions(max_angular_error_deg=1.0, seed=7))
+    a = estimate_relative_pose(r1, r2, RelativePoseOptions(max_angular_error_deg=1.0, ransac=RansacOptions(seed=7)))
+    b = estimate_relative_pose(r1, r2, RelativePoseOptions(max_angular_error_deg=1.0, ransac=RansacOptions(seed=7)))
     np.testing.assert_array_equal(a.R_cam2_from_cam1, b.R_cam2_from_cam1)
     np.testing.assert_array_equal(a.inlier_mask, b.inlier_mask)
     assert a.iterations == b.iterations
@@ -181,7 +182,7 @@ def test_degenerate_zero_baseline():
     R = Rotation.from_rotvec([0.1, -0.4, 0.2]).as_matrix()
     r1 = normalize(rng.normal(size=(200, 3)))
     r2 = perturb_rays(r1 @ R.T, SIGMA_1PX, rng)
-    opts = RelativePoseOptions(max_angular_error_deg=1.0, seed=np.random.default_rng(SEED))
+    opts = RelativePoseOptions(max_angular_error_deg=1.0, ransac=RansacOptions(seed=np.random.default_rng(SEED)))
     msg = _assert_failed(estimate_relative_pose(perturb_rays(r1, SIGMA_1PX, rng), r2, opts))
     assert "pure rotation" in msg
 
@@ -201,7 +202,7 @@ def test_degenerate_all_outliers():
     r2 = normalize(rng.normal(size=(200, 3)))
     # 500 iterations keep the test fast; random data would run to the cap anyway
     opts = RelativePoseOptions(
-        max_angular_error_deg=1.0, max_iterations=500, seed=np.random.default_rng(SEED)
+        max_angular_error_deg=1.0, ransac=RansacOptions(max_iterations=500, seed=np.random.default_rng(SEED))
     )
     msg = _assert_failed(estimate_relative_pose(r1, r2, opts))
     assert "too few inliers" in msg
@@ -230,7 +231,7 @@ def test_antipodal_partner_rays_rejected_by_chirality():
     R, t, r1, r2 = make_scene(rng, 100)
     r2 = r2.copy()
     r2[:15] *= -1.0
-    res = estimate_relative_pose(r1, r2, RelativePoseOptions(seed=np.random.default_rng(0)))
+    res = estimate_relative_pose(r1, r2, RelativePoseOptions(ransac=RansacOptions(seed=np.random.default_rng(0))))
     assert res.success, res.message
     assert not res.inlier_mask[:15].any() and res.inlier_mask[15:].all()
     assert np.all(res.residuals_deg[:15] < 1e-6)  # epipolar-consistent, yet outliers
@@ -273,7 +274,7 @@ def test_covariance_weighted_refinement_pixel_noise():
         cam, R, t, r1, r2, out, behind = _pixel_noise_pair(SEED + 20 + k)
         assert 0.3 < behind < 0.7
         covs = (ray_covariances(cam, r1), ray_covariances(cam, r2))
-        opts = RelativePoseOptions(max_angular_error_deg=1.7, seed=np.random.default_rng(SEED))  # 3 px at the centre
+        opts = RelativePoseOptions(max_angular_error_deg=1.7, ransac=RansacOptions(seed=np.random.default_rng(SEED)))  # 3 px at the centre
         w = estimate_relative_pose(r1, r2, opts, covariances=covs)
         u = estimate_relative_pose(r1, r2, opts)
         assert w.success and u.success, (w.message, u.message)
