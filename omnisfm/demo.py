@@ -121,7 +121,7 @@ def run_case(case: CameraCase, options: DemoOptions, workdir: Path, progress=Non
         res.rows.append((n, getattr(case.camera, n), getattr(est, n)))
     res.rows.append(("calibration RMS px", 0.0, cal.result.rms_px))
     for a in meas.angles:
-        res.rows.append((f"angle {a['planes'][0]}-{a['planes'][1]} deg", 90.0, a["deg"]))
+        res.rows.append((f"angle {a.planes[0]}-{a.planes[1]} deg", 90.0, a.deg))
     res.rows.append(("mean point error mm", 0.0, float(meas.point_errors_mm.mean())))
     return res
 

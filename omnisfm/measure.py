@@ -54,19 +54,35 @@ class Plane:
 
 
 @dataclass(frozen=True)
+class PlaneAngle:
+    """The angle between the normals of two fitted planes, with its first-order 1-sigma."""
+    planes: tuple[str, str]
+    deg: float
+    sigma_deg: float
+
+
+@dataclass(frozen=True)
+class Distance:
+    """The distance between two reconstructed tracks, in mm with a target, else in units."""
+    tracks: tuple[int, int]
+    value: float
+    unit: str  # "mm" or "units"
+
+
+@dataclass(frozen=True)
 class Measurements:
     planes: list[Plane]
-    angles: list[dict]  # {"planes": [a, b], "deg": float, "sigma_deg": float}
+    angles: list[PlaneAngle]
     scale: str  # "metric (aligned to the target)" or "arbitrary (reconstruction units)"
     point_errors_mm: np.ndarray | None = None  # per matched point after alignment
-    distances: list[dict] = field(default_factory=list)
+    distances: list[Distance] = field(default_factory=list)
     alignment: dict | None = None
 
     def as_dict(self) -> dict:
         d = {"scale": self.scale,
              "planes": [{"label": str(p.label), "normal": [float(v) for v in p.normal], "n_points": int(p.n_points),
                          ("rms_mm" if self.alignment else "rms"): float(p.rms)} for p in self.planes],
-             "angles": [{"planes": [str(v) for v in a["planes"]], "deg": float(a["deg"]), "sigma_deg": float(a["sigma_deg"])}
+             "angles": [{"planes": list(a.planes), "deg": float(a.deg), "sigma_deg": float(a.sigma_deg)}
                         for a in self.angles]}
         # rms_mm is the documented key; without a target it holds recon units x 1000 and scale says so
         if not self.alignment:
@@ -77,7 +93,7 @@ class Measurements:
             d["point_errors_mm"] = {"n": int(len(e)), "mean": float(e.mean()), "rms": float(np.sqrt(np.mean(e**2))),
                                     "max": float(e.max())}
         if self.distances:
-            d["distances"] = self.distances
+            d["distances"] = [{"tracks": list(x.tracks), x.unit: float(x.value)} for x in self.distances]
         if self.alignment:
             d["alignment"] = self.alignment
         return d
@@ -217,14 +233,14 @@ def run(options: MeasureOptions, recon: Reconstruction, target_points: dict[int,
             c = float(np.clip(a.normal @ b.normal, -1, 1))
             theta = np.arccos(c)
             var = (b.normal @ a.normal_cov @ b.normal + a.normal @ b.normal_cov @ a.normal) / max(1 - c * c, 1e-300)
-            angles.append({"planes": [str(a.label), str(b.label)], "deg": float(np.degrees(theta)),
-                           "sigma_deg": float(np.degrees(np.sqrt(max(var, 0))))})
+            angles.append(PlaneAngle((str(a.label), str(b.label)), float(np.degrees(theta)),
+                                     float(np.degrees(np.sqrt(max(var, 0))))))
     dists = []
     index = recon.point_index()
     for ta, tb in options.distances:
         if ta not in index or tb not in index:
             raise InputError(f"distance between tracks {ta} and {tb}: not both reconstructed")
-        dists.append({"tracks": [int(ta), int(tb)],
-                      ("mm" if target_points else "units"): float(np.linalg.norm(X[index[ta]] - X[index[tb]]) * to_mm)})
+        dists.append(Distance((int(ta), int(tb)), float(np.linalg.norm(X[index[ta]] - X[index[tb]]) * to_mm),
+                              "mm" if target_points else "units"))
     scale = "metric (aligned to the target, mm)" if target_points else "arbitrary (reconstruction units)"
     return Measurements(planes, angles, scale, errors, dists, alignment)

@@ -52,8 +52,8 @@ def run_trial(rng, noise, distance, baseline):
     target = {i: p for i, p in enumerate(P)}
     labels = {i: str(lab) for i, lab in enumerate(L)}
     meas = M.run(M.MeasureOptions(), ref.reconstruction, target, labels)
-    ang = {tuple(a["planes"]): a for a in meas.angles}
-    errs = [(ang[k]["deg"] - v, ang[k]["sigma_deg"]) for k, v in ANGLES_DEG.items()]
+    ang = {a.planes: a for a in meas.angles}
+    errs = [(ang[k].deg - v, ang[k].sigma_deg) for k, v in ANGLES_DEG.items()]
     return {"angle_err": np.array([e for e, _ in errs]), "angle_sigma": np.array([s for _, s in errs]),
             "point_err_mm": float(meas.point_errors_mm.mean()), "calib_rms": calib.rms_px,
             "xi": calib.camera.xi, "n_points": len(ref.reconstruction.track_ids)}, ""
@@ -116,9 +116,9 @@ def main(argv=None) -> int:
             if r is None:
                 print(f"| {k} | failed: {msg} | | | |")
                 continue
-            errs.append([abs(a["deg"] - 90.0) for a in r["angles"]] + [r["point_err_mm"]])
+            errs.append([abs(a.deg - 90.0) for a in r["angles"]] + [r["point_err_mm"]])
             print(f"| {k} | {r['n_points']} | {r['calib_rms']:.3f} | "
-                  + ", ".join(f"{a['deg']:.3f}+-{a['sigma_deg']:.3f}" for a in r["angles"])
+                  + ", ".join(f"{a.deg:.3f}+-{a.sigma_deg:.3f}" for a in r["angles"])
                   + f" | {r['point_err_mm']:.3f} |")
         e = np.array(errs)
         print(f"\nmean plane-angle error {e[:, :3].mean():.3f} deg, mean point error {e[:, 3].mean():.3f} mm "

@@ -307,8 +307,8 @@ def log_measurements(rec, recon, meas) -> None:
         a = np.abs((P - c) @ u).max()
         b = np.abs((P - c) @ v).max()
         corners = np.array([c - a * u - b * v, c + a * u - b * v, c + a * u + b * v, c - a * u + b * v])
-        text = ", ".join(f"{an['planes'][1] if an['planes'][0] == p.label else an['planes'][0]} "
-                         f"{an['deg']:.2f}+-{an['sigma_deg']:.2f} deg" for an in meas.angles if p.label in an["planes"])
+        text = ", ".join(f"{an.planes[1] if an.planes[0] == p.label else an.planes[0]} "
+                         f"{an.deg:.2f}+-{an.sigma_deg:.2f} deg" for an in meas.angles if p.label in an.planes)
         colour = FACE_COLOURS[k % len(FACE_COLOURS)]
         rec.log(f"world/planes/{entity_name(p.label)}",
                 rr.Mesh3D(vertex_positions=corners, triangle_indices=[[0, 1, 2], [0, 2, 3]],
@@ -319,7 +319,7 @@ def log_measurements(rec, recon, meas) -> None:
                 rr.Points3D([c], labels=[f"{p.label}: {text}"], radii=0.001), static=True)
     rec.log("world/planes/points", rr.Points3D(X, colors=colours, radii=0.006), static=True)
     lines = [f"**planes** ({meas.scale})", ""]
-    lines += [f"- {a['planes'][0]}-{a['planes'][1]}: {a['deg']:.3f} +- {a['sigma_deg']:.3f} deg" for a in meas.angles]
+    lines += [f"- {a.planes[0]}-{a.planes[1]}: {a.deg:.3f} +- {a.sigma_deg:.3f} deg" for a in meas.angles]
     if meas.point_errors_mm is not None:
         lines.append(f"- point errors after alignment: mean {meas.point_errors_mm.mean():.3f} mm, "
                      f"max {meas.point_errors_mm.max():.3f} mm")

@@ -48,10 +48,10 @@ def test_angles_of_non_perpendicular_planes(labelled):
     res = M.run(M.MeasureOptions(), _recon(normals, labelled))
     assert len(res.planes) == 3 and all(p.n_points >= 70 for p in res.planes)
     truth = sorted(_true_angle(a, b) for i, a in enumerate(normals) for b in normals[i + 1:])
-    got = sorted(min(a["deg"], 180 - a["deg"]) for a in res.angles)
-    for g, t, a in zip(got, truth, sorted(res.angles, key=lambda a: min(a["deg"], 180 - a["deg"]))):
-        assert abs(g - t) < 4 * a["sigma_deg"] + 1e-9, (g, t, a)
-        assert 0.005 < a["sigma_deg"] < 0.5
+    got = sorted(min(a.deg, 180 - a.deg) for a in res.angles)
+    for g, t, a in zip(got, truth, sorted(res.angles, key=lambda a: min(a.deg, 180 - a.deg))):
+        assert abs(g - t) < 4 * a.sigma_deg + 1e-9, (g, t, a)
+        assert 0.005 < a.sigma_deg < 0.5
     for p in res.planes:
         assert 0.3 < p.rms / 0.0005 < 1.5
 
@@ -62,8 +62,8 @@ def test_reported_sigma_matches_scatter():
     devs, sig = [], []
     for s in range(60):
         a = M.run(M.MeasureOptions(), _recon(normals, seed=100 + s)).angles[0]
-        devs.append(a["deg"] - 90.0)
-        sig.append(a["sigma_deg"])
+        devs.append(a.deg - 90.0)
+        sig.append(a.sigma_deg)
     ratio = np.std(devs) / np.mean(sig)
     assert 0.7 < ratio < 1.3
 
@@ -80,8 +80,9 @@ def test_target_alignment_gives_mm_errors():
     res = M.run(M.MeasureOptions(distances=((0, 100),)), moved, target)
     assert res.alignment["scale"] == pytest.approx(1 / 2.5)
     assert res.point_errors_mm.max() < 1e-6
-    assert res.distances[0]["mm"] == pytest.approx(1000 * np.linalg.norm(target[0] - target[100]))
-    assert sorted(round(a["deg"], 6) for a in res.angles) == [90.0, 90.0, 90.0]
+    assert res.distances[0].unit == "mm"
+    assert res.distances[0].value == pytest.approx(1000 * np.linalg.norm(target[0] - target[100]))
+    assert sorted(round(a.deg, 6) for a in res.angles) == [90.0, 90.0, 90.0]
 
 
 def test_bad_input():

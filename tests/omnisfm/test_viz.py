@@ -5,7 +5,7 @@ import pytest
 
 from calib import calibrate as C
 from omnisfm.sim.scenes import default_camera, random_scene
-from calib.sim.three_planes import seed_setup
+from calib.sim.three_planes import puig_setup
 from omnisfm import measure as M
 from omnisfm.sfm import incremental as RC
 from omnisfm.sfm import refine as RF
@@ -13,7 +13,7 @@ from omnisfm.viz import log as viz
 
 
 def test_calibration_recording(tmp_path):
-    sim = seed_setup(n_images=2, seed=1)
+    sim = puig_setup(n_images=2, seed=1)
     res = C.run(C.CalibrationOptions(width=1000, height=1000), sim.correspondences)
     with viz.recording(tmp_path / "c.rrd") as rec:
         viz.log_calibration(rec, res, sim.correspondences)
