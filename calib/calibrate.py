@@ -26,6 +26,7 @@ from calib.optim.blas import single_threaded_blas
 from calib.camera.sphere import INTRINSIC_NAMES, N_INTRINSICS, SphereCamera, pose_jacobian, project_in_cam
 from calib.io.correspondences import Correspondences
 from calib.optim.lm import levenberg_marquardt
+from calib.optim.robust import INVALID_RESIDUAL_PX, Loss  # Loss re-exported: calib.calibrate.Loss
 from calib.dlt.lifted_dlt import MIN_POINTS, DegenerateTargetError, decompose_pcata, estimate_pcata
 from calib.dlt.planar import initialise_planar, plane_frame, planar_pose_from_rays
 from calib.dlt.pinhole import estimate_pinhole
@@ -40,12 +41,6 @@ class Distortion(enum.Enum):
     NONE = "none"
     RADIAL = "radial"
     RADTAN = "radtan"
-
-
-class Loss(enum.Enum):
-    LINEAR = "linear"
-    HUBER = "huber"
-    CAUCHY = "cauchy"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -166,7 +161,7 @@ class _Problem:
         params, poses = self.unpack(x)
         r = np.concatenate([(project_in_cam(params, v.points @ R.T + t).pixels - v.pixels).ravel()
                             for v, (R, t) in zip(self.views, poses)])
-        return np.nan_to_num(r, nan=1e6, posinf=1e6, neginf=-1e6)
+        return np.nan_to_num(r, nan=INVALID_RESIDUAL_PX, posinf=INVALID_RESIDUAL_PX, neginf=-INVALID_RESIDUAL_PX)
 
     def residuals_and_jacobian(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         params, poses = self.unpack(x)
@@ -186,12 +181,14 @@ class _Problem:
             J[row:row + n, c:c + 3] = (np.cross(RX[:, None, :], pr.d_point) @ Jl).reshape(n, 3)
             J[row:row + n, c + 3:c + 6] = pr.d_point.reshape(n, 3)
             row += n
-        return np.nan_to_num(r, nan=1e6, posinf=1e6, neginf=-1e6), np.nan_to_num(J)
+        return (np.nan_to_num(r, nan=INVALID_RESIDUAL_PX, posinf=INVALID_RESIDUAL_PX, neginf=-INVALID_RESIDUAL_PX),
+                np.nan_to_num(J))
 
 
 def refine(views: list[_View], camera: SphereCamera, poses, free: np.ndarray, *, loss: Loss = Loss.LINEAR,
            loss_scale_px: float = 2.0, max_iterations: int = 100, callback: Callable[[int, float], None] | None = None):
-    """Levenberg-Marquardt (calib.lm) on the reprojection error, robust loss by IRLS.
+    """Levenberg-Marquardt (calib.optim.lm) on the reprojection error, robust loss by IRLS
+    (calib.optim.robust).
 
     Returns (camera, poses, LMResult, problem)."""
     prob = _Problem(views, camera, free)

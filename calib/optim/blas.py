@@ -1,17 +1,21 @@
 """Run small dense linear algebra single-threaded.
 
-The calibration's matrices are small (hundreds of rows, tens of columns); OpenBLAS's thread pool
-costs far more than it gains there, tens of times more on a loaded two-core machine. The BLAS
-libraries are looked up once (threadpoolctl); entering and leaving then costs two C calls each.
+The calibration's matrices are small (hundreds of rows, tens of columns); for them OpenBLAS's
+thread pool costs more than it gains. `single_threaded_blas` wraps a function so that it runs with
+one BLAS thread and restores the previous thread counts afterwards; the BLAS libraries are looked
+up once (threadpoolctl).
 """
 from __future__ import annotations
 
 import functools
 
+__all__ = ["single_threaded_blas"]
+
 _blas = None
 
 
 def single_threaded_blas(func):
+    """Decorator: run func with one BLAS thread (module docstring)."""
     @functools.wraps(func)
     def wrapper(*args, **kwargs):
         global _blas

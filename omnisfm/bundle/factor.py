@@ -13,7 +13,7 @@ T_wc' = T_wc Exp(xi). Then T_cw' = Exp(-xi) T_cw and, to first order,
     x_cam' = Exp(-xi) x_cam = x_cam - omega x x_cam - v = x_cam + [x_cam]_x omega - v,
 
 so d x_cam / d omega = [x_cam]_x and d x_cam / d v = -I. This is exactly minus
-`calib.camera.pose_jacobian` (the left perturbation of cam_from_world, (w, tau)):
+`calib.camera.sphere.pose_jacobian` (the left perturbation of cam_from_world, (w, tau)):
 
     d pixel / d xi = -pose_jacobian(x_cam, d_point)                      (2, 6)
     d pixel / d X_world = d_point @ R_cam_from_world                       (2, 3)
@@ -43,7 +43,7 @@ as GTSAM's robust linearisation differs from its error (lin.error(0) = 1/2 sum w
 
 Speed
 -----
-A Python CustomFactor callback costs about 8 us of GTSAM/pybind overhead per linearisation call.
+Every Python CustomFactor callback carries a fixed GTSAM/pybind11 overhead per call.
 `SphereObservationCache` therefore evaluates every residual and Jacobian of one Values in a single
 numpy pass (on the first callback of a pass) and the per-factor callbacks only hand out slices of
 the cached arrays (the pose and intrinsics blocks of every factor are laid out once per pass in one
@@ -54,14 +54,15 @@ evaluates the (non-sendable) custom factors serially in graph order, so a full-g
 linearize() always starts with the first factor. Not detected: a Values object mutated in place
 (Values.update) between hand calls of consecutive factors k, k+1; use a new Values instead.
 
-The same arrays also serve code that needs no callbacks at all (omnisfm.bundle's Schur-complement
-solver and its vectorised cost): `cost()` is the observation part of the graph error and
+The same arrays also serve code that needs no callbacks at all (the Schur-complement solver of
+omnisfm.bundle.schur and the vectorised cost of omnisfm.bundle.graph.Round.error): `cost()` is the observation part of the graph error and
 `whitened()` the rows and Jacobians of the factors' linearisation.
 
 pybind11 passes a Python-owned Values by reference, but a Values owned by C++ (e.g. inside
 gtsam.LevenbergMarquardtOptimizer) is COPIED for every callback; that costs O(number of
 variables) per call and defeats the cache's identity test, so every callback then re-reads the
-variables (correct, slow). omnisfm.bundle therefore runs its own LM loop over Python-owned Values.
+variables (correct, slow). omnisfm.bundle.optimise therefore runs the LM loop of calib.optim.lm over
+Python-owned Values.
 """
 from __future__ import annotations
 
@@ -72,12 +73,24 @@ import gtsam
 import numpy as np
 
 from calib.camera.sphere import N_INTRINSICS, project_in_cam
+from calib.optim import robust
+from calib.optim.robust import INVALID_RESIDUAL_PX, Loss
 
 logger = logging.getLogger(__name__)
 
-#: Residual (pixels, per coordinate) given to an observation whose ray cannot be projected
-#: (p_z <= 0) at the current estimate; its Jacobians are zero. It makes LM reject such steps.
-INVALID_RESIDUAL_PX = 1e5
+__all__ = [
+    "INVALID_RESIDUAL_PX",
+    "RobustLoss",
+    "FactorLayout",
+    "SphereObservationCache",
+    "pose_key",
+    "point_key",
+    "intrinsics_key",
+    "pose3_from_cam_from_world",
+    "cam_from_world_from_pose3",
+    "distance_factor",
+    "unit_noise",
+]
 
 
 def pose_key(i: int) -> int:
@@ -110,34 +123,26 @@ def cam_from_world_from_pose3(pose: gtsam.Pose3) -> tuple[np.ndarray, np.ndarray
 
 @dataclass(frozen=True)
 class RobustLoss:
-    """Per-observation loss rho(e) of the whitened residual norm e = |r| / sigma, as GTSAM's
-    noiseModel.mEstimator (kind "none", "huber" or "cauchy"; k the threshold in whitened units)."""
+    """Per-observation loss rho(e) of the whitened residual norm e = |r| / sigma: the loss of
+    calib.optim.robust with scale k (the threshold in whitened units), which is GTSAM's
+    noiseModel.mEstimator Huber / Cauchy with threshold k. kind: a calib.optim.robust.Loss or its
+    value ("none" is Loss.LINEAR)."""
 
-    kind: str = "none"
+    kind: Loss | str = Loss.LINEAR
     k: float = 1.0
 
     def __post_init__(self):
-        if self.kind not in ("none", "huber", "cauchy"):
-            raise ValueError(f"unknown robust loss {self.kind!r}")
+        object.__setattr__(self, "kind", robust.as_loss(self.kind))
         if not self.k > 0:
             raise ValueError(f"robust loss threshold must be positive, got {self.k}")
 
     def rho(self, e: np.ndarray) -> np.ndarray:
-        k = self.k
-        if self.kind == "huber":
-            return np.where(e <= k, 0.5 * e * e, k * e - 0.5 * k * k)
-        if self.kind == "cauchy":
-            return 0.5 * k * k * np.log1p((e / k) ** 2)
-        return 0.5 * e * e
+        """rho(e) = 1/2 k^2 rho_robust((e / k)^2); e^2 / 2 without a loss."""
+        return robust.cost_terms(e, self.kind, self.k)
 
     def weight(self, e: np.ndarray) -> np.ndarray:
         """IRLS weight w(e) = rho'(e) / e."""
-        k = self.k
-        if self.kind == "huber":
-            return np.where(e <= k, 1.0, k / np.maximum(e, 1e-300))
-        if self.kind == "cauchy":
-            return 1.0 / (1.0 + (e / k) ** 2)
-        return np.ones_like(e)
+        return robust.weights(e, self.kind, self.k)
 
 
 @dataclass(frozen=True)
@@ -345,7 +350,7 @@ class SphereObservationCache:
 
     def error_rows(self) -> np.ndarray:
         """(M, 2) rows whose 1/2 |.|^2 is rho(e_k) (the factors' error-only return)."""
-        if self.loss.kind == "none":
+        if self.loss.kind is Loss.LINEAR:
             return self.res / self.sigma
         with np.errstate(all="ignore"):
             scale = np.where(self.e > 0, np.sqrt(2.0 * self.rho) / self.e, 0.0)
@@ -369,7 +374,6 @@ class SphereObservationCache:
         local = np.arange(M) - fs[fid]
         n_img, n_cam = len(lay.free_image), len(lay.free_index)
         # slots: (factor, image) with a free pose, then (factor, camera) with free intrinsics
-        slot_of_row, slot_f, slot_dim, slot_key = [], [], [], []
         pose_rows = np.flatnonzero(lay.free_image[self.obs_image])
         pk, pinv = np.unique(fid[pose_rows] * n_img + self.obs_image[pose_rows], return_inverse=True)
         dims_c = np.array([len(ix) for ix in lay.free_index], dtype=int)
@@ -459,7 +463,7 @@ class SphereObservationCache:
         cb = self.callback
         factors = []
         for f in range(self.n_factors):
-            factors.append(gtsam.CustomFactor(_unit(2 * int(self.factor_start[f + 1] - self.factor_start[f])),
+            factors.append(gtsam.CustomFactor(unit_noise(2 * int(self.factor_start[f + 1] - self.factor_start[f])),
                                               keys[f], lambda this, v, H, f=f: cb(f, this, v, H)))
         return factors
 
@@ -467,7 +471,8 @@ class SphereObservationCache:
 _UNIT_CACHE: dict = {}
 
 
-def _unit(d: int):
+def unit_noise(d: int) -> gtsam.noiseModel.Unit:
+    """gtsam.noiseModel.Unit of dimension d (one shared instance per d)."""
     if d not in _UNIT_CACHE:
         _UNIT_CACHE[d] = gtsam.noiseModel.Unit.Create(d)
     return _UNIT_CACHE[d]

@@ -25,6 +25,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from calib.optim.lm import LMOptions, minimise
+
 logger = logging.getLogger(__name__)
 
 __all__ = [
@@ -299,6 +301,66 @@ def _check_covariances(ray_covariances, n: int, v: int) -> np.ndarray:
     return cov
 
 
+class _AngularStepper:
+    """calib.optim.lm stepper of the per-point angular refinement: B = N problems of 3 unknowns.
+
+    Cost of point n: F_n = 1/2 sum_v |f_nv|^2 (f the log-map residuals, whitened by W when given);
+    damped system (H + lambda diag(H)) delta = -g with H = J^T J, g = J^T f (3x3 per point). Rows
+    are evaluated only for the points asked for; a trial's residuals and Jacobians are kept, so
+    linearising at an accepted trial costs nothing."""
+
+    def __init__(self, X0, r, B, R, t, m, W):
+        self.r, self.B, self.R, self.t, self.m, self.W = r, B, R, t, m, W
+        self.f, self.J = _residuals_and_jacobian(np.where(np.isfinite(X0), X0, 0.0), r, B, R, t, m, W)
+        self.X_lin = X0.copy()
+        self.X_trial = np.full_like(X0, np.nan)
+        self.f_trial, self.J_trial = np.zeros_like(self.f), np.zeros_like(self.J)
+        self.H = np.einsum("nvai,nvaj->nij", self.J, self.J)
+        self.g = np.einsum("nvai,nva->ni", self.J, self.f)
+
+    def _evaluate(self, X, idx):
+        W = None if self.W is None else self.W[idx]
+        return _residuals_and_jacobian(X[idx], self.r[idx], self.B[idx], self.R[idx], self.t[idx], self.m[idx], W)
+
+    def linearise(self, X, which):
+        at_lin = np.all(self.X_lin == X, axis=1)
+        adopt = which & ~at_lin & np.all(self.X_trial == X, axis=1)
+        compute = which & ~at_lin & ~adopt
+        self.f[adopt], self.J[adopt] = self.f_trial[adopt], self.J_trial[adopt]
+        idx = np.flatnonzero(compute)
+        if idx.size:
+            self.f[idx], self.J[idx] = self._evaluate(X, idx)
+        idx = np.flatnonzero(which & ~at_lin)
+        self.X_lin[idx] = X[idx]
+        J, f = self.J[idx], self.f[idx]
+        self.H[idx] = np.einsum("nvai,nvaj->nij", J, J)
+        self.g[idx] = np.einsum("nvai,nva->ni", J, f)
+        cost = 0.5 * np.sum(self.f[which] ** 2, axis=(1, 2))
+        stationary = np.zeros(len(X), bool)
+        stationary[which] = np.max(np.abs(self.g[which]), axis=1) <= 1e-14 * np.maximum(1.0, cost)
+        return stationary
+
+    def step(self, X, lam, which):
+        idx = np.flatnonzero(which)
+        H, g = self.H[idx], self.g[idx]
+        D = np.einsum("nii->ni", H)
+        delta = -_safe_solve(H + lam[idx, None, None] * D[:, :, None] * np.eye(3), g)
+        decrease = np.full(len(X), np.nan)
+        decrease[idx] = -np.einsum("ni,ni->n", g, delta) - 0.5 * np.einsum("ni,nij,nj->n", delta, H, delta)
+        X_new = X.copy()
+        ok = np.all(np.isfinite(delta), axis=1)
+        X_new[idx[ok]] = X[idx[ok]] + delta[ok]
+        return X_new, decrease
+
+    def cost(self, X, which):
+        idx = np.flatnonzero(which)
+        f, J = self._evaluate(X, idx)
+        self.X_trial[idx], self.f_trial[idx], self.J_trial[idx] = X[idx], f, J
+        cost = np.full(len(X), np.nan)
+        cost[idx] = 0.5 * np.sum(f**2, axis=(1, 2))
+        return cost
+
+
 def refine_points(
     points_in_world: np.ndarray,
     rays_in_cams: np.ndarray,
@@ -316,6 +378,11 @@ def refine_points(
     ``ray_covariances`` (N, V, 3, 3) ``sum_i |W_i f_i|^2``, each residual in
     units of its ray's noise (``W_i^T W_i`` the inverse of the ray's tangent
     covariance): the maximum-likelihood point for that noise.
+
+    The N points are N problems of calib.optim.lm's loop (Nielsen's damping
+    of ``(H + lambda diag(H)) delta = -J^T f``, lambda from 1e-4); a point stops
+    after ``max_iterations`` accepted steps, a relative cost decrease below
+    1e-14, a step below 1e-12 of ``|X|``, or when lambda exceeds 1e8.
 
     Parameters
     ----------
@@ -340,33 +407,13 @@ def refine_points(
     B = tangent_basis(r)
     W = None if ray_covariances is None else _whitening(B, _check_covariances(ray_covariances, n, v), m)
     active = np.all(np.isfinite(X), axis=1)
-    mu = np.full(n, 1e-4)
-    f, J = _residuals_and_jacobian(np.where(active[:, None], X, 0.0), r, B, R, t, m, W)
-    cost = np.sum(f**2, axis=(1, 2))
-    for _ in range(max_iterations):
-        if not np.any(active):
-            break
-        H = np.einsum("nvai,nvaj->nij", J, J)
-        g = np.einsum("nvai,nva->ni", J, f)
-        Hd = H + mu[:, None, None] * np.einsum("nii->ni", H)[:, :, None] * np.eye(3)
-        delta = -_safe_solve(Hd, g)
-        ok = active & np.all(np.isfinite(delta), axis=1)
-        Xn = np.where(ok[:, None], X + np.where(ok[:, None], delta, 0.0), X)
-        fn, Jn = _residuals_and_jacobian(np.where(np.isfinite(Xn), Xn, 0.0), r, B, R, t, m, W)
-        cn = np.sum(fn**2, axis=(1, 2))
-        better = ok & (cn <= cost)
-        X[better] = Xn[better]
-        f[better], J[better], cost_prev = fn[better], Jn[better], cost.copy()
-        cost[better] = cn[better]
-        mu = np.where(better, mu * 0.1, mu * 10.0)
-        step = np.linalg.norm(np.where(ok[:, None], delta, 0.0), axis=1)
-        scale = np.linalg.norm(np.where(active[:, None], X, 0.0), axis=1) + 1e-12
-        converged = (better & ((step < 1e-12 * scale) | (cost_prev - cost <= 1e-14 * cost_prev))) | (
-            mu > 1e8
-        )
-        active &= ~converged
-    H = np.einsum("nvai,nvaj->nij", J, J)
-    return X, H
+    stepper = _AngularStepper(X, r, B, R, t, m, W)
+    if active.any():
+        options = LMOptions(max_iterations=max_iterations, ftol=1e-14, xtol=1e-12, lambda_initial=1e-4,
+                            lambda_max=1e8)
+        X = minimise(stepper, X, options, n_problems=n, active=active).x
+        stepper.linearise(X, active)
+    return X, stepper.H
 
 
 def refine_point(

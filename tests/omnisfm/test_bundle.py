@@ -16,6 +16,7 @@ from scipy.optimize import least_squares
 from calib.camera import so3
 from calib.camera.sphere import SphereCamera, project_in_cam
 from omnisfm.bundle import adjust as bundle
+from omnisfm.bundle import graph, schur
 from omnisfm.bundle.factor import FactorLayout, SphereObservationCache, cam_from_world_from_pose3, pose3_from_cam_from_world
 
 XI, F = 0.9, 300.0
@@ -436,7 +437,7 @@ def test_schur_solver_matches_gtsam_elimination(gauge, monkeypatch):
         kw.update(scale_gauge=bundle.ScaleGauge.POINT_DISTANCE, scale_points=(0, 1))
     a = bundle.run(bundle.BundleOptions(**kw), prob)
     g = bundle.run(bundle.BundleOptions(linear_solver=bundle.LinearSolver.GTSAM, max_iterations=300, **kw), prob)
-    monkeypatch.setattr(bundle, "_DENSE_COUPLING_LIMIT", 0)
+    monkeypatch.setattr(schur, "DENSE_COUPLING_LIMIT", 0)
     s = bundle.run(bundle.BundleOptions(**kw), prob)
     assert a.success and g.success and s.success
     if gauge == "camera":
@@ -492,9 +493,9 @@ def _round_at(prob, opts, state_prob):
         dist = np.linalg.norm(C - C[0], axis=1)
         b = int(np.argmax(dist))
         gauge = ("pose", 0, b, float(dist[b]), opts.scale_sigma * float(dist[b]))
-    setup = bundle._Setup(layout, cache, np.ones(len(prob.obs_image), bool), gauge)
+    setup = graph.Setup(layout, cache, np.ones(len(prob.obs_image), bool), gauge)
     params0 = np.array([c.params for c in prob.cameras])
-    return setup, bundle._build_round(setup, opts, params0)
+    return setup, graph.build_round(setup, opts, params0)
 
 
 @pytest.mark.parametrize("gauge", ["camera", "points"])
@@ -512,7 +513,7 @@ def test_schur_covariances_equal_the_inverse_information_and_gtsam_marginals(gau
     opts = bundle.BundleOptions(**kw)
     res = bundle.run(opts, prob)
     assert res.success and res.used.all()
-    monkeypatch.setattr(bundle, "_DENSE_COUPLING_LIMIT", 0)
+    monkeypatch.setattr(schur, "DENSE_COUPLING_LIMIT", 0)
     res_sparse = bundle.run(opts, prob)
     np.testing.assert_allclose(res_sparse.point_covariances, res.point_covariances, rtol=1e-5, atol=1e-12)
     setup, rnd = _round_at(prob, opts, res)

@@ -1,0 +1,76 @@
+"""Covariances of the refined variables (Gauss-Newton approximation at the optimum, relative to
+the gauge).
+
+The information matrix of the graph's linearisation (with the IRLS weights, as gtsam.Marginals
+has it) is reduced over the points by the Schur complement S (omnisfm.bundle.schur);
+Cov_c = S^-1 is the joint covariance of poses, intrinsics (and gauge points), and a point's
+covariance is Cov(X_j) = H_jj^-1 + H_jj^-1 W_j Cov_c W_j^T H_jj^-1 with H_jj its 3x3 information
+and W_j its coupling to the camera variables (equal to gtsam.Marginals, tested):
+
+- intrinsics: (12, 12) per camera in INTRINSIC_NAMES order, zero rows/columns for held parameters;
+- poses: (6, 6) per image in GTSAM's tangent of world_from_cam, xi = (omega [rad], v [m]) with
+  T_wc = T_wc_hat Exp(xi) (right perturbation, rotation first); zero for the fixed image;
+- points: (3, 3) per point in world coordinates (m^2); zero for points that are not variables.
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse as sp
+
+from calib.camera.sphere import N_INTRINSICS
+from omnisfm.bundle.graph import Round
+from omnisfm.bundle.problem import BundleOptions
+from omnisfm.bundle.schur import normal_equations, other_hessian
+
+__all__ = ["covariances"]
+
+
+def covariances(rnd: Round, values, options: BundleOptions, n_cams: int, n_img: int, P: int):
+    """(intrinsics [(12, 12)] * n_cams, poses (n_img, 6, 6), points (P, 3, 3) or None without
+    options.point_covariances) at `values`: Cov_c = S^-1, Cov(X_j) = H_jj^-1 + V_j Cov_c V_j^T
+    with V_j = H_jj^-1 W_j (module docstring). Raises LinAlgError when S is not positive
+    definite."""
+    setup = rnd.setup
+    cache, cols, layout = setup.cache, setup.cols, setup.layout
+    cache.sync(values, with_jacobians=True)
+    ne = normal_equations(cache, cols, other_hessian(rnd.other, values, cols))
+    S, _, Hinv, V, _ = ne.reduce(0.0)
+    D = cols.D
+    if D:
+        cf = scipy.linalg.cho_factor(S)
+        cov_c = scipy.linalg.cho_solve(cf, np.eye(D))
+        cov_c = 0.5 * (cov_c + cov_c.T)
+    else:
+        cov_c = np.zeros((0, 0))
+    cov_int = []
+    for c in range(n_cams):
+        full = np.zeros((N_INTRINSICS, N_INTRINSICS))
+        idx = layout.free_index[c]
+        if len(idx) and cols.intr_col[c] >= 0:
+            o = cols.intr_col[c]
+            full[np.ix_(idx, idx)] = cov_c[o:o + len(idx), o:o + len(idx)]
+        cov_int.append(full)
+    cov_pose = np.zeros((n_img, 6, 6))
+    for i in np.flatnonzero(cols.pose_col >= 0):
+        o = cols.pose_col[i]
+        cov_pose[i] = cov_c[o:o + 6, o:o + 6]
+    cov_pt = None
+    if options.point_covariances:
+        cov_pt = np.zeros((P, 3, 3))
+        for j in cols.extra_points:
+            o = cols.extra_col[j]
+            cov_pt[j] = cov_c[o:o + 3, o:o + 3]
+        Pe = ne.Pe
+        if Pe:
+            out = Hinv.copy()
+            chunk = max(1, 2_000_000 // max(3 * D, 1))
+            for a in range(0, Pe, chunk):
+                b = min(Pe, a + chunk)
+                Vb = V[3 * a:3 * b]
+                Vb = Vb.toarray() if sp.issparse(Vb) else Vb
+                Vb = np.asarray(Vb).reshape(b - a, 3, D)
+                U = (Vb.reshape(-1, D) @ cov_c).reshape(b - a, 3, D)
+                out[a:b] += np.einsum("pid,pjd->pij", U, Vb)
+            cov_pt[cols.elim_points] = out
+    return cov_int, cov_pose, cov_pt

@@ -1,0 +1,88 @@
+"""Which variables the data determine, at the initial linearisation point (numpy).
+
+Points: a free point whose 3x3 information sum_k J_k^T J_k / sigma^2 has a ratio of smallest to
+largest eigenvalue below a tolerance (rays without parallax), or that has fewer than two valid
+observations, is undetermined.
+
+Intrinsics: the marginal information of the free intrinsics (poses and points eliminated, no
+robust weights) is normalised by their direct information (everything else known),
+A = D^-1/2 M D^-1/2, and a greedy pivoted Cholesky of A keeps parameters while their remaining
+diagonal is above the tolerance; the others are held at their initial values.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from omnisfm.bundle.factor import SphereObservationCache
+from omnisfm.bundle.schur import Columns, normal_equations
+
+__all__ = ["KEEP_PRIORITY", "point_information", "undetermined_points", "intrinsics_marginal_information",
+           "pivoted_selection"]
+
+#: Which intrinsics to keep free first when the data cannot determine all of them.
+KEEP_PRIORITY = ("fx", "fy", "cx", "cy", "xi", "k1", "k2", "p1", "p2", "skew", "tilt_x", "tilt_y")
+
+
+def point_information(cache: SphereObservationCache, n_points: int, sigma: float):
+    """Per point 3x3 information sum_k J_point^T J_point / sigma^2 and the valid count."""
+    v = cache.valid
+    J = cache.J_point * (v / sigma)[:, None, None]
+    H = np.zeros((n_points, 3, 3))
+    count = np.bincount(cache.obs_point[v], minlength=n_points)
+    if cache.M:
+        J0, J1 = J[:, 0], J[:, 1]
+        H[cache.factor_point] = np.add.reduceat(J0[:, :, None] * J0[:, None, :] + J1[:, :, None] * J1[:, None, :],
+                                                cache.factor_start[:-1], axis=0)
+    return H, count
+
+
+def undetermined_points(H: np.ndarray, count: np.ndarray, tol: float) -> np.ndarray:
+    ev = np.linalg.eigvalsh(H)
+    with np.errstate(all="ignore"):
+        ratio = ev[:, 0] / ev[:, 2]
+    return (count < 2) | ~(ratio > tol)
+
+
+def intrinsics_marginal_information(cache: SphereObservationCache, cols: Columns, other: tuple):
+    """Marginal information of all free intrinsics (poses, points eliminated; no robust weights)
+    and the direct information diag(H) of the same parameters (gauge and priors included). Returns
+    (M, direct, labels) with labels (camera, parameter index) per row; None if no intrinsics are
+    free."""
+    labels, icols = [], []
+    for c, idx in enumerate(cols.free_index):
+        if len(idx) and cols.intr_col[c] >= 0:
+            labels += [(c, int(q)) for q in idx]
+            icols += list(range(cols.intr_col[c], cols.intr_col[c] + len(idx)))
+    if not labels:
+        return None
+    ne = normal_equations(cache, cols, other, unit_weights=True)
+    icols = np.array(icols)
+    direct = np.diag(ne.Hcc)[icols].copy()
+    S = ne.reduce(0.0)[0]
+    ocols = np.setdiff1d(np.arange(cols.D), icols)
+    S_ii, S_oi, S_oo = S[np.ix_(icols, icols)], S[np.ix_(ocols, icols)], S[np.ix_(ocols, ocols)]
+    Minfo = S_ii - S_oi.T @ np.linalg.lstsq(S_oo, S_oi, rcond=1e-14)[0] if len(ocols) else S_ii
+    return 0.5 * (Minfo + Minfo.T), direct, labels
+
+
+def pivoted_selection(Minfo: np.ndarray, direct: np.ndarray, names: list[str], tol: float):
+    """Greedy pivoted Cholesky of the normalised information; returns the indices to hold fixed.
+
+    A = D^-1/2 M D^-1/2 with D = direct information. At each step the parameter with the largest
+    remaining diagonal (within a factor 10, the one first in KEEP_PRIORITY) is kept and
+    marginalised out of A; parameters whose remaining diagonal falls below tol are held."""
+    n = len(direct)
+    ok = direct > 0
+    scale = np.where(ok, 1.0 / np.sqrt(np.where(ok, direct, 1.0)), 0.0)
+    A = Minfo * np.outer(scale, scale)
+    remaining = [q for q in range(n) if ok[q]]
+    while remaining:
+        diag = np.array([A[q, q] for q in remaining])
+        mx = diag.max()
+        if not mx > tol:
+            break
+        cand = [q for q, d in zip(remaining, diag) if d >= 0.1 * mx]
+        q = min(cand, key=lambda r: KEEP_PRIORITY.index(names[r]))
+        remaining.remove(q)
+        A = A - np.outer(A[:, q], A[q, :]) / A[q, q]
+    return sorted(set(remaining) | {q for q in range(n) if not ok[q]})

@@ -1,0 +1,308 @@
+"""The damped normal equations of one round with the points eliminated in closed form.
+
+Observation k contributes the whitened rows s_k r_k and Jacobian rows s_k J_k (s_k = sqrt(w_k) /
+sigma, the IRLS whitening of omnisfm.bundle.factor); the gauge and prior factors come from GTSAM's
+own linearize(). Ordering the camera-side variables c (free poses, free intrinsics, the points the
+gauge factor uses) first and the other free points x last, the Gauss-Newton system is
+
+    [ H_cc  W^T ] [d_c]     [g_c]
+    [ W     H_xx] [d_x] = - [g_x]          (H_xx block diagonal, one 3x3 block per point)
+
+and the Schur complement eliminates the points: with the damped blocks Hxx_d = H_xx + lambda D_x
+and H_cc,d = H_cc + lambda D_c (D the diagonal of the observation factors' information, clamped
+to [1e-6, 1e32] as GTSAM's LM does, or I),
+
+    S = H_cc,d - W^T Hxx_d^-1 W,   S d_c = -(g_c - W^T Hxx_d^-1 g_x),
+    d_x = -Hxx_d^-1 (g_x + W d_c)
+
+(Triggs et al. 2000, Sect. 6.1). S is solved by dense Cholesky; the 3x3 blocks are inverted in one
+batched numpy call. The same reduction without damping gives the covariances
+(omnisfm.bundle.covariance) and the intrinsics' marginal information
+(omnisfm.bundle.determinability).
+"""
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+import scipy.linalg
+import scipy.sparse as sp
+
+from omnisfm.bundle.factor import FactorLayout, SphereObservationCache, intrinsics_key, point_key, pose_key
+
+__all__ = ["DENSE_COUPLING_LIMIT", "Columns", "NormalEquations", "normal_equations", "other_hessian"]
+
+#: Above this many entries of the dense point-camera coupling W (3 P x D) it is kept sparse.
+DENSE_COUPLING_LIMIT = 4_000_000
+
+
+class Columns:
+    """Column layout of the reduced ("camera") system and the row maps of one cache.
+
+    Columns, in order: the free poses (6 each, image order), the free intrinsics (camera order),
+    then the free points the gauge factor uses (3 each): they are coupled by that factor, so they
+    are kept in the reduced system. Every other free point is eliminated (3x3 blocks).
+    """
+
+    def __init__(self, layout: FactorLayout, gauge, cache: SphereObservationCache):
+        n_img, P = len(layout.free_image), len(layout.free_point)
+        extra = np.zeros(P, bool)
+        if gauge is not None and gauge[0] == "point":
+            extra[[gauge[1], gauge[2]]] = True
+        extra &= layout.free_point
+        self.keys, self.dims = [], []
+        self.pose_col = -np.ones(n_img, int)
+        self.intr_col = -np.ones(len(layout.free_index), int)
+        self.extra_col = -np.ones(P, int)
+        off = 0
+        for i in np.flatnonzero(layout.free_image):
+            self.pose_col[i] = off
+            self.keys.append(pose_key(i))
+            self.dims.append(6)
+            off += 6
+        for c, idx in enumerate(layout.free_index):
+            if len(idx):
+                self.intr_col[c] = off
+                self.keys.append(intrinsics_key(c))
+                self.dims.append(len(idx))
+                off += len(idx)
+        self.D_cam = off
+        for j in np.flatnonzero(extra):
+            self.extra_col[j] = off
+            self.keys.append(point_key(j))
+            self.dims.append(3)
+            off += 3
+        self.D = off
+        self.offsets = np.r_[0, np.cumsum(self.dims)].astype(int)[:-1]
+        self.key_col = dict(zip(self.keys, self.offsets.tolist()))
+        self.free_index = layout.free_index
+        self.elim = layout.free_point & ~extra
+        self.elim_points = np.flatnonzero(self.elim)
+        self.elim_index = -np.ones(P, int)
+        self.elim_index[self.elim_points] = np.arange(len(self.elim_points))
+        self.elim_keys = [point_key(j) for j in self.elim_points]
+        self.extra_points = np.flatnonzero(extra)
+        # Row maps of the cache (its row order).
+        oi, op = cache.obs_image, cache.obs_point
+        D = self.D
+        self.n_max = max([len(ix) for ix in layout.free_index] + [0])
+        wc = 6 + self.n_max
+        C = np.full((cache.M, wc), D, dtype=int)  # column D: a dummy, dropped
+        pc = self.pose_col[oi]
+        C[:, :6] = np.where(pc[:, None] >= 0, pc[:, None] + np.arange(6), D)
+        for c, idx in enumerate(layout.free_index):
+            rows = cache._cam_groups[c]
+            if len(idx) and len(rows):
+                C[rows, 6:6 + len(idx)] = self.intr_col[c] + np.arange(len(idx))
+        self.C = C
+        self.wc = wc
+        self.cam_groups = [(c, rows) for c, rows in enumerate(cache._cam_groups) if len(rows)]
+        x_row = self.extra_col[op] >= 0
+        self.extra_rows = np.flatnonzero(x_row)
+        self.elim_rows = np.flatnonzero(self.elim[op])
+        self.elim_pt = self.elim_index[op[self.elim_rows]]
+        # per image: rows (not of gauge points) and their common columns
+        self.image_groups = []
+        for i in range(n_img):
+            rows = np.flatnonzero((oi == i) & ~x_row)
+            if len(rows) and np.any(C[rows[0]] < D):
+                self.image_groups.append((rows, C[rows[0]]))
+        self.dense = 3 * len(self.elim_points) * (D + 1) <= DENSE_COUPLING_LIMIT
+        self.pose_free_row = (pc >= 0).astype(float)
+        self.all_poses_free = bool(np.all(pc >= 0))
+        self.all_rows_elim = len(self.elim_rows) == cache.M
+        ept = self.elim_pt
+        self.elim_seg = np.flatnonzero(np.r_[True, ept[1:] != ept[:-1]]) if len(ept) else np.zeros(0, int)
+        if len(self.elim_seg) != len(self.elim_points):
+            raise ValueError("every free point needs an observation")
+        Ce = C[self.elim_rows]
+        flat = ((ept * 3)[:, None, None] + np.arange(3)[None, :, None]) * (D + 1) + Ce[:, None, :]
+        if self.dense:
+            self.W_flat = flat.ravel()
+        else:
+            keep = (np.broadcast_to(Ce[:, None, :], flat.shape) < D).ravel()
+            self.W_keep = keep
+            self.W_rows = (flat.ravel() // (D + 1))[keep]
+            self.W_cols = (flat.ravel() % (D + 1))[keep]
+
+    def vector_values(self, dc: np.ndarray, dx: np.ndarray) -> gtsam.VectorValues:
+        vv = gtsam.VectorValues()
+        for key, o, d in zip(self.keys, self.offsets.tolist(), self.dims):
+            vv.insert(key, dc[o:o + d])
+        for key, row in zip(self.elim_keys, dx):
+            vv.insert(key, row)
+        return vv
+
+
+def other_hessian(other: gtsam.NonlinearFactorGraph, values: gtsam.Values, cols: Columns):
+    """GTSAM's linearisation of the gauge and prior factors as (H (D, D), eta (D,), f) with the
+    linearised cost 1/2 d^T H d - eta^T d + 1/2 f."""
+    D = cols.D
+    H, eta, f = np.zeros((D, D)), np.zeros(D), 0.0
+    if other.size() == 0:
+        return H, eta, f
+    lin = other.linearize(values)
+    present = set(lin.keyVector())
+    keys = [k for k in cols.keys if k in present]
+    order = gtsam.Ordering()
+    idx = []
+    for k in keys:
+        order.push_back(k)
+        o = cols.key_col[k]
+        idx.append(np.arange(o, o + cols.dims[cols.keys.index(k)]))
+    idx = np.concatenate(idx)
+    aug = lin.augmentedHessian(order)
+    n = len(idx)
+    H[np.ix_(idx, idx)] = aug[:n, :n]
+    eta[idx] = aug[:n, n]
+    return H, eta, float(aug[n, n])
+
+
+class NormalEquations:
+    """The linearisation of the graph at the cache's state, points eliminable in closed form.
+
+    Rows: observation k gives the whitened rows r_k' = s_k r_k and the Jacobian s_k J_k (s_k =
+    sqrt(w_k) / sigma, see SphereObservationCache.whitened), as the point factors' linearize().
+    The Gauss-Newton system is
+
+        [ H_cc  W^T ] [d_c]     [g_c]
+        [ W     H_xx] [d_x] = - [g_x]      (H_xx block diagonal, 3x3 per eliminated point)
+
+    with the gauge and prior factors in H_cc, g_c (GTSAM's linearize of them).
+    """
+
+    def __init__(self, cache: SphereObservationCache, cols: Columns, s: np.ndarray, rw: np.ndarray,
+                 other: tuple):
+        D, wc = cols.D, cols.wc
+        self.cols, self.s, self.rw = cols, s, rw
+        M = cache.M
+        # camera-side Jacobian rows A (M, 2, wc) in columns cols.C
+        A = np.empty((M, 2, wc))
+        if cols.all_poses_free:
+            np.multiply(cache.J_pose, s[:, None, None], out=A[:, :, :6])
+        else:
+            np.multiply(cache.J_pose, (s * cols.pose_free_row)[:, None, None], out=A[:, :, :6])
+        if cols.n_max:
+            A[:, :, 6:] = 0.0
+            for c, rows in cols.cam_groups:
+                idx = cols.free_index[c]
+                if len(idx):
+                    if len(rows) == M:
+                        A[:, :, 6:6 + len(idx)] = cache.J_intr_full[:, :, idx] * s[:, None, None]
+                    else:
+                        A[rows, :, 6:6 + len(idx)] = cache.J_intr_full[rows][:, :, idx] * s[rows, None, None]
+        self.A = A
+        Hcc = np.zeros((D + 1, D + 1))
+        for rows, cc in cols.image_groups:
+            Ai = A[rows].reshape(-1, wc)
+            Hcc[np.ix_(cc, cc)] += Ai.T @ Ai
+        Ar = A[:, 0] * rw[:, 0:1] + A[:, 1] * rw[:, 1:2]  # A^T r per row (M, wc)
+        gc = np.bincount(cols.C.ravel(), Ar.ravel(), minlength=D + 1)
+        # rows of the gauge points: their point columns are camera-side too
+        xr = cols.extra_rows
+        if len(xr):
+            Jx = cache.J_point[xr] * s[xr, None, None]
+            Ax = np.concatenate([A[xr], Jx], axis=2)
+            Cx = np.concatenate([cols.C[xr], cols.extra_col[cache.obs_point[xr]][:, None] + np.arange(3)], axis=1)
+            Hx = np.einsum("mri,mrj->mij", Ax, Ax)
+            np.add.at(Hcc, (Cx[:, :, None], Cx[:, None, :]), Hx)
+            gc += np.bincount(Cx[:, wc:].ravel(), np.einsum("mri,mr->mi", Jx, rw[xr]).ravel(), minlength=D + 1)
+        self.diag_c = np.clip(np.diag(Hcc)[:D], 1e-6, 1e32)
+        H_o, eta_o, f_o = other
+        self.H_o, self.eta_o, self.f_o = H_o, eta_o, f_o
+        self.Hcc = Hcc[:D, :D] + H_o
+        self.gc = gc[:D] - eta_o
+        # eliminated points (the cache is sorted by point: their rows are contiguous segments)
+        er = cols.elim_rows
+        Pe = len(cols.elim_points)
+        self.Pe = Pe
+        Jx = cache.J_point[er] * s[er, None, None] if not cols.all_rows_elim else cache.J_point * s[:, None, None]
+        self.Jx = Jx
+        Ae = A[er] if not cols.all_rows_elim else A
+        rwe = rw[er] if not cols.all_rows_elim else rw
+        J0, J1 = Jx[:, 0], Jx[:, 1]
+        seg = cols.elim_seg
+        if Pe:
+            self.Hxx = np.add.reduceat(J0[:, :, None] * J0[:, None, :] + J1[:, :, None] * J1[:, None, :], seg, axis=0)
+            self.gx = np.add.reduceat(J0 * rwe[:, 0:1] + J1 * rwe[:, 1:2], seg, axis=0)
+        else:
+            self.Hxx, self.gx = np.zeros((0, 3, 3)), np.zeros((0, 3))
+        self.diag_x = np.clip(np.diagonal(self.Hxx, axis1=1, axis2=2), 1e-6, 1e32)
+        G = J0[:, :, None] * Ae[:, 0, None, :] + J1[:, :, None] * Ae[:, 1, None, :]  # (n_e, 3, wc)
+        if cols.dense:
+            W = np.bincount(cols.W_flat, G.ravel(), minlength=3 * Pe * (D + 1)).reshape(3 * Pe, D + 1)
+            self.W = np.ascontiguousarray(W[:, :D])
+        else:
+            keep = cols.W_keep
+            self.W = sp.csr_matrix((G.ravel()[keep], (cols.W_rows, cols.W_cols)), shape=(3 * Pe, D))
+        self.L0 = 0.5 * float(np.sum(rw * rw)) + 0.5 * f_o
+
+    def _block_diag(self, B: np.ndarray):
+        Pe = len(B)
+        indptr = np.arange(0, 9 * Pe + 1, 3)
+        indices = (np.repeat(3 * np.arange(Pe), 9) + np.tile(np.arange(3), 3 * Pe))
+        return sp.csr_matrix((B.reshape(-1), indices, indptr), shape=(3 * Pe, 3 * Pe))
+
+    def reduce(self, lam: float, diag_c=None, diag_x=None):
+        """Damped reduced system: (S (D, D), rhs (D,), Hinv (Pe, 3, 3), V, u) with
+        S = H_cc + lam diag_c - W^T Hxx_d^-1 W, rhs = g_c - W^T Hxx_d^-1 g_x, V = Hxx_d^-1 W,
+        u = Hxx_d^-1 g_x (Hxx_d = Hxx + lam diag_x)."""
+        D, Pe = self.cols.D, self.Pe
+        S = self.Hcc.copy()
+        Hd = self.Hxx
+        if lam:
+            S[np.diag_indices(D)] += lam * (self.diag_c if diag_c is None else diag_c)
+            Hd = Hd.copy()
+            Hd[:, np.arange(3), np.arange(3)] += lam * (self.diag_x if diag_x is None else diag_x)
+        Hinv = np.linalg.inv(Hd) if Pe else Hd
+        u = np.einsum("pij,pj->pi", Hinv, self.gx)
+        rhs = self.gc.copy()
+        if self.cols.dense:
+            V = (Hinv @ self.W.reshape(Pe, 3, D)).reshape(3 * Pe, D)
+            S -= self.W.T @ V
+            rhs -= self.W.T @ u.ravel()
+        else:
+            V = (self._block_diag(Hinv) @ self.W).tocsr()
+            S -= (self.W.T @ V).toarray()
+            rhs -= self.W.T @ u.ravel()
+        return 0.5 * (S + S.T), rhs, Hinv, V, u
+
+    def solve(self, lam: float, diag_c=None, diag_x=None):
+        """The damped Gauss-Newton step (d_c (D,), d_x (Pe, 3)); raises LinAlgError when the
+        reduced system is not positive definite."""
+        S, rhs, Hinv, V, u = self.reduce(lam, diag_c, diag_x)
+        if self.cols.D:
+            dc = -scipy.linalg.cho_solve(scipy.linalg.cho_factor(S, check_finite=True), rhs)
+        else:
+            dc = np.zeros(0)
+        dx = -(u + (V @ dc).reshape(self.Pe, 3))
+        return dc, dx
+
+    def model(self, dc: np.ndarray, dx: np.ndarray) -> float:
+        """The linearised cost L(d) (L(0) = self.L0), evaluated row by row."""
+        cols = self.cols
+        dce = np.r_[dc, 0.0]
+        r = self.rw + np.einsum("mri,mi->mr", self.A, dce[cols.C])
+        er = cols.elim_rows
+        r[er] += np.einsum("mri,mi->mr", self.Jx, dx[cols.elim_pt])
+        xr = cols.extra_rows
+        if len(xr):
+            cache_pts = self._extra_point_cols
+            r[xr] += np.einsum("mri,mi->mr", self._Jx_extra, dce[cache_pts])
+        quad = 0.5 * dc @ self.H_o @ dc - self.eta_o @ dc if cols.D else 0.0
+        return 0.5 * float(np.sum(r * r)) + float(quad) + 0.5 * self.f_o
+
+
+def normal_equations(cache: SphereObservationCache, cols: Columns, other: tuple,
+                     unit_weights: bool = False) -> NormalEquations:
+    """The normal equations at the cache's (evaluated, with Jacobians) state; unit_weights: no
+    robust weights (s = 1 / sigma) and zero residuals (for information analyses)."""
+    if unit_weights:
+        s = np.where(cache.valid, 1.0 / cache.sigma, 0.0)
+        rw = np.zeros((cache.M, 2))
+    else:
+        s, rw = cache.whitened()
+    ne = NormalEquations(cache, cols, s, rw, other)
+    xr = cols.extra_rows
+    ne._Jx_extra = cache.J_point[xr] * s[xr, None, None]
+    ne._extra_point_cols = cols.extra_col[cache.obs_point[xr]][:, None] + np.arange(3)
+    return ne
