@@ -41,8 +41,9 @@ from calib.camera.sphere import N_INTRINSICS, SphereCamera
 from calib.io.correspondences import Correspondences
 from calib.omnidir_baseline import planar_views
 from calib.dlt.planar import planar_pose_from_rays, plane_frame
+from calib.io.manifest import data_root
 
-DATASETS = Path(__file__).resolve().parents[1].parent / "shared" / "datasets"
+DATASETS = data_root()
 
 # name, folder (relative to DATASETS), inline target (inner corners COLSxROWS, square in metres)
 SETS = [

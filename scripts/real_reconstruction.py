@@ -55,7 +55,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from calib import calibrate as C  # noqa: E402
 from calib import image_calibration as IC  # noqa: E402
-from calib.detect.detector import estimate_mirror_mask  # noqa: E402
+from calib.detect import estimate_mirror_mask  # noqa: E402
 from calib.targets.definitions import load_target  # noqa: E402
 from omnisfm.sfm import features as F  # noqa: E402
 from omnisfm.sfm import incremental as RC  # noqa: E402
@@ -68,8 +68,9 @@ from calib.camera.rays import angle_between_deg, lift_pixels, ray_covariances  #
 from omnisfm.geometry.ransac import RansacOptions  # noqa: E402
 from omnisfm.geometry.relative_pose import RelativePoseOptions, estimate_relative_pose  # noqa: E402
 from omnisfm.geometry.triangulation import TriangulationOptions, triangulate  # noqa: E402
+from calib.io.manifest import data_root  # noqa: E402
 
-DATASETS = Path(__file__).resolve().parents[1].parent / "shared" / "datasets"
+DATASETS = data_root()
 
 # key, folder, inline target (square size unknown / uncertain: it only scales the board poses)
 MULTI_VIEW = {

@@ -53,8 +53,9 @@ from calib.camera.rays import lift_pixels, ray_covariances  # noqa: E402
 from omnisfm.geometry.ransac import RansacOptions  # noqa: E402
 from omnisfm.geometry.relative_pose import RelativePoseOptions, estimate_relative_pose  # noqa: E402
 from omnisfm.geometry.triangulation import TriangulationOptions, triangulate  # noqa: E402
+from calib.io.manifest import data_root  # noqa: E402
 
-DATASETS = Path(__file__).resolve().parents[1].parent / "shared" / "datasets"
+DATASETS = data_root()
 JY_DIR = DATASETS / "opencv_fisheye_stereo_JY"
 JY_TARGET = "checkerboard:8x6:0.0244"
 SQUARE_MM = 24.4

@@ -15,8 +15,9 @@ import pytest
 
 from calib import calibrate as C
 from calib import image_calibration as IC
+from calib.io.manifest import data_root
 
-DATASETS = Path(__file__).resolve().parents[2].parent / "shared" / "datasets"
+DATASETS = data_root()
 VMR = DATASETS / "ocamcalib_vmr"
 TARGET = "checkerboard:7x6:0.03"
 

@@ -63,7 +63,9 @@ def test_reconstruct_from_real_images(tmp_path, capsys):
 
     import pytest
 
-    src = Path(__file__).resolve().parents[2].parent / "shared" / "datasets" / "ocamcalib_miniomni"
+    from calib.io.manifest import real_set
+
+    src = real_set("ocamcalib_miniomni").path()
     if not src.is_dir():
         pytest.skip("../shared/datasets/ocamcalib_miniomni is absent")
     imgs = tmp_path / "imgs"

@@ -17,9 +17,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from calib.io.manifest import data_root
 
 ROOT = Path(__file__).resolve().parents[2]
-DATASETS = ROOT.parent / "shared" / "datasets"
+DATASETS = data_root()
 JY = DATASETS / "opencv_fisheye_stereo_JY"
 
 pytestmark = pytest.mark.skipif(not JY.is_dir(), reason=f"{JY} not available")
