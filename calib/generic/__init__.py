@@ -1,0 +1,55 @@
+"""Generic (ray-based) camera calibration, after Ramalingam and Sturm 2017, "A Unifying Model for
+Camera Calibration": a camera is a table of rays per sample point, calibrated from object points
+seen by each sample in several views of a calibration object of unknown pose.
+
+Modules: result (shared result types and helpers), synthetic (synthetic cameras and data),
+camera (the generic camera: ray table, interpolation, projection, .npz files), central, axial,
+noncentral (the calibration algorithms), raybundle (ray-point bundle adjustment, Sect. 7).
+"""
+from calib.generic.result import (
+    DEFAULT_REL_TOL,
+    GenericCalibration,
+    TensorFit,
+    fit_tensor,
+    point_ray_distances,
+    points_to_ref,
+    rays_from_points,
+)
+from calib.generic.synthetic import (
+    RayCamera,
+    correspondences,
+    correspondences_2d,
+    misaligned_catadioptric,
+    random_camera,
+    random_camera_2d,
+    random_pose,
+    random_pose_2d,
+    random_poses,
+    random_poses_2d,
+    rot2,
+    sphere_camera_to_rays,
+    stereo_pair,
+)
+
+__all__ = [
+    "DEFAULT_REL_TOL",
+    "GenericCalibration",
+    "TensorFit",
+    "fit_tensor",
+    "point_ray_distances",
+    "points_to_ref",
+    "rays_from_points",
+    "RayCamera",
+    "correspondences",
+    "correspondences_2d",
+    "misaligned_catadioptric",
+    "random_camera",
+    "random_camera_2d",
+    "random_pose",
+    "random_pose_2d",
+    "random_poses",
+    "random_poses_2d",
+    "rot2",
+    "sphere_camera_to_rays",
+    "stereo_pair",
+]
