@@ -15,6 +15,13 @@ from calib.generic.result import (
     points_to_ref,
     rays_from_points,
 )
+from calib.generic.camera import FORMAT_NAME, FORMAT_VERSION, GenericCamera, classify_centres
+from calib.generic.central import (
+    CentralOptions,
+    calibrate_central_2d,
+    calibrate_central_3d,
+    calibrate_central_planar,
+)
 from calib.generic.synthetic import (
     RayCamera,
     correspondences,
@@ -39,6 +46,14 @@ __all__ = [
     "point_ray_distances",
     "points_to_ref",
     "rays_from_points",
+    "FORMAT_NAME",
+    "FORMAT_VERSION",
+    "GenericCamera",
+    "classify_centres",
+    "CentralOptions",
+    "calibrate_central_2d",
+    "calibrate_central_3d",
+    "calibrate_central_planar",
     "RayCamera",
     "correspondences",
     "correspondences_2d",
