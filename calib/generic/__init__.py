@@ -22,6 +22,13 @@ from calib.generic.central import (
     calibrate_central_3d,
     calibrate_central_planar,
 )
+from calib.generic.raybundle import (
+    RayBundleOptions,
+    RayBundleResult,
+    closest_point_to_rays,
+    pluecker_from_point_dir,
+    refine_rays,
+)
 from calib.generic.synthetic import (
     RayCamera,
     correspondences,
@@ -54,6 +61,11 @@ __all__ = [
     "calibrate_central_2d",
     "calibrate_central_3d",
     "calibrate_central_planar",
+    "RayBundleOptions",
+    "RayBundleResult",
+    "closest_point_to_rays",
+    "pluecker_from_point_dir",
+    "refine_rays",
     "RayCamera",
     "correspondences",
     "correspondences_2d",
