@@ -521,7 +521,8 @@ def axial_two_view(points, options: AxialOptions | None = None) -> AxialTwoView:
     if fit.null_dim > 1:
         return AxialTwoView(ok=False, fit=fit, reason=(
             f"the tensor of eq. 8 is not unique (null space dimension {fit.null_dim} of 16): "
-            "central camera, planar object or too few distinct samples"))
+            "more than one line meets all rays (a central camera; rays all parallel to one plane), a "
+            "planar object, or too few distinct samples"))
     gap = _gap_failure(fit, opts, "the tensor of eq. 8")
     if gap:
         return AxialTwoView(ok=False, fit=fit, reason=gap)
@@ -670,7 +671,8 @@ def calibrate_axial(points, options: AxialOptions | None = None) -> GenericCalib
         if fit.null_dim > 1:
             return GenericCalibration.failure(
                 f"the tensor of eq. 8 for views (1, {v + 1}) is not unique (null space dimension "
-                f"{fit.null_dim} of 16): central camera, planar object or too few samples",
+                f"{fit.null_dim} of 16): more than one line meets all rays (a central camera; rays all "
+                "parallel to one plane), a planar object, or too few distinct samples",
                 kind, fits=tuple(fits))
         gap = _gap_failure(fit, opts, f"the tensor of eq. 8 of views (1, {v + 1})")
         if gap:
