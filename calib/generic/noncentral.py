@@ -100,7 +100,9 @@ class NonCentralOptions:
 
     rel_tol: singular values at or below rel_tol * largest count as zero (null-space dimension
       of the column-scaled coefficient matrix, ``fit_tensor``); the tensor must be unique up to
-      scale (null-space dimension 1), else the result has ok False.
+      scale (null-space dimension 1, or 0 with noisy data), else the result has ok False. With
+      noisy data of a central or axial camera the extra null vectors show only as small
+      singular values (see ``TensorFit.singular_values``), not as a null-space dimension.
     normalise: centre each view's points and scale all by one common factor before building the
       coefficient matrices (conditioning; the motions are mapped back afterwards).
     camera_side: +1 or -1, the side of the FIRST object (its +Z half-space for a planar object)
@@ -421,7 +423,7 @@ def _unique_or_reason(fits, min_rows: int, n: int, what: str):
     if n < min_rows:
         return f"{what}: need at least {min_rows} samples, got {n}"
     for f in fits:
-        if f.null_dim != 1:
+        if f.null_dim > 1:
             return (f"{what}: the tensor is not unique up to scale (null-space dimension "
                     f"{f.null_dim} of {f.n_coefficients}); central or axial camera, or degenerate "
                     f"data (e.g. coincident points)")
