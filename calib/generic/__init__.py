@@ -43,6 +43,8 @@ from calib.generic.synthetic import (
     rot2,
     sphere_camera_to_rays,
     stereo_pair,
+    truth_in_ref,
+    calibration_errors,
 )
 
 __all__ = [
@@ -79,4 +81,6 @@ __all__ = [
     "rot2",
     "sphere_camera_to_rays",
     "stereo_pair",
+    "truth_in_ref",
+    "calibration_errors",
 ]

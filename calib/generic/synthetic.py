@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from calib.camera import SphereCamera
+from calib.camera import SphereCamera, angle_between_deg
 from calib.errors import InputError
 
 __all__ = [
@@ -43,6 +43,8 @@ __all__ = [
     "stereo_pair",
     "misaligned_catadioptric",
     "rot2",
+    "truth_in_ref",
+    "calibration_errors",
 ]
 
 KINDS = ("central", "axial", "non-central")
@@ -436,3 +438,59 @@ def misaligned_catadioptric(n: int, rng, *, offset: float = 0.02, mirror_radius:
     if offset == 0:
         return RayCamera(hit, refl, "axial", axis_point=pin, axis_dir=to_c / dist)
     return RayCamera(hit, refl, "non-central")
+
+
+def truth_in_ref(camera: RayCamera, poses):
+    """The true motions and rays in the reference frame (view 0's object frame), for comparison
+    with a calibration: (R_obj_from_ref (V, d, d), t_obj_from_ref (V, d), origins (n, d),
+    directions (n, d), centre (d,) or None, axis_point (3,) or None, axis_dir (3,) or None).
+    R_obj_from_ref[v] = R_obj_from_cam[v] R_obj_from_cam[0]^T, t likewise."""
+    d = camera.dim
+    poses = _check_poses(poses, d, "truth_in_ref")
+    R0, t0 = poses[0]
+    R_cam_from_ref = R0.T
+    t_cam_from_ref = -R0.T @ t0
+    R = np.stack([Rv @ R_cam_from_ref for Rv, _ in poses])
+    t = np.stack([Rv @ t_cam_from_ref + tv for Rv, tv in poses])
+    o = camera.origins @ R0.T + t0
+    u = camera.directions @ R0.T
+    c = None if camera.centre is None else R0 @ camera.centre + t0
+    ap = None if camera.axis_point is None else R0 @ camera.axis_point + t0
+    ad = None if camera.axis_dir is None else R0 @ camera.axis_dir
+    return R, t, o, u, c, ap, ad
+
+
+def _rotation_angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
+    """Angles (V,) of Ra[v]^T Rb[v] in degrees (2D or 3D rotations), accurate at small angles."""
+    D = np.einsum("vji,vjk->vik", Ra, Rb)
+    if D.shape[1] == 2:
+        return np.degrees(np.abs(np.arctan2(D[:, 1, 0], D[:, 0, 0])))
+    return np.degrees(np.linalg.norm(Rotation.from_matrix(D).as_rotvec(), axis=1))
+
+
+def calibration_errors(result, camera: RayCamera, poses) -> dict:
+    """Errors of a calibration result (a GenericCalibration with ok True) against the truth, both
+    in the reference frame: rot_deg (max over views of the rotation angle of R_true^T R_est),
+    trans (max |t_true - t_est|, metres), ray_deg (max angle between true and estimated ray
+    directions), ray_deg_median, ray_offset (max distance from a true ray origin to the estimated
+    line, metres), centre (|C_true - C_est| for central results of central cameras, else NaN)."""
+    R, t, o, u, c, _, _ = truth_in_ref(camera, poses)
+    Re, te = np.asarray(result.R_obj_from_ref), np.asarray(result.t_obj_from_ref)
+    if Re.shape != R.shape or np.asarray(result.directions).shape != u.shape:
+        raise InputError(f"calibration_errors: result R {Re.shape}, rays {np.asarray(result.directions).shape} "
+                         f"vs truth {R.shape}, {u.shape}")
+    ue, oe = np.asarray(result.directions), np.asarray(result.origins)
+    if u.shape[1] == 2:
+        cross = u[:, 0] * ue[:, 1] - u[:, 1] * ue[:, 0]
+        ang = np.degrees(np.abs(np.arctan2(cross, np.einsum("ni,ni->n", u, ue))))
+    else:
+        ang = angle_between_deg(u, ue)
+    w = o - oe
+    off = np.linalg.norm(w - np.einsum("ni,ni->n", w, ue)[:, None] * ue, axis=1)
+    centre_err = float("nan")
+    if c is not None and getattr(result, "centre", None) is not None:
+        centre_err = float(np.linalg.norm(np.asarray(result.centre) - c))
+    return {"rot_deg": float(_rotation_angle_deg(R, Re).max()),
+            "trans": float(np.linalg.norm(t - te, axis=1).max()),
+            "ray_deg": float(ang.max()), "ray_deg_median": float(np.median(ang)),
+            "ray_offset": float(off.max()), "centre": centre_err}
