@@ -306,9 +306,10 @@ def tensor_from_motions(spec: TensorSpec, R_obj_from_ref: np.ndarray,
 
 def _translation_system(spec: TensorSpec, R1, R2, values):
     """Linear equations A (t', t'') = b from the coefficients affine in the translations, for
-    fixed rotations (ref_from_obj R1, R2): those with index dim in Q' or Q'' but not in all
-    three. A is exact (the coefficients are affine in t), obtained by evaluating them at t = 0 and
-    at unit translations."""
+    fixed rotations (ref_from_obj R1, R2): those with the homogeneous index in Q' or Q'' but not
+    in all three (that one, t' x t'', is bilinear), and that depend on the translations at all.
+    A is exact (the coefficients are affine in t), obtained by evaluating them at t = 0 and at
+    unit translations."""
     d = spec.dim - 1
     h = spec.dim - 1
     T = np.array(spec.triples)
@@ -321,6 +322,7 @@ def _translation_system(spec: TensorSpec, R1, R2, values):
         e[m] = 1.0
         cols.append(_values(spec, _hom(R1, e[:d]), _hom(R2, e[d:])) - v0)
     A = np.stack(cols, axis=1)
+    sel &= np.abs(A).max(axis=1) > 1e-12  # drop the rotation-only ones, e.g. (i, h, k < h)
     return A[sel], (values - v0)[sel]
 
 

@@ -412,3 +412,37 @@ def test_2d_algorithms_on_central_2d_data():
         assert NC.noncentral_tensor_fits(P, "2d")[0].null_dim == expected
         P, _, _ = data("2d-linear", 60, 14, kind=kind)
         assert NC.noncentral_tensor_fits(P, "2d-linear")[0].null_dim == expected
+
+
+def test_central_3d_null_space_is_spanned_by_bifocal_constraints():
+    """Central camera, 3D object (seed 13): Table 3's V null space (5-dimensional) is spanned by
+    products of the central two-view collinearity with O (the centre): minor without row 1 of
+    [O, Q, M'Q'] times Q''_4, of [O, Q, M''Q''] times Q'_4, and the four minors of
+    [O, M'Q', M''Q''] times Q_4 (three independent); the true V lies in that span."""
+    rng = np.random.default_rng(13)
+    cam = S.random_camera("central", 80, rng)
+    poses = S.random_poses(cam, 3, rng, planar=False)
+    P = S.correspondences(cam, poses, False, rng)
+    Rt, tt = truth_motions(poses)
+    R0, t0 = poses[0]
+    O = np.r_[R0 @ cam.centre + t0, 1.0]
+    M = [NC._hom(Rt[v].T, -Rt[v].T @ tt[v]) for v in range(3)]
+    E = np.eye(4)
+
+    def minor(cols, r):
+        A = np.column_stack(cols)
+        return np.linalg.det(A[[x for x in range(4) if x != r]])
+
+    def tens(f):
+        return np.array([f(*tr) for tr in NC.TABLE3_V.triples])
+
+    B = [tens(lambda i, j, k: minor([O, E[:, i], M[1][:, j]], 0) * (k == 3)),
+         tens(lambda i, j, k: minor([O, E[:, i], M[2][:, k]], 0) * (j == 3))]
+    B += [tens(lambda i, j, k, r=r: minor([O, M[1][:, j], M[2][:, k]], r) * (i == 3)) for r in range(4)]
+    B = np.array(B).T
+    A = NC.coefficient_matrix(NC.TABLE3_V, P)
+    assert np.abs(A @ B).max() < 1e-12 * np.abs(A).max() * np.abs(B).max()
+    assert np.linalg.matrix_rank(B, 1e-9) == 5
+    V = NC.tensor_from_motions(NC.TABLE3_V, Rt, tt)
+    assert np.linalg.matrix_rank(np.column_stack([B, V]), 1e-9) == 5
+    assert NC.noncentral_tensor_fits(P, "3d")[0].null_dim == 5
