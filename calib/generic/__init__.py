@@ -22,6 +22,15 @@ from calib.generic.central import (
     calibrate_central_3d,
     calibrate_central_planar,
 )
+from calib.generic.noncentral import (
+    NonCentralOptions,
+    calibrate_noncentral_2d,
+    calibrate_noncentral_2d_linear,
+    calibrate_noncentral_3d,
+    calibrate_noncentral_planar,
+    mirror_solution,
+    noncentral_tensor_fits,
+)
 from calib.generic.raybundle import (
     RayBundleOptions,
     RayBundleResult,
@@ -63,6 +72,13 @@ __all__ = [
     "calibrate_central_2d",
     "calibrate_central_3d",
     "calibrate_central_planar",
+    "NonCentralOptions",
+    "calibrate_noncentral_2d",
+    "calibrate_noncentral_2d_linear",
+    "calibrate_noncentral_3d",
+    "calibrate_noncentral_planar",
+    "mirror_solution",
+    "noncentral_tensor_fits",
     "RayBundleOptions",
     "RayBundleResult",
     "closest_point_to_rays",
