@@ -287,8 +287,9 @@ class GenericCamera:
         half-rays pass closest to the point, minimise |r(u)|^2, r(u) = the point's offset from the
         interpolated half-ray at pixel u, by damped Gauss-Newton with a finite-difference Jacobian
         (vectorised over the points), and keep the best pixel. A point is seen (valid) when the
-        final distance is at most abs_tol + rel_tol * (distance from the ray origin) (metres);
-        otherwise its pixel is NaN. A point seen at several pixels (e.g. by two cameras of a rig)
+        final distance is at most abs_tol + rel_tol * (distance from the ray origin) (metres) and
+        it lies ahead of the ray's origin by more than abs_tol (a ray origin itself, e.g. the
+        centre of a central camera, is not seen); otherwise its pixel is NaN. A point seen at several pixels (e.g. by two cameras of a rig)
         gets the one of smallest distance.
         """
         X = np.asarray(points, dtype=float)
@@ -310,11 +311,13 @@ class GenericCamera:
         valid = np.zeros(m, dtype=bool)
         if len(finite):
             o = np.full((len(finite), 3), np.nan)
+            d = np.full((len(finite), 3), np.nan)
             for seg in np.unique(best_s):
                 sel = best_s == seg
-                o[sel] = self._rays(np.nan_to_num(best_u[sel]), int(seg))[0]
+                o[sel], d[sel], _ = self._rays(np.nan_to_num(best_u[sel]), int(seg))
             reach = np.linalg.norm(Xf - o, axis=1)
-            ok = np.isfinite(best_d) & (best_d <= abs_tol + rel_tol * reach)
+            ahead = np.einsum("mi,mi->m", Xf - o, d) > abs_tol
+            ok = np.isfinite(best_d) & ahead & (best_d <= abs_tol + rel_tol * reach)
             valid[finite] = ok
             u_out[finite[ok]] = best_u[ok]
         return u_out, valid
