@@ -16,8 +16,8 @@ Generators: ``random_camera`` / ``random_camera_2d`` (random ray bundles of a gi
 ``random_poses`` / ``random_poses_2d`` (V poses such that every ray meets every plane or line in
 front of its origin, by rejection), ``sphere_camera_to_rays`` (the rays of a calib.camera sphere
 model at given pixels: central), ``stereo_pair`` (two sphere cameras rigidly linked: axial, the
-axis through both centres), ``misaligned_catadioptric`` (a pinhole looking at a spherical mirror;
-on the mirror's axis: axial, off the axis: non-central).
+axis through both centres), ``misaligned_catadioptric`` (a pinhole looking at a spheroidal
+mirror; on the mirror's axis: axial, off the axis: non-central).
 """
 from __future__ import annotations
 
@@ -269,7 +269,7 @@ def _check_poses(poses, d: int, where: str):
         R = np.asarray(R, float)
         t = np.asarray(t, float)
         if R.shape != (d, d) or t.shape != (d,):
-            raise InputError(f"{where}: pose {k} must be R ({d},{d}), t ({d},), got {R.shape}, {t.shape}")
+            raise InputError(f"{where}: pose {k} must be R ({d}, {d}), t ({d},), got {R.shape}, {t.shape}")
         out.append((R, t))
     if not out:
         raise InputError(f"{where}: need at least one pose")
@@ -399,43 +399,53 @@ def stereo_pair(n: int, rng, *, baseline: float = 0.2, cams: tuple[SphereCamera,
 
 
 def misaligned_catadioptric(n: int, rng, *, offset: float = 0.02, mirror_radius: float = 0.05,
-                            mirror_distance: float = 0.15, fov_deg: float | None = None) -> RayCamera:
-    """A pinhole looking at a spherical mirror: rays reflected off the mirror.
+                            axial_ratio: float = 0.6, mirror_distance: float = 0.15,
+                            fov_deg: float | None = None) -> RayCamera:
+    """A pinhole looking at a spheroidal mirror (an ellipsoid of revolution about the z axis):
+    the camera's rays are the rays reflected off the mirror.
 
-    The mirror is a sphere of radius ``mirror_radius`` centred at (0, 0, mirror_distance); the
-    pinhole is at (offset, 0, 0) (metres) and its rays are directions from it towards the mirror,
-    uniform over the part of the viewing cone that hits the sphere (up to ``fov_deg`` full
-    opening, default: 95 % of the cone tangent to the sphere). Each reflected ray starts at its
-    hit point on the mirror, direction d - 2 (d.n) n. offset = 0 (pinhole on the mirror's axis of
-    revolution): an axial camera, the axis through pinhole and mirror centre; offset != 0: a
-    non-central camera (the misaligned catadioptric configuration of Sect. 4)."""
+    Mirror: (x^2 + y^2) / a^2 + (z - D)^2 / c^2 = 1 with a = ``mirror_radius``,
+    c = ``axial_ratio`` * a, D = ``mirror_distance`` (metres). Pinhole at (offset, 0, 0); its rays
+    are directions uniform within a cone towards the mirror centre that meets the mirror (full
+    opening ``fov_deg``, default 95 % of the cone tangent to the mirror's inscribed sphere). Each
+    reflected ray starts at its hit point, direction d - 2 (d.n) n (n the unit normal).
+    offset = 0 (pinhole on the axis of revolution): axial, the axis being the z axis (Sect. 4:
+    a surface of revolution seen from a point on its axis). offset != 0: non-central (the
+    misaligned catadioptric configuration of Sect. 4) -- except for a spherical mirror
+    (axial_ratio = 1), which is axial for any pinhole position (its normals all pass through the
+    sphere's centre, so every reflected ray meets the line through the pinhole and the centre)."""
     n = int(n)
     if n < 1:
         raise InputError(f"misaligned_catadioptric: n must be >= 1, got {n}")
-    if not (0 < mirror_radius < mirror_distance):
-        raise InputError(f"misaligned_catadioptric: need 0 < mirror_radius < mirror_distance, got "
-                         f"{mirror_radius}, {mirror_distance}")
+    a_ = float(mirror_radius)
+    c_ = float(axial_ratio) * a_
+    if not (a_ > 0 and c_ > 0 and max(a_, c_) < mirror_distance):
+        raise InputError(f"misaligned_catadioptric: need 0 < mirror_radius, axial_ratio * mirror_radius "
+                         f"< mirror_distance, got {mirror_radius}, {axial_ratio}, {mirror_distance}")
     pin = np.array([float(offset), 0.0, 0.0])
-    c = np.array([0.0, 0.0, float(mirror_distance)])
-    to_c = c - pin
+    centre = np.array([0.0, 0.0, float(mirror_distance)])
+    to_c = centre - pin
     dist = np.linalg.norm(to_c)
-    if dist <= mirror_radius:
-        raise InputError("misaligned_catadioptric: the pinhole is inside the mirror")
-    tangent_half = np.degrees(np.arcsin(mirror_radius / dist))
+    r_in = min(a_, c_)
+    tangent_half = np.degrees(np.arcsin(r_in / dist))
     cone = 2 * 0.95 * tangent_half if fov_deg is None else float(fov_deg)
     if cone >= 2 * tangent_half:
         raise InputError(f"misaligned_catadioptric: fov_deg {cone} exceeds the mirror's "
                          f"{2 * tangent_half:.3f} deg")
     d = _directions_in_cone(n, rng, cone, axis=to_c / dist)
-    # first intersection of pin + s d with the sphere |x - c| = r
-    b = d @ (pin - c)
-    cc = (pin - c) @ (pin - c) - mirror_radius**2
-    s = -b - np.sqrt(b * b - cc)
+    scale = np.array([a_, a_, c_])
+    p_s = (pin - centre) / scale           # the mirror is the unit sphere in scaled coordinates
+    d_s = d / scale
+    A = np.einsum("ni,ni->n", d_s, d_s)
+    B = d_s @ p_s
+    C = p_s @ p_s - 1.0
+    s = (-B - np.sqrt(B * B - A * C)) / A  # first hit
     hit = pin + s[:, None] * d
-    nrm = (hit - c) / mirror_radius
-    refl = d - 2 * np.einsum("ni,ni->n", d, nrm)[:, None] * nrm
-    refl = _unit(refl)
+    nrm = _unit((hit - centre) / scale**2)
+    refl = _unit(d - 2 * np.einsum("ni,ni->n", d, nrm)[:, None] * nrm)
     if offset == 0:
+        return RayCamera(hit, refl, "axial", axis_point=pin, axis_dir=np.array([0.0, 0.0, 1.0]))
+    if axial_ratio == 1:
         return RayCamera(hit, refl, "axial", axis_point=pin, axis_dir=to_c / dist)
     return RayCamera(hit, refl, "non-central")
 
