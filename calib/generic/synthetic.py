@@ -399,7 +399,7 @@ def stereo_pair(n: int, rng, *, baseline: float = 0.2, cams: tuple[SphereCamera,
 
 
 def misaligned_catadioptric(n: int, rng, *, offset: float = 0.02, mirror_radius: float = 0.05,
-                            axial_ratio: float = 0.6, mirror_distance: float = 0.15,
+                            axial_ratio: float = 1.0, mirror_distance: float = 0.15,
                             fov_deg: float | None = None) -> RayCamera:
     """A pinhole looking at a spheroidal mirror (an ellipsoid of revolution about the z axis):
     the camera's rays are the rays reflected off the mirror.
@@ -412,8 +412,10 @@ def misaligned_catadioptric(n: int, rng, *, offset: float = 0.02, mirror_radius:
     offset = 0 (pinhole on the axis of revolution): axial, the axis being the z axis (Sect. 4:
     a surface of revolution seen from a point on its axis). offset != 0: non-central (the
     misaligned catadioptric configuration of Sect. 4) -- except for a spherical mirror
-    (axial_ratio = 1), which is axial for any pinhole position (its normals all pass through the
-    sphere's centre, so every reflected ray meets the line through the pinhole and the centre)."""
+    (axial_ratio = 1, the default, kept as first published), which is axial for any pinhole
+    position (its normals all pass through the sphere's centre, so every reflected ray meets the
+    line through the pinhole and the centre). For a non-central camera pass offset != 0 AND
+    axial_ratio != 1 (e.g. 0.6)."""
     n = int(n)
     if n < 1:
         raise InputError(f"misaligned_catadioptric: n must be >= 1, got {n}")

@@ -90,10 +90,10 @@ def test_catadioptric_axial_on_axis_noncentral_off_axis():
     # seed 7: on the mirror's axis the reflected rays all meet the axis; 2 cm off it they meet
     # neither the mirror's axis nor the line through pinhole and mirror centre (a sphere would)
     rng = np.random.default_rng(7)
-    on = syn.misaligned_catadioptric(100, rng, offset=0.0)
+    on = syn.misaligned_catadioptric(100, rng, offset=0.0, axial_ratio=0.6)
     assert on.kind == "axial"
     assert _line_distance(on.axis_point, on.axis_dir, on.origins, on.directions).max() < 1e-12
-    off = syn.misaligned_catadioptric(100, rng, offset=0.02)
+    off = syn.misaligned_catadioptric(100, rng, offset=0.02, axial_ratio=0.6)
     assert off.kind == "non-central"
     pin_axis = np.array([-0.02, 0.0, 0.15]) / np.hypot(0.02, 0.15)
     for p, a in ((np.array([0.02, 0, 0]), pin_axis), (np.zeros(3), np.array([0, 0, 1.0]))):
@@ -101,7 +101,7 @@ def test_catadioptric_axial_on_axis_noncentral_off_axis():
     # the reflected rays start on the mirror (a = 5 cm, c = 3 cm, centre at z = 15 cm)
     q = (off.origins - [0, 0, 0.15]) / [0.05, 0.05, 0.03]
     assert np.allclose(np.linalg.norm(q, axis=1), 1)
-    sphere = syn.misaligned_catadioptric(50, rng, offset=0.02, axial_ratio=1.0)
+    sphere = syn.misaligned_catadioptric(50, rng, offset=0.02)  # default: spherical mirror
     assert sphere.kind == "axial"
     assert _line_distance(sphere.axis_point, sphere.axis_dir, sphere.origins, sphere.directions).max() < 1e-12
 
