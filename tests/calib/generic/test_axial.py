@@ -315,15 +315,15 @@ def test_stereo_pair_axis_through_both_centres():
         assert np.abs(res.origins[idx == k] - centres[k]).max() < 1e-8
 
 
-@pytest.mark.parametrize("offset", [0.0, 0.02])
-def test_spherical_mirror_is_axial_about_pinhole_and_centre(offset):
-    """A pinhole looking at a spherical mirror (seed 36): every reflected ray lies in the plane
-    of the incident ray and the normal, which contains the pinhole and the sphere centre, so
-    it meets the line through them: axial for ANY pinhole position (also off the mirror's
-    'axis', offset != 0)."""
+@pytest.mark.parametrize("offset,axial_ratio", [(0.0, 0.6), (0.0, 1.0), (0.02, 1.0)])
+def test_catadioptric_mirror_axial_cases(offset, axial_ratio):
+    """A pinhole looking at a mirror (seed 36). A spheroid seen from its axis of revolution
+    (offset 0): axial about that axis (Sect. 4). A sphere: axial for ANY pinhole position
+    (every reflected ray lies in the plane of the incident ray and the normal, which contains
+    the pinhole and the sphere centre, so it meets the line through them)."""
     rng = np.random.default_rng(36)
     cam = sy.misaligned_catadioptric(150, rng, offset=offset, mirror_radius=0.05,
-                                     mirror_distance=0.15)
+                                     axial_ratio=axial_ratio, mirror_distance=0.15)
     poses = sy.random_poses(cam, 3, rng, planar=False)
     P = sy.correspondences(cam, poses, False, rng)
     res = calibrate_axial(P)
@@ -335,6 +335,25 @@ def test_spherical_mirror_is_axial_about_pinhole_and_centre(offset):
     Rt, tt = truth_motions(poses)
     assert np.abs(res.R_obj_from_ref - Rt).max() < 1e-8
     assert np.abs(res.t_obj_from_ref - tt).max() < 1e-8
+
+
+def test_misaligned_spheroid_is_not_exactly_axial():
+    """A spheroidal mirror seen from slightly off its axis (seed 37; Sect. 4: 'slightly
+    non-central'): the axial system has no exact solution (null space 0), the algorithm returns
+    the best axial approximation with an RMS point-ray distance far above that of exact axial
+    data, and fails when that distance is bounded."""
+    rng = np.random.default_rng(37)
+    cam = sy.misaligned_catadioptric(150, rng, offset=0.02, axial_ratio=0.6)
+    assert cam.kind == "non-central"
+    poses = sy.random_poses(cam, 3, rng, planar=False)
+    P = sy.correspondences(cam, poses, False, rng)
+    fit = axial_rank(P)
+    assert fit.null_dim == 0
+    assert fit.singular_values[-1] > 1e-6 * fit.singular_values[0]
+    res = calibrate_axial(P)
+    assert res.ok and res.rms_distance > 1e-4
+    res = calibrate_axial(P, AxialOptions(max_rms_distance=1e-6))
+    assert not res.ok and "max_rms_distance" in res.reason
 
 
 def test_calibrate_axial_noise_degrades_gracefully():
