@@ -15,6 +15,19 @@ from calib.generic.result import (
     points_to_ref,
     rays_from_points,
 )
+from calib.generic.axial import (
+    AxialOptions,
+    AxialPlanarTwoView,
+    AxialTwoView,
+    PlueckerLine,
+    axial_coefficient_matrix,
+    axial_planar_two_view,
+    axial_rank,
+    axial_two_view,
+    axis_frame,
+    calibrate_axial,
+    pluecker_matrix,
+)
 from calib.generic.camera import FORMAT_NAME, FORMAT_VERSION, GenericCamera, classify_centres
 from calib.generic.central import (
     CentralOptions,
@@ -64,6 +77,17 @@ __all__ = [
     "point_ray_distances",
     "points_to_ref",
     "rays_from_points",
+    "AxialOptions",
+    "AxialPlanarTwoView",
+    "AxialTwoView",
+    "PlueckerLine",
+    "axial_coefficient_matrix",
+    "axial_planar_two_view",
+    "axial_rank",
+    "axial_two_view",
+    "axis_frame",
+    "calibrate_axial",
+    "pluecker_matrix",
     "FORMAT_NAME",
     "FORMAT_VERSION",
     "GenericCamera",
