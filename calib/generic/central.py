@@ -70,11 +70,16 @@ class CentralOptions:
     """rel_tol: relative singular-value threshold for the null-space dimension (fit_tensor).
     normalise: centre each view's points and scale them to unit RMS norm before estimation.
     centre_side: planar algorithm only, +1 to put the centre in the half-space Z > 0 of the
-    reference object's frame (the object's Z axis pointing towards the camera), -1 for Z < 0."""
+    reference object's frame (the object's Z axis pointing towards the camera), -1 for Z < 0.
+    max_rms_distance: if set (metres), a result whose RMS point-ray distance exceeds it is
+    returned with ok False (the data do not fit a central camera at that noise level). None: no
+    check; the linear algorithms cannot tell noise from a wrong camera model by themselves -- the
+    result's rms_distance and the fits' smallest singular values show how well the model fits."""
 
     rel_tol: float = DEFAULT_REL_TOL
     normalise: bool = True
     centre_side: int = 1
+    max_rms_distance: float | None = None
 
 
 # ----------------------------------------------------------------------------- input checks
@@ -120,7 +125,7 @@ def rays_through_centre(points_in_ref: np.ndarray, centre: np.ndarray) -> np.nda
     return u * sign[:, None]
 
 
-def _finish(kind, P, R_ref_from_v, t_ref_from_v, centre, fits):
+def _finish(kind, P, R_ref_from_v, t_ref_from_v, centre, fits, options):
     """Build the result from motions in the paper's direction (ref_from_obj)."""
     R_ref_from_v = np.asarray(R_ref_from_v)
     t_ref_from_v = np.asarray(t_ref_from_v)
@@ -130,6 +135,10 @@ def _finish(kind, P, R_ref_from_v, t_ref_from_v, centre, fits):
     dirs = rays_through_centre(Pr, centre)
     origins = np.tile(centre, (len(P), 1))
     rms = float(np.sqrt(np.mean(point_ray_distances(Pr, origins, dirs) ** 2)))
+    if options.max_rms_distance is not None and not rms <= options.max_rms_distance:
+        return GenericCalibration.failure(
+            f"RMS point-ray distance {rms:.3g} m exceeds max_rms_distance {options.max_rms_distance:.3g} m "
+            f"(not a central camera, or more noise)", kind, dim=P.shape[2], fits=tuple(fits))
     return GenericCalibration(ok=True, reason="", kind="central", R_obj_from_ref=R_obj_from_ref,
                               t_obj_from_ref=t_obj_from_ref, origins=origins, directions=dirs,
                               fits=tuple(fits), centre=np.asarray(centre, float), rms_distance=rms)
@@ -225,7 +234,7 @@ def calibrate_central_2d(points: np.ndarray, options: CentralOptions = CentralOp
         t, _ = _denormalise(Rs[v], ts_n[v], O_n, m, s, v)
         ts.append(t)
     O = s * O_n + m[0]
-    return _finish("central", P, np.array(Rs), np.array(ts), O, fits)
+    return _finish("central", P, np.array(Rs), np.array(ts), O, fits, options)
 
 
 # ----------------------------------------------------------------------------- 3D (Sect. 3.2)
@@ -335,7 +344,7 @@ def calibrate_central_3d(points: np.ndarray, options: CentralOptions = CentralOp
     O_n = np.mean(Os_n, axis=0)
     ts = [np.zeros(3)] + [_denormalise(Rs[v], ts_n[v], O_n, m, s, v)[0] for v in range(1, V)]
     O = s * O_n + m[0]
-    return _finish("central", P, np.array(Rs), np.array(ts), O, fits)
+    return _finish("central", P, np.array(Rs), np.array(ts), O, fits, options)
 
 
 # ----------------------------------------------------------------------------- planar (Sect. 3.3)
@@ -433,4 +442,4 @@ def calibrate_central_planar(points: np.ndarray, options: CentralOptions = Centr
         Rs.append(R)
         ts.append(_denormalise(R, t_n, O_n, m, s, v)[0])
     O = s * O_n + m[0]
-    return _finish("central", P, np.array(Rs), np.array(ts), O, fits)
+    return _finish("central", P, np.array(Rs), np.array(ts), O, fits, options)

@@ -266,6 +266,30 @@ def test_noncentral_data_has_no_central_solution():
     assert fn.null_dim == 0 and fn.singular_values[-1] > 1e-4 * fn.singular_values[0]
 
 
+def test_table6_central_3d_algorithm_on_planar_data():
+    # seed 53, Table 6 row C-3D: on a planar object the central 3D algorithm's 12-coefficient
+    # tensors have a null space of dimension 7 for a central camera (7/12) and 6 for a
+    # non-central one (6/12); the result is ok False with the fits for reading off r/n
+    for kind, r in (("central", 7), ("non-central", 6)):
+        _, _, P = _data_planar(53, kind=kind)
+        res = calibrate_central_3d(P[:, :2])
+        assert not res.ok and "not unique" in res.reason
+        assert [(f.null_dim, f.n_coefficients) for f in res.fits] == [(r, 12), (r, 12)]
+
+
+def test_max_rms_distance_rejects_a_noncentral_camera():
+    # seed 52: the planar algorithm on a non-central camera (rays in a 0.2 m cube) gives no
+    # exact fit; with max_rms_distance = 1 mm it says so instead of returning a wrong camera,
+    # while the central camera passes at 1e-4 m noise
+    _, _, Pn = _data_planar(52, kind="non-central")
+    loose = calibrate_central_planar(Pn)
+    assert loose.ok and loose.rms_distance > 1e-3
+    strict = calibrate_central_planar(Pn, CentralOptions(max_rms_distance=1e-3))
+    assert not strict.ok and "max_rms_distance" in strict.reason and strict.fits
+    _, _, Pc = _data_planar(52, noise=1e-4)
+    assert calibrate_central_planar(Pc, CentralOptions(max_rms_distance=1e-3)).ok
+
+
 # ----------------------------------------------------------------------------- bad / degenerate
 
 @pytest.mark.parametrize("algo, shape", [(calibrate_central_2d, (20, 2, 3)),
