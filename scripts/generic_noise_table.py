@@ -32,6 +32,7 @@ from calib.generic.central import (  # noqa: E402
     calibrate_central_planar,
 )
 from calib.generic.raybundle import refine_rays  # noqa: E402
+from calib.generic.axial import calibrate_axial  # noqa: E402
 
 NOISES = (0.0, 1e-4, 3e-4, 1e-3, 3e-3)
 
@@ -70,12 +71,35 @@ def central_planar_ba(noise, rng, n):
     return (refine_rays(P, lin).calibration if lin.ok else lin), cam, poses
 
 
+def axial_3d(noise, rng, n):
+    cam = syn.random_camera("axial", n, rng)
+    poses = [syn.random_pose(rng) for _ in range(3)]
+    return calibrate_axial(syn.correspondences(cam, poses, False, rng, noise)), cam, poses
+
+
+def axial_3d_ba(noise, rng, n):
+    cam = syn.random_camera("axial", n, rng)
+    poses = [syn.random_pose(rng) for _ in range(3)]
+    P = syn.correspondences(cam, poses, False, rng, noise)
+    lin = calibrate_axial(P)
+    return (refine_rays(P, lin).calibration if lin.ok else lin), cam, poses
+
+
+def axial_stereo(noise, rng, n):
+    cam, _, _ = syn.stereo_pair(n, rng)
+    poses = [syn.random_pose(rng) for _ in range(3)]
+    return calibrate_axial(syn.correspondences(cam, poses, False, rng, noise)), cam, poses
+
+
 ENTRIES = [
     ("central 2D, 2 views (Sect. 3.1)", central_2d),
     ("central 3D, 2 views (Sect. 3.2)", central_3d),
     ("central 3D, 2 views + ray BA", central_3d_ba),
     ("central planar, 3 views (Sect. 3.3)", central_planar),
     ("central planar, 3 views + ray BA", central_planar_ba),
+    ("axial 3D, 3 views (Sect. 5.2)", axial_3d),
+    ("axial 3D, 3 views + ray BA", axial_3d_ba),
+    ("axial stereo pair, 3 views (Sect. 5.2)", axial_stereo),
 ]
 
 
