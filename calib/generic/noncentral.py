@@ -679,7 +679,12 @@ def calibrate_noncentral_planar(points: np.ndarray,
     - the two signs of lambda are the two mirror solutions (exact, both); returned is the one whose
       point nearest to all rays lies on the ``options.camera_side`` side of the first object's
       plane (+1: Z > 0); ``mirror_solution`` gives the other. If that point is undetermined (rays
-      nearly parallel) or lies in the plane, lambda > 0 is returned and a warning logged.
+      nearly parallel) or lies in the plane, lambda > 0 is returned and a warning logged;
+    - the rays are oriented from the camera towards the objects: the camera lies on the chosen side
+      of the first plane, so each ray crosses it towards the other side (direction Z component of
+      sign -camera_side). (The other algorithms cannot orient their rays: three points on a line
+      do not tell where the camera is; they orient each ray from its first view's point towards
+      its last view's, ``rays_from_points``.)
     Returns a GenericCalibration (fits: V alone, W alone (14 coefficients each, Table 6's
     NC-2D row reads V as r/14), then the joint system used).
     """
@@ -755,4 +760,19 @@ def calibrate_noncentral_planar(points: np.ndarray,
         log.warning("%s: camera side undetermined (rays nearly parallel or camera in the first "
                     "plane); returning lambda > 0", where)
         return sols[0]
-    return sols[0] if np.sign(cpt[2]) == opts.camera_side else sols[1]
+    # the mirror maps the nearest point z -> -z, so the one returned has it on camera_side
+    return _orient_planar(sols[0] if np.sign(cpt[2]) == opts.camera_side else sols[1],
+                          opts.camera_side)
+
+
+def _orient_planar(cal: GenericCalibration, side: int) -> GenericCalibration:
+    """Orient the rays from the camera towards the first object: with the camera on the ``side``
+    (+1: Z > 0) of the first object's plane, every ray meets that plane going towards -side Z."""
+    flip = np.sign(cal.directions[:, 2]) == side
+    if not np.any(flip):
+        return cal
+    dirs = np.where(flip[:, None], -cal.directions, cal.directions)
+    return GenericCalibration(ok=cal.ok, reason=cal.reason, kind=cal.kind,
+                              R_obj_from_ref=cal.R_obj_from_ref, t_obj_from_ref=cal.t_obj_from_ref,
+                              origins=cal.origins, directions=dirs, fits=cal.fits,
+                              rms_distance=cal.rms_distance)

@@ -446,3 +446,16 @@ def test_central_3d_null_space_is_spanned_by_bifocal_constraints():
     V = NC.tensor_from_motions(NC.TABLE3_V, Rt, tt)
     assert np.linalg.matrix_rank(np.column_stack([B, V]), 1e-9) == 5
     assert NC.noncentral_tensor_fits(P, "3d")[0].null_dim == 5
+
+
+def test_planar_rays_oriented_towards_objects():
+    """Planar object (seed 15): the returned rays point from the camera towards the objects (the
+    true directions, not only the true lines), for camera_side +1; camera_side -1 gives the mirror
+    with its rays oriented the mirrored way."""
+    P, cam, poses = data("planar", 60, 15)
+    cal = NC.calibrate_noncentral_planar(P)
+    _, d = truth_rays(cam, poses)
+    assert np.einsum("ni,ni->n", d, cal.directions).min() > 1 - 1e-12
+    other = NC.calibrate_noncentral_planar(P, NC.NonCentralOptions(camera_side=-1))
+    D = np.diag([1.0, 1.0, -1.0])
+    assert np.einsum("ni,ni->n", d @ D, other.directions).min() > 1 - 1e-12
