@@ -39,7 +39,12 @@ Algorithms.
 - ``axial_rank`` (Table 6): the coefficient matrix of the two-view axial tensor (eq. 8, or
   eq. 9 for planar objects) on any correspondences, its singular values and null-space
   dimension: 1 for exact axial data; larger for central data (more lines meet all rays), 0 for
-  non-central data (no consistent axis).
+  non-central data (no consistent axis). Derived null-space dimensions (checked in the tests):
+  eq. 8 on 3D data 1 (axial) / 3 (central: the lines through the centre) / 0 (non-central),
+  on planar data 8 / 10 / 7 (the 7 monomials with Q_3 or Q'_3 vanish); eq. 9 on planar data
+  1 / 3 / 0. Table 6's row for the axial algorithm reads r/10: a system of 10 coefficients
+  that this paper does not spell out (neither the 16 of eq. 8 nor the 9 of eq. 9), so its
+  entries are not reproduced here.
 
 Note on Sect. 5.2's sign test: the minor of M without its third row vanishes not for one but
 for four of the 16 sign combinations: those where Q'_1, Q'_2 share a sign and Q''_1, Q''_2 share
@@ -710,6 +715,8 @@ def calibrate_axial(points, options: AxialOptions | None = None) -> GenericCalib
         Bs.append(_hom(Pv / scale))
     ranked = _solve_signs_t3(A, Bs[0], Bs[1])
     best, second = ranked[0], ranked[1]
+    log.debug("Sect. 5.2 sign combinations: best %s residual %.3g, next %s residual %.3g",
+              best[1], best[0], second[1], second[0])
     if not best[0] < opts.ambiguity_ratio * second[0]:
         return GenericCalibration.failure(
             f"the sign ambiguity of Sect. 5.2 is not resolved (best residual {best[0]:.3g}, next "
