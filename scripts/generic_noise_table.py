@@ -18,6 +18,7 @@ Run: python3 scripts/generic_noise_table.py [--trials 10] [--n 100] [--seed 0]
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 
@@ -33,6 +34,12 @@ from calib.generic.central import (  # noqa: E402
 )
 from calib.generic.raybundle import refine_rays  # noqa: E402
 from calib.generic.axial import calibrate_axial  # noqa: E402
+from calib.generic.noncentral import (  # noqa: E402
+    calibrate_noncentral_2d,
+    calibrate_noncentral_2d_linear,
+    calibrate_noncentral_3d,
+    calibrate_noncentral_planar,
+)
 
 NOISES = (0.0, 1e-4, 3e-4, 1e-3, 3e-3)
 
@@ -91,6 +98,70 @@ def axial_stereo(noise, rng, n):
     return calibrate_axial(syn.correspondences(cam, poses, False, rng, noise)), cam, poses
 
 
+def _orient_like_truth(res, cam, poses):
+    """Non-central rays from three points at arbitrary depths are lines: the data do not say
+    which way the camera looks along them (``rays_from_points`` orients them from the first
+    view's point to the last's). calibration_errors compares oriented directions, so each
+    estimated direction is flipped to the truth's orientation first (the line is unchanged)."""
+    if not res.ok:
+        return res
+    u = syn.truth_in_ref(cam, poses)[3]
+    flip = np.einsum("ni,ni->n", u, res.directions) < 0
+    return dataclasses.replace(res, directions=np.where(flip[:, None], -res.directions, res.directions))
+
+
+def noncentral_2d(noise, rng, n):
+    cam = syn.random_camera_2d("non-central", n, rng)
+    poses = [syn.random_pose_2d(rng) for _ in range(3)]
+    res = calibrate_noncentral_2d(syn.correspondences_2d(cam, poses, False, rng, noise))
+    return _orient_like_truth(res, cam, poses), cam, poses
+
+
+def noncentral_2d_linear(noise, rng, n):
+    """Sect. 2.2: up to 4 candidates reproduce the tensor exactly (mirror x two translation
+    roots); the one closest to the truth is scored (the data cannot choose)."""
+    cam = syn.random_camera_2d("non-central", n, rng, fov_deg=90.0)
+    poses = syn.random_poses_2d(cam, 3, rng, linear=True)
+    cands = calibrate_noncentral_2d_linear(syn.correspondences_2d(cam, poses, True, rng, noise))
+    R, t = syn.truth_in_ref(cam, poses)[:2]
+    res = min(cands, key=lambda c: (np.abs(c.R_obj_from_ref - R).max()
+                                    + np.abs(c.t_obj_from_ref - t).max()) if c.ok else np.inf)
+    return _orient_like_truth(res, cam, poses), cam, poses
+
+
+def noncentral_3d(noise, rng, n):
+    cam = syn.random_camera("non-central", n, rng)
+    poses = [syn.random_pose(rng) for _ in range(3)]
+    res = calibrate_noncentral_3d(syn.correspondences(cam, poses, False, rng, noise))
+    return _orient_like_truth(res, cam, poses), cam, poses
+
+
+def noncentral_3d_ba(noise, rng, n):
+    cam = syn.random_camera("non-central", n, rng)
+    poses = [syn.random_pose(rng) for _ in range(3)]
+    P = syn.correspondences(cam, poses, False, rng, noise)
+    lin = calibrate_noncentral_3d(P)
+    res = refine_rays(P, lin).calibration if lin.ok else lin
+    return _orient_like_truth(res, cam, poses), cam, poses
+
+
+def noncentral_planar(noise, rng, n):
+    """Sect. 2.4: the mirror solution is chosen by camera_side +1 (the generator's objects face
+    the camera with +Z); the rays come out oriented, no flip."""
+    cam = syn.random_camera("non-central", n, rng, fov_deg=90.0)
+    poses = syn.random_poses(cam, 3, rng, planar=True)
+    return calibrate_noncentral_planar(syn.correspondences(cam, poses, True, rng, noise)), cam, poses
+
+
+def noncentral_planar_ba(noise, rng, n):
+    cam = syn.random_camera("non-central", n, rng, fov_deg=90.0)
+    poses = syn.random_poses(cam, 3, rng, planar=True)
+    P = syn.correspondences(cam, poses, True, rng, noise)
+    lin = calibrate_noncentral_planar(P)
+    res = refine_rays(P, lin).calibration if lin.ok else lin
+    return _orient_like_truth(res, cam, poses), cam, poses
+
+
 ENTRIES = [
     ("central 2D, 2 views (Sect. 3.1)", central_2d),
     ("central 3D, 2 views (Sect. 3.2)", central_3d),
@@ -100,6 +171,12 @@ ENTRIES = [
     ("axial 3D, 3 views (Sect. 5.2)", axial_3d),
     ("axial 3D, 3 views + ray BA", axial_3d_ba),
     ("axial stereo pair, 3 views (Sect. 5.2)", axial_stereo),
+    ("non-central 2D, 3 views (Sect. 2.1.2)", noncentral_2d),
+    ("non-central 2D, linear obj. (Sect. 2.2)", noncentral_2d_linear),
+    ("non-central 3D, 3 views (Sect. 2.3)", noncentral_3d),
+    ("non-central 3D, 3 views + ray BA", noncentral_3d_ba),
+    ("non-central planar, 3 views (Sect. 2.4)", noncentral_planar),
+    ("non-central planar, 3 views + ray BA", noncentral_planar_ba),
 ]
 
 
