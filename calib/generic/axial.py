@@ -268,6 +268,16 @@ class AxialOptions:
     max_null_ratio: float = 0.5
     max_rms_distance: float | None = None
 
+    def __post_init__(self):
+        if not (0 < self.rel_tol < 1):
+            raise InputError(f"AxialOptions: rel_tol must be in (0, 1), got {self.rel_tol}")
+        if not (0 < self.ambiguity_ratio <= 1):
+            raise InputError(f"AxialOptions: ambiguity_ratio must be in (0, 1], got {self.ambiguity_ratio}")
+        if not (self.max_null_ratio > 0):
+            raise InputError(f"AxialOptions: max_null_ratio must be > 0, got {self.max_null_ratio}")
+        if self.max_rms_distance is not None and not (self.max_rms_distance > 0):
+            raise InputError(f"AxialOptions: max_rms_distance must be > 0 or None, got {self.max_rms_distance}")
+
 
 @dataclass(frozen=True)
 class AxialTwoView:
@@ -308,7 +318,9 @@ class AxialPlanarTwoView:
     frame, metres; the left null vector of F); pierce_obj (3,): where it meets the second
     object's plane (second object frame; the right null vector). NaN when the axis is parallel
     to that plane (the null vector is then at infinity; see the homogeneous ``null_left``,
-    ``null_right`` (3,)). Nothing else is determined: the axis direction, R' and t' are not.
+    ``null_right`` (3,)). F's other 3 degrees of freedom (the correspondence between the pencils
+    of lines through the two pierce points, traces of the planes through the axis) constrain the
+    axis direction, R' and t' without determining them; they are not extracted here.
     """
 
     ok: bool

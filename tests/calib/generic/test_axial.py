@@ -447,6 +447,10 @@ def test_bad_shapes_raise_input_error():
         axial_coefficient_matrix(P[:, 0], P[:10, 1])
     with pytest.raises(InputError):
         calibrate_axial(P, options={"rel_tol": 1e-9})
+    for bad_opts in ({"rel_tol": 0.0}, {"ambiguity_ratio": 2.0}, {"max_null_ratio": -1.0},
+                     {"max_rms_distance": 0.0}):
+        with pytest.raises(InputError):
+            AxialOptions(**bad_opts)
     with pytest.raises(InputError):
         axial_planar_two_view(P)            # Z != 0: not planar
     with pytest.raises(InputError):
