@@ -43,6 +43,7 @@ from functools import cached_property
 import numpy as np
 from scipy.spatial import Delaunay, QhullError
 
+from calib._blas import single_threaded_blas
 from calib.camera import SphereCamera
 from calib.errors import InputError
 
@@ -279,6 +280,7 @@ class GenericCamera:
         dist[~ok] = np.inf
         return u, dist
 
+    @single_threaded_blas
     def project(self, points: np.ndarray, *, rel_tol: float = 1e-7, abs_tol: float = 1e-9,
                 max_iter: int = 50, n_starts: int = 3) -> tuple[np.ndarray, np.ndarray]:
         """Pixels (m, 2) of camera-frame points (m, 3) and a validity flag (m,).

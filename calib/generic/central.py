@@ -38,6 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from calib._blas import single_threaded_blas
 from calib.errors import InputError
 from calib.generic.result import (
     DEFAULT_REL_TOL,
@@ -191,6 +192,7 @@ def _extract_2d(Vp: np.ndarray):
     return out
 
 
+@single_threaded_blas
 def calibrate_central_2d(points: np.ndarray, options: CentralOptions = CentralOptions()) -> GenericCalibration:
     """Central 2D camera from V >= 2 views of a 2D object (Sect. 3.1, Table 4).
 
@@ -305,6 +307,7 @@ def _extract_3d(Vp: np.ndarray, Wp: np.ndarray):
     return R, t, O, misfit
 
 
+@single_threaded_blas
 def calibrate_central_3d(points: np.ndarray, options: CentralOptions = CentralOptions()) -> GenericCalibration:
     """Central 3D camera from V >= 2 views of a 3D object (Sect. 3.2, Table 5, the first two
     constraints). points (n, V, 3), metres, in each view's object frame; n >= 11 samples.
@@ -376,6 +379,7 @@ def _centre_rows(H: np.ndarray) -> np.ndarray:
     return np.stack([gg(0, 1), gg(0, 0) - gg(1, 1)])
 
 
+@single_threaded_blas
 def calibrate_central_planar(points: np.ndarray, options: CentralOptions = CentralOptions()) -> GenericCalibration:
     """Central 3D camera from V >= 3 views of a planar object (Sect. 3.3, eq. 7; derivation in
     docs/generic_central_planar.md). points (n, V, 3) with column 2 (Z) zero, metres; n >= 4.

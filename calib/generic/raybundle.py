@@ -14,10 +14,10 @@ Ray models (``kind``):
 - "axial": all rays meet one line, the camera axis, held as a Pluecker line (direction a, moment
   m = p x a; 4 parameters: a 2D shift of a point p across the initial direction and a 2D tilt of
   a); each ray starts at its foot point p + s_i a on the axis (1) with a direction (2).
-Rotations are updated on the left, R = exp([w]x) R_init. Solved with
-scipy.optimize.least_squares (trust-region reflective) with a finite-difference Jacobian over the
-sparsity pattern (each residual depends on its ray, its view's motion and the shared centre or
-axis).
+Rotations are updated on the left, R = exp([w]x) R_init (d(R x)/dw = -[R x]x J_l(w)). Solved with
+scipy.optimize.least_squares (trust-region reflective) with an analytic sparse Jacobian (each
+residual depends on its ray, its view's motion and the shared centre or axis);
+``RayBundleOptions.check_jacobian`` compares it with finite differences (tests).
 """
 from __future__ import annotations
 
@@ -26,9 +26,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.sparse import lil_matrix
+from scipy.sparse import coo_matrix
 from scipy.spatial.transform import Rotation
 
+from calib._blas import single_threaded_blas
 from calib.errors import InputError
 from calib.generic.result import GenericCalibration, point_ray_distances, points_to_ref
 
@@ -42,7 +43,11 @@ log = logging.getLogger(__name__)
 class RayBundleOptions:
     """kind: ray model, None to keep the initial calibration's kind. max_nfev: function
     evaluations of least_squares. ftol, xtol, gtol: its tolerances. loss, f_scale: its robust loss
-    ("linear" = plain least squares) and soft inlier threshold (metres)."""
+    ("linear" = plain least squares) and soft inlier threshold (metres). check_jacobian: also
+    return the largest difference between the analytic Jacobian at the start and a central
+    finite-difference one (RayBundleResult.jacobian_error; slow, for tests). dense_max_params: up
+    to this many unknowns the trust-region steps are solved exactly on the dense Jacobian, above
+    it iteratively (LSMR) on the sparse one."""
 
     kind: str | None = None
     max_nfev: int = 100
@@ -51,6 +56,8 @@ class RayBundleOptions:
     gtol: float = 1e-10
     loss: str = "linear"
     f_scale: float = 1.0
+    check_jacobian: bool = False
+    dense_max_params: int = 1500
 
 
 @dataclass(frozen=True)
@@ -65,6 +72,7 @@ class RayBundleResult:
     nfev: int
     status: int
     message: str
+    jacobian_error: float = float("nan")
 
 
 def _basis(u: np.ndarray):
@@ -108,6 +116,7 @@ def _foot_parameters(p, a, o, u):
     return np.where(np.abs(denom) > 1e-9, s, s_par)
 
 
+@single_threaded_blas
 def refine_rays(points: np.ndarray, init: GenericCalibration,
                 options: RayBundleOptions = RayBundleOptions()) -> RayBundleResult:
     """Refine the motions (views 1..V-1) and rays of ``init`` on the object points (n, V, 3)
@@ -165,49 +174,125 @@ def refine_rays(points: np.ndarray, init: GenericCalibration,
             t[1:] = t0[1:] + w[:, 3:]
         sh = x[nm:nm + n_shared]
         r = x[nm + n_shared:].reshape(n, n_ray)
+        k = 0 if kind != "non-central" else 2   # first direction parameter of a ray
+        k = 1 if kind == "axial" else k
+        ut = u0 + r[:, k:k + 1] * b1 + r[:, k + 1:k + 2] * b2
+        u = _unit(ut)
+        geo = {"ut_norm": np.linalg.norm(ut, axis=1), "w": w}
         if kind == "central":
             o = np.tile(C0 + sh, (n, 1))
-            u = _unit(u0 + r[:, :1] * b1 + r[:, 1:2] * b2)
             extra = {"centre": C0 + sh}
         elif kind == "axial":
-            p = p0 + sh[0] * e1 + sh[1] * e2
-            a = _unit(a0 + sh[2] * e1 + sh[3] * e2)
-            o = p + (s0 + r[:, 0])[:, None] * a
-            u = _unit(u0 + r[:, 1:2] * b1 + r[:, 2:3] * b2)
-            extra = {"axis_point": p, "axis_dir": a}
+            pp = p0 + sh[0] * e1 + sh[1] * e2
+            at = a0 + sh[2] * e1 + sh[3] * e2
+            ax = _unit(at)
+            foot = s0 + r[:, 0]
+            o = pp + foot[:, None] * ax
+            extra = {"axis_point": pp, "axis_dir": ax}
+            geo.update(at_norm=float(np.linalg.norm(at)), foot=foot)
         else:
             o = o_init + r[:, :1] * b1 + r[:, 1:2] * b2
-            u = _unit(u0 + r[:, 2:3] * b1 + r[:, 3:4] * b2)
             extra = {}
-        return R, t, o, u, extra
+        return R, t, o, u, extra, geo
 
     def residuals(x):
-        R, t, o, u, _ = unpack(x)
+        R, t, o, u, _, _ = unpack(x)
         X = np.einsum("vij,nvj->nvi", R, P) + t[None]
         D = X - o[:, None, :]
         along = np.einsum("nvi,ni->nv", D, u)
         return (D - along[..., None] * u[:, None, :]).ravel()
 
     n_par = nm + n_shared + n_ray * n
-    x0 = np.zeros(n_par)
     rows = 3 * n * V
-    S = lil_matrix((rows, n_par), dtype=np.int8)
-    for i in range(n):
-        for v in range(V):
-            r0 = 3 * (i * V + v)
-            rr = slice(r0, r0 + 3)
-            if v > 0:
-                S[rr, 6 * (v - 1):6 * v] = 1
-            if n_shared:
-                S[rr, nm:nm + n_shared] = 1
-            c0 = nm + n_shared + n_ray * i
-            S[rr, c0:c0 + n_ray] = 1
+    eye = np.eye(3)
+    # Sparse structure: block (i, v) has 3 rows; its columns are the motion of view v (v >= 1),
+    # the shared parameters and ray i's parameters.
+    blk_rows = (3 * (np.arange(n)[:, None] * V + np.arange(V)[None]))  # (n, V)
+
+    def jacobian(x):
+        R, t, o, u, _, geo = unpack(x)
+        RP = np.einsum("vij,nvj->nvi", R, P)                       # R_v P_iv (n, V, 3)
+        D = RP + t[None] - o[:, None, :]
+        along = np.einsum("nvi,ni->nv", D, u)
+        Pu = eye[None] - np.einsum("ni,nj->nij", u, u)            # (n, 3, 3)
+        # dr/du = -(along I + u D^T)
+        dr_du = -(along[..., None, None] * eye + np.einsum("ni,nvj->nvij", u, D))
+        du_dut = Pu / geo["ut_norm"][:, None, None]
+        dr_dut = np.einsum("nvij,njk->nvik", dr_du, du_dut)
+        dr_db1 = np.einsum("nvij,nj->nvi", dr_dut, b1)
+        dr_db2 = np.einsum("nvij,nj->nvi", dr_dut, b2)
+        data, ri, ci = [], [], []
+
+        def put(block, cols):
+            """block (n, V, 3, k) or (n, V, 3) for one column, cols (n, V, k) column indices."""
+            if block.ndim == 3:
+                block = block[..., None]
+                cols = cols[..., None]
+            kk = block.shape[3]
+            rr = blk_rows[..., None, None] + np.arange(3)[None, None, :, None]
+            data.append(block.ravel())
+            ri.append(np.broadcast_to(rr, block.shape).ravel())
+            ci.append(np.broadcast_to(cols[:, :, None, :], block.shape).ravel())
+
+        if V > 1:
+            from calib.so3 import left_jacobian, skew
+            Jl = np.stack([left_jacobian(wv[:3]) for wv in geo["w"]])          # (V-1, 3, 3)
+            # dX/dw = -[R P]_x J_l(w), dX/dtau = I; dr/dX = Pu
+            dX_dw = -np.einsum("nvij,vjk->nvik", skew(RP[:, 1:]), Jl)
+            blk_w = np.einsum("nij,nvjk->nvik", Pu, dX_dw)
+            blk_t = np.broadcast_to(Pu[:, None], (n, V - 1, 3, 3))
+            block = np.concatenate([blk_w, blk_t], axis=3)                      # (n, V-1, 3, 6)
+            cols = 6 * np.arange(V - 1)[None, :, None] + np.arange(6)[None, None, :]
+            rr = blk_rows[:, 1:, None, None] + np.arange(3)[None, None, :, None]
+            data.append(block.ravel())
+            ri.append(np.broadcast_to(rr, block.shape).ravel())
+            ci.append(np.broadcast_to(np.broadcast_to(cols, (n, V - 1, 6))[:, :, None, :], block.shape).ravel())
+        ray0 = nm + n_shared + n_ray * np.arange(n)                              # (n,)
+        ray_cols = lambda j: np.broadcast_to(ray0[:, None] + j, (n, V))  # noqa: E731
+        dr_do = -np.broadcast_to(Pu[:, None], (n, V, 3, 3))
+        if kind == "central":
+            put(dr_do, np.broadcast_to(nm + np.arange(3), (n, V, 3)))
+            put(dr_db1, ray_cols(0))
+            put(dr_db2, ray_cols(1))
+        elif kind == "axial":
+            axd = _unit(a0 + x[nm + 2] * e1 + x[nm + 3] * e2)
+            foot = geo["foot"]
+            Pa = (eye - np.outer(axd, axd)) / geo["at_norm"]
+            do_d = np.stack([np.tile(e1, (n, 1)), np.tile(e2, (n, 1)),
+                             foot[:, None] * (Pa @ e1)[None], foot[:, None] * (Pa @ e2)[None]], axis=2)  # (n, 3, 4)
+            put(np.einsum("nvij,njk->nvik", dr_do, do_d), np.broadcast_to(nm + np.arange(4), (n, V, 4)))
+            put(np.einsum("nvij,j->nvi", dr_do, axd), ray_cols(0))
+            put(dr_db1, ray_cols(1))
+            put(dr_db2, ray_cols(2))
+        else:
+            put(np.einsum("nvij,nj->nvi", dr_do, b1), ray_cols(0))
+            put(np.einsum("nvij,nj->nvi", dr_do, b2), ray_cols(1))
+            put(dr_db1, ray_cols(2))
+            put(dr_db2, ray_cols(3))
+        return coo_matrix((np.concatenate(data), (np.concatenate(ri), np.concatenate(ci))),
+                          shape=(rows, n_par)).tocsr()
+
+    x0 = np.zeros(n_par)
+    jac_err = float("nan")
+    if options.check_jacobian:
+        x_chk = np.random.default_rng(0).normal(scale=1e-3, size=n_par)
+        Ja = jacobian(x_chk).toarray()
+        Jn = np.empty_like(Ja)
+        h = 1e-6
+        for j in range(n_par):
+            e = np.zeros(n_par)
+            e[j] = h
+            Jn[:, j] = (residuals(x_chk + e) - residuals(x_chk - e)) / (2 * h)
+        jac_err = float(np.abs(Ja - Jn).max())
     f0 = residuals(x0)
     initial_rms = float(np.sqrt(np.mean(np.sum(f0.reshape(-1, 3) ** 2, axis=1))))
-    sol = least_squares(residuals, x0, jac_sparsity=S.tocsr(), method="trf", x_scale="jac",
+    dense = n_par <= options.dense_max_params
+    jac = (lambda x: jacobian(x).toarray()) if dense else jacobian
+    sol = least_squares(residuals, x0, jac=jac, method="trf", x_scale="jac",
+                        tr_solver="exact" if dense else "lsmr",
                         max_nfev=options.max_nfev, ftol=options.ftol, xtol=options.xtol,
                         gtol=options.gtol, loss=options.loss, f_scale=options.f_scale)
-    R, t, o, u, extra = unpack(sol.x)
+    R, t, o, u, extra, _ = unpack(sol.x)
     R_obj_from_ref = np.transpose(R, (0, 2, 1))
     t_obj_from_ref = -np.einsum("vij,vj->vi", R_obj_from_ref, t)
     R_obj_from_ref[0] = np.eye(3)
@@ -221,4 +306,4 @@ def refine_rays(points: np.ndarray, init: GenericCalibration,
     log.info("ray bundle (%s): RMS %.3g -> %.3g m in %d evaluations (%s)", kind, initial_rms, rms,
              sol.nfev, sol.message)
     return RayBundleResult(calibration=cal, initial_rms=initial_rms, nfev=int(sol.nfev),
-                           status=int(sol.status), message=str(sol.message))
+                           status=int(sol.status), message=str(sol.message), jacobian_error=jac_err)

@@ -124,3 +124,27 @@ def test_bad_input_raises():
     P[0, 0, 0] = np.inf
     with pytest.raises(InputError, match="non-finite"):
         refine_rays(P, lin)
+
+
+@pytest.mark.parametrize("kind", ["central", "axial", "non-central"])
+def test_analytic_jacobian_matches_finite_differences(kind):
+    # seed 40: 8 rays, 3 views, noisy data, at a random point near the start
+    rng = np.random.default_rng(40)
+    cam = syn.random_camera(kind, 8, rng)
+    poses = [syn.random_pose(rng) for _ in range(3)]
+    P = syn.correspondences(cam, poses, False, rng, 1e-3)
+    init = _perturbed(_truth_calibration(cam, poses), rng)
+    out = refine_rays(P, init, RayBundleOptions(check_jacobian=True))
+    assert out.jacobian_error < 1e-7
+
+
+def test_sparse_solver_path_converges():
+    # seed 41: the iterative (LSMR) trust-region path for big problems reaches the same truth
+    rng = np.random.default_rng(41)
+    cam = syn.random_camera("axial", 40, rng)
+    poses = [syn.random_pose(rng) for _ in range(3)]
+    P = syn.correspondences(cam, poses, False, rng)
+    init = _perturbed(_truth_calibration(cam, poses), rng)
+    out = refine_rays(P, init, RayBundleOptions(dense_max_params=0, max_nfev=200))
+    e = syn.calibration_errors(out.calibration, cam, poses)
+    assert e["ray_deg"] < EXACT_DEG and e["trans"] < 1e-8
