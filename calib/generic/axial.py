@@ -622,7 +622,6 @@ def _fit_rays_axial(Pc: np.ndarray, constrain: bool):
     uncentred SVD, then a total-least-squares line in the (s, Z) plane); else the best 3D line.
     Origins: the point where the line meets the axis (the closest one when it does not, the
     centroid when it is parallel to it). Directions point from the origin towards the points."""
-    n = Pc.shape[0]
     if constrain:
         xy = Pc[:, :, :2]
         _, _, Vt = np.linalg.svd(xy, full_matrices=False)
