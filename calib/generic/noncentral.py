@@ -529,7 +529,8 @@ def calibrate_noncentral_2d_linear(points: np.ndarray, options: NonCentralOption
     c2 = (b * b - a * a - e * e) / (2 * e * a)
     if abs(c1) > 1 + 1e-6 or abs(c2) > 1 + 1e-6 or 2 - c1 * c1 - c2 * c2 <= 0:
         return (GenericCalibration.failure(
-            f"{where}: no real rotation fits the tensor (cosines {c1:.3g}, {c2:.3g})", KIND, 2, fits),)
+            f"{where}: no real rotation fits the tensor (cosines {c1:.3g}, {c2:.3g}; a line nearly "
+            f"parallel to another, with noise)", KIND, 2, fits),)
     c1, c2 = float(np.clip(c1, -1, 1)), float(np.clip(c2, -1, 1))
     lam = float(np.sqrt((a * a + b * b) / (2 - c1 * c1 - c2 * c2)))
     cands = []
