@@ -480,12 +480,14 @@ def _rotation_angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
     return np.degrees(np.linalg.norm(Rotation.from_matrix(D).as_rotvec(), axis=1))
 
 
-def calibration_errors(result, camera: RayCamera, poses) -> dict:
+def calibration_errors(result, camera: RayCamera, poses, *, oriented: bool = True) -> dict:
     """Errors of a calibration result (a GenericCalibration with ok True) against the truth, both
     in the reference frame: rot_deg (max over views of the rotation angle of R_true^T R_est),
     trans (max |t_true - t_est|, metres), ray_deg (max angle between true and estimated ray
     directions), ray_deg_median, ray_offset (max distance from a true ray origin to the estimated
-    line, metres), centre (|C_true - C_est| for central results of central cameras, else NaN)."""
+    line, metres), centre (|C_true - C_est| for central results of central cameras, else NaN).
+    oriented=False compares rays as lines (angle min(a, 180 - a)), for algorithms whose ray
+    orientation is not determined by the data."""
     R, t, o, u, c, _, _ = truth_in_ref(camera, poses)
     Re, te = np.asarray(result.R_obj_from_ref), np.asarray(result.t_obj_from_ref)
     if Re.shape != R.shape or np.asarray(result.directions).shape != u.shape:
@@ -497,6 +499,8 @@ def calibration_errors(result, camera: RayCamera, poses) -> dict:
         ang = np.degrees(np.abs(np.arctan2(cross, np.einsum("ni,ni->n", u, ue))))
     else:
         ang = angle_between_deg(u, ue)
+    if not oriented:
+        ang = np.minimum(ang, 180.0 - ang)
     w = o - oe
     off = np.linalg.norm(w - np.einsum("ni,ni->n", w, ue)[:, None] * ue, axis=1)
     centre_err = float("nan")

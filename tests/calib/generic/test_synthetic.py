@@ -163,3 +163,18 @@ def test_rays_from_points_and_frames():
     assert np.allclose(Xr[:, 1], X[:, 1] - t[1])
     with pytest.raises(InputError, match=r"\(4, 2, 3\)"):
         points_to_ref(X, R[:1], t)
+
+
+def test_calibration_errors_orientation():
+    # seed 11: the truth scores zero; flipped ray directions score 180 deg oriented, 0 as lines
+    from calib.generic.result import GenericCalibration
+    rng = np.random.default_rng(11)
+    cam = syn.random_camera("non-central", 10, rng)
+    poses = [syn.random_pose(rng) for _ in range(3)]
+    R, t, o, u, _, _, _ = syn.truth_in_ref(cam, poses)
+    res = GenericCalibration(ok=True, reason="", kind="non-central", R_obj_from_ref=R, t_obj_from_ref=t,
+                             origins=o + 0.3 * u, directions=-u)
+    e = syn.calibration_errors(res, cam, poses)
+    assert e["rot_deg"] == 0 and e["trans"] == 0 and e["ray_offset"] < 1e-12
+    assert abs(e["ray_deg"] - 180) < 1e-9
+    assert syn.calibration_errors(res, cam, poses, oriented=False)["ray_deg"] < 1e-9
