@@ -43,7 +43,7 @@ from functools import cached_property
 import numpy as np
 from scipy.spatial import Delaunay, QhullError
 
-from calib._blas import single_threaded_blas
+from calib.optim.blas import single_threaded_blas
 from calib.camera import SphereCamera
 from calib.errors import InputError
 

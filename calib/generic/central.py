@@ -38,7 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from calib._blas import single_threaded_blas
+from calib.optim.blas import single_threaded_blas
 from calib.errors import InputError
 from calib.generic.result import (
     DEFAULT_REL_TOL,
@@ -48,7 +48,7 @@ from calib.generic.result import (
     point_ray_distances,
     points_to_ref,
 )
-from calib.so3 import project_to_rotation
+from calib.camera.so3 import project_to_rotation
 
 __all__ = [
     "CentralOptions",

@@ -29,7 +29,7 @@ from scipy.optimize import least_squares
 from scipy.sparse import coo_matrix
 from scipy.spatial.transform import Rotation
 
-from calib._blas import single_threaded_blas
+from calib.optim.blas import single_threaded_blas
 from calib.errors import InputError
 from calib.generic.result import GenericCalibration, point_ray_distances, points_to_ref
 
@@ -235,7 +235,7 @@ def refine_rays(points: np.ndarray, init: GenericCalibration,
             ci.append(np.broadcast_to(cols[:, :, None, :], block.shape).ravel())
 
         if V > 1:
-            from calib.so3 import left_jacobian, skew
+            from calib.camera.so3 import left_jacobian, skew
             Jl = np.stack([left_jacobian(wv[:3]) for wv in geo["w"]])          # (V-1, 3, 3)
             # dX/dw = -[R P]_x J_l(w), dX/dtau = I; dr/dX = Pu
             dX_dw = -np.einsum("nvij,vjk->nvik", skew(RP[:, 1:]), Jl)
