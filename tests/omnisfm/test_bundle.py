@@ -1,4 +1,4 @@
-"""Tests of omnisfm.bundle and omnisfm.sphere_factor on synthetic scenes with z < 0 observations.
+"""Tests of omnisfm.bundle (adjust.run and the sphere factor) on synthetic scenes with z < 0 observations.
 
 Scenes: sphere cameras (xi 0.9, f 300 px, 1000 x 1000) near the origin with their optical axes
 about world +Z, points all around them at elevations -32 .. +30 deg (4 - 8 m), so that 40 % or
@@ -544,3 +544,21 @@ def test_schur_covariances_equal_the_inverse_information_and_gtsam_marginals(gau
         close(res.pose_covariances[2], marg.marginalCovariance(pose_key(2)))
         for j in range(0, P, 7):
             close(res.point_covariances[j], marg.marginalCovariance(point_key(j)))
+
+
+def test_one_robust_loss_and_one_sentinel_for_calibration_and_refinement():
+    # the factor's per-observation loss is calib.optim.robust's in whitened units (GTSAM's
+    # mEstimator form), and unprojectable observations get the one sentinel residual
+    from calib.optim import robust
+    from omnisfm.bundle import factor
+
+    assert factor.INVALID_RESIDUAL_PX is robust.INVALID_RESIDUAL_PX
+    e = np.linspace(0.0, 10.0, 41)
+    for kind in ("huber", "cauchy", "none"):
+        loss = factor.RobustLoss(kind, 2.5)
+        np.testing.assert_allclose(loss.rho(e), robust.cost_terms(e, robust.as_loss(kind), 2.5), rtol=0, atol=0)
+        np.testing.assert_allclose(loss.weight(e), robust.weights(e, robust.as_loss(kind), 2.5), rtol=0, atol=0)
+    huber = factor.RobustLoss(bundle.Loss.HUBER, 2.5)
+    np.testing.assert_allclose(huber.rho(e), np.where(e <= 2.5, 0.5 * e**2, 2.5 * e - 0.5 * 2.5**2), rtol=1e-12)
+    with pytest.raises(ValueError, match="unknown robust loss"):
+        factor.RobustLoss("tukey", 1.0)
