@@ -59,7 +59,7 @@ def _subset(corr: Correspondences, keep: np.ndarray) -> Correspondences:
 
 def run(options: ImageCalibrationOptions, images, target, mask=None,
         progress: Callable[[str, int, int], None] | None = None) -> ImageCalibration:
-    from calib.detect.detector import detect_images
+    from calib.detect import detect_images
 
     def det_progress(i, n, name):
         if progress:

@@ -236,16 +236,15 @@ def _first_image_size(folder) -> tuple[int, int]:
     """(W, H) of the images of a folder (the detector checks that they all agree)."""
     import cv2
 
-    from omnisfm.sfm.features import IMAGE_SUFFIXES
+    from calib.io.images import list_images
 
     p = Path(folder)
     if not p.is_dir():
         _fail(f"image folder {folder} does not exist")
-    for f in sorted(p.iterdir()):
-        if f.suffix.lower() in IMAGE_SUFFIXES:
-            img = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
-            if img is not None:
-                return img.shape[1], img.shape[0]
+    for f in list_images(p):
+        img = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
+        if img is not None:
+            return img.shape[1], img.shape[0]
     _fail(f"no readable image in {folder}")
 
 
@@ -265,7 +264,7 @@ def detect(images_dir, target_spec, mask_path, out_path, pictures_dir, rrd_path)
     import cv2
 
     from calib.io.correspondences import write_csv
-    from calib.detect.detector import detect_images, draw_detections
+    from calib.detect import detect_images, draw_detections
     from calib.targets.definitions import DEFAULT_TARGET, load_target
 
     target = load_target(target_spec or DEFAULT_TARGET)

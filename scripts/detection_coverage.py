@@ -24,7 +24,7 @@ import numpy as np
 
 from calib.camera import so3
 from calib.camera.sphere import SphereCamera
-from calib.detect.detector import detect_image
+from calib.detect import detect_image
 from calib.targets.definitions import load_target
 from calib.sim.render import render, visible_markers
 from calib.sim.three_planes import look_at

@@ -99,27 +99,22 @@ def _one_to_one(m: np.ndarray) -> np.ndarray:
     return m[keep].astype(int).reshape(-1, 2)
 
 
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".pgm", ".ppm", ".bmp", ".tif", ".tiff")
-
-
 def read_image_folder(folder) -> dict[str, np.ndarray]:
-    """All images of a folder (sorted by name) as 8-bit arrays; InputError for an empty or missing
-    folder, an unreadable image or mixed image sizes."""
+    """All images of a folder (calib.io.images: the accepted file types, in natural order: frame2
+    before frame10) as 8-bit BGR arrays; InputError for an empty or missing folder, an unreadable
+    image or mixed image sizes."""
     from pathlib import Path
 
     from calib.errors import InputError
+    from calib.io.images import list_images, read_image
 
     folder = Path(folder)
     if not folder.is_dir():
         raise InputError(f"image folder {folder} does not exist")
-    paths = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
-    if not paths:
-        raise InputError(f"no images ({', '.join(IMAGE_SUFFIXES)}) in {folder}")
+    paths = list_images(folder)
     images, size = {}, None
     for p in paths:
-        img = cv2.imread(str(p), cv2.IMREAD_COLOR)
-        if img is None:
-            raise InputError(f"cannot read image {p}")
+        img = read_image(p, gray=False)
         if size is None:
             size = img.shape[:2]
         elif img.shape[:2] != size:

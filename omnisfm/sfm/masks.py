@@ -67,7 +67,7 @@ def scene_mask(images: dict[str, np.ndarray]):
     """(mask bool (H, W) or None, description) of where the scene is visible in a set of images
     from one camera: calib.detect.estimate_mirror_mask (dark outside of a mirror or image
     circle), else mask_from_motion (a moving catadioptric camera), else None (the whole image)."""
-    from calib.detect.detector import estimate_mirror_mask
+    from calib.detect import estimate_mirror_mask
 
     grays = [cv2.cvtColor(im, cv2.COLOR_BGR2GRAY) if im.ndim == 3 else im for im in images.values()]
     m, circ = estimate_mirror_mask(grays)

@@ -9,7 +9,10 @@ from calib.camera import so3
 from calib.camera.sphere import SphereCamera
 from calib.io.correspondences import read_csv, write_csv
 from calib.errors import InputError
-from calib.detect.detector import _aruco_detector, _charuco_geometry, detect_charuco_opencv, detect_image, detect_images, draw_detections, estimate_mirror_mask
+from calib.detect import (
+    aruco_detector, charuco_geometry, detect_charuco_opencv, detect_image, detect_images, draw_detections,
+    estimate_mirror_mask,
+)
 from calib.targets.definitions import load_target
 from calib.sim.render import render, trace, visible_markers
 from calib.sim.three_planes import camera_pose, look_at
@@ -38,7 +41,7 @@ def fully_visible_corners(tgt, R, t, margin=10.0, min_border_px=3.0):
     border (corner to marker edge) of at least min_border_px."""
     expected = set()
     for f in tgt.faces:
-        geo, inner = _charuco_geometry(f)
+        geo, inner = charuco_geometry(f)
         bo = 0.5 * (f.square - f.marker)
         for mid, (obj, near) in geo.items():
             P = np.c_[obj, np.zeros(4)] @ f.R_target_from_face.T + f.t_target_from_face
@@ -108,7 +111,7 @@ def test_no_fully_visible_marker_missed_at_800_px():
             obj = np.asarray(f.charuco_board().getObjPoints())[list(f.marker_ids).index(m)]
             truth, _ = cam.project_world(obj @ f.R_target_from_face.T + f.t_target_from_face, R, t)
             assert np.linalg.norm(mc - truth, axis=1).max() < 4.0, m  # ArUco's corners are up to 3 px off
-        _, ids, _ = _aruco_detector("DICT_4X4_250").detectMarkers(im)
+        _, ids, _ = aruco_detector("DICT_4X4_250").detectMarkers(im)
         aruco_missed += len(vis - set(np.ravel(ids).tolist()))
     assert aruco_missed >= 3  # the case the retry is for
 
