@@ -1,11 +1,11 @@
 """Calibration stage: lifted DLT per image, closed-form decomposition, then maximum-likelihood
-refinement of the reprojection error over shared intrinsics and one pose per image (seed 000
+refinement of the reprojection error over shared intrinsics and one pose per image (Puig et al. 2011
 Sect. 3.4).
 
 Entry point: `run(options, correspondences) -> CalibrationResult`.
 
 Distortion and tilt (Sect. 3.3, 5.2): tangential distortion (p1, p2) and tilt (tilt_x, tilt_y) have
-nearly the same effect on the image and cannot be estimated together (the seed's simulations and
+nearly the same effect on the image and cannot be estimated together (Puig et al.'s simulations and
 Table 3); with distortion on, the default is radial-tangential, which is what cv2.omnidir and
 OpenCV users expect and which also absorbs small tilts. Tilt is available with no or radial
 distortion only.
@@ -28,7 +28,7 @@ from calib.io.correspondences import Correspondences
 from calib.optim.lm import levenberg_marquardt
 from calib.optim.robust import INVALID_RESIDUAL_PX, Loss  # Loss re-exported: calib.calibrate.Loss
 from calib.dlt.lifted_dlt import MIN_POINTS, DegenerateTargetError, decompose_pcata, estimate_pcata
-from calib.dlt.planar import initialise_planar, plane_frame, planar_pose_from_rays
+from calib.dlt.planar import initialise_planar, planar_pose_from_rays, plane_frame, pose_from_rays
 from calib.dlt.pinhole import estimate_pinhole
 
 log = logging.getLogger(__name__)
@@ -58,7 +58,7 @@ class CalibrationOptions:
         if self.width <= 0 or self.height <= 0:
             raise InputError(f"image size must be positive, got {self.width} x {self.height}")
         if self.tilt and self.distortion is Distortion.RADTAN:
-            raise InputError("tilt and tangential distortion cannot be estimated together (seed 000 Sect. 5.2): "
+            raise InputError("tilt and tangential distortion cannot be estimated together (Puig et al. 2011, Sect. 5.2): "
                              "use --distortion radial or none with --tilt")
 
     def free_mask(self) -> np.ndarray:
@@ -113,7 +113,7 @@ def _view_rms(camera: SphereCamera, view: _View, R, t) -> float:
 
 
 def initialise_view(view: _View, width: int, height: int):
-    """Linear initialisation of one view: the lifted DLT and its decomposition (seed 000 Sect. 3).
+    """Linear initialisation of one view: the lifted DLT and its decomposition (Puig et al. 2011, Sect. 3).
 
     At xi = 0 the lifted system is degenerate (see calib.pinhole_dlt), so the pinhole DLT is
     computed too and taken when the lifted one reprojects more than PREFER_LIFTED times worse. The
@@ -216,6 +216,7 @@ def _initialise(views: list[_View], width: int, height: int):
     no 3D views, calib.planar_init from all of them (at least MIN_PLANAR_VIEWS); otherwise their
     poses from rays with the 3D views' intrinsics."""
     inits: dict[int, tuple] = {}
+    failed: dict[int, str] = {}
     planar = []
     for i, v in enumerate(views):
         if len(v.points) < MIN_POINTS:
@@ -226,9 +227,18 @@ def _initialise(views: list[_View], width: int, height: int):
             continue
         try:
             d, _ = initialise_view(v, width, height)
-        except (ValueError, DegenerateTargetError) as e:
-            raise type(e)(f"image {v.image}: {e}") from None
+        except DegenerateTargetError as e:
+            raise DegenerateTargetError(f"image {v.image}: {e}") from None
+        except (ValueError, np.linalg.LinAlgError) as e:  # a view the linear method cannot start
+            failed[i] = f"{e}"
+            continue
         inits[i] = (d.camera, (d.R_cam_from_world, d.t_cam_from_world))
+    if failed and not inits and not planar:
+        i, why = next(iter(failed.items()))
+        raise DegenerateTargetError(f"image {views[i].image}: the linear initialisation failed ({why})")
+    for i, why in failed.items():
+        log.info("image %s: no linear initialisation (%s); its pose comes from the other views' intrinsics",
+                 views[i].image, why)
     if inits:
         cam0 = SphereCamera.from_params(np.median([c.params for c, _ in inits.values()], axis=0), width, height)
         planar_cam = cam0
@@ -241,7 +251,7 @@ def _initialise(views: list[_View], width: int, height: int):
         return cam0, planar_poses
     else:
         raise DegenerateTargetError(
-            f"image {views[planar[0]].image}: degenerate target: all target points lie on one plane (seed 000 Sect. 4.1); "
+            f"image {views[planar[0]].image}: degenerate target: all target points lie on one plane (Puig et al. 2011, Sect. 4.1); "
             f"planar boards need at least {MIN_PLANAR_VIEWS} images, got {len(planar)}")
     for i in planar:
         xy, R_tp, o = plane_frame(views[i].points)
@@ -251,6 +261,12 @@ def _initialise(views: list[_View], width: int, height: int):
             raise DegenerateTargetError(f"image {views[i].image}: cannot estimate the board pose")
         R = pose[0] @ R_tp.T
         inits[i] = (cam0, (R, pose[1] - R @ o))
+    for i in failed:
+        rays, ok = planar_cam.unproject(views[i].pixels)
+        pose = pose_from_rays(rays[ok], views[i].points[ok])
+        if pose is None:
+            raise DegenerateTargetError(f"image {views[i].image}: cannot estimate the target pose ({failed[i]})")
+        inits[i] = (cam0, pose)
     return cam0, [inits[i][1] for i in range(len(views))]
 
 

@@ -58,6 +58,38 @@ def planar_pose_from_rays(rays: np.ndarray, xy: np.ndarray) -> tuple[np.ndarray,
     return R, H[:, 2]
 
 
+def pose_from_rays(rays: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """cam_from_target (R, t) from unit rays (N, 3) and points in general position (N, 3),
+    N >= 6: the linear DLT on rays, [r]_x (R X + t) = 0 (linear in the 3x4 matrix [R | t], up to
+    scale), with the rotation projected onto SO(3) and the sign chosen so that the points lie
+    along their rays (rays with z < 0 included). None when the points do not determine it."""
+    if len(rays) < 6:
+        return None
+    mu = points.mean(axis=0)
+    s = np.sqrt(3) / max(np.sqrt(np.mean(np.sum((points - mu) ** 2, axis=1))), 1e-12)
+    Q = np.c_[(points - mu) * s, np.ones(len(points))]
+    r = rays
+    zeros = np.zeros_like(Q)
+    A = np.vstack([np.hstack([zeros, -r[:, 2:3] * Q, r[:, 1:2] * Q]),
+                   np.hstack([r[:, 2:3] * Q, zeros, -r[:, 0:1] * Q]),
+                   np.hstack([-r[:, 1:2] * Q, r[:, 0:1] * Q, zeros])])
+    _, sv, Vt = np.linalg.svd(A, full_matrices=False)
+    if not sv[-2] > 1e-9 * sv[0]:
+        return None
+    P = Vt[-1].reshape(3, 4)
+    M = P[:, :3]
+    scale = np.cbrt(np.linalg.det(M))
+    if not np.isfinite(scale) or abs(scale) < 1e-300:
+        return None
+    P = P / scale
+    if np.sum(np.einsum("ni,ni->n", r, Q @ P.T) > 0) < len(r) / 2:
+        return None  # det > 0 fixes the sign; points behind their rays: not a pose
+    # P Q = s (R X + t) with Q = (s (X - mu), 1)
+    R = so3.project_to_rotation(P[:, :3])
+    t = P[:, 3] / s - R @ mu
+    return R, t
+
+
 def initialise_planar(views, width: int, height: int, n_grid: int = 40):
     """views: list of (points_in_target (N, 3) coplanar, pixels (N, 2)). Returns (camera, poses
     cam_from_target list, rms_px) for the best gamma, or None when no gamma gives valid poses."""

@@ -181,3 +181,46 @@ def test_correlation_warnings_group_parameters():
     assert C.correlation_warnings(c, ("fx", "fy", "cx")) == [
         "fx and fy are correlated (+0.985): their individual values are poorly determined"]
     assert C.correlation_warnings(np.eye(3), ("a", "b", "c")) == []
+
+
+def test_pose_from_rays_recovers_the_pose_with_rays_behind_the_image_plane():
+    from calib.camera import so3
+    from calib.dlt.planar import pose_from_rays
+
+    rng = np.random.default_rng(41)  # seed 41: points all around the camera
+    for _ in range(20):
+        R, t = so3.exp(rng.normal(size=3)), rng.normal(size=3)
+        X = rng.normal(size=(30, 3)) * 3
+        xc = X @ R.T + t
+        rays = xc / np.linalg.norm(xc, axis=1, keepdims=True)
+        assert np.mean(rays[:, 2] < 0) > 0.1
+        R2, t2 = pose_from_rays(rays, X)
+        np.testing.assert_allclose(R2, R, atol=1e-9)
+        np.testing.assert_allclose(t2, t, atol=1e-9)
+    assert pose_from_rays(rays[:5], X[:5]) is None  # too few
+    assert pose_from_rays(rays, np.zeros_like(X)) is None  # points do not determine it
+
+
+def test_a_view_without_linear_initialisation_gets_its_pose_from_the_others(monkeypatch):
+    # seed 3, three views at 1 px: the lifted DLT of the second view is made to fail
+    sim = puig_setup(xi=0.9, f=300, noise_px=1.0, n_images=3, rotation_deg=5, seed=3)
+    names = list(sim.poses)
+    original = C.initialise_view
+
+    def failing(view, width, height):
+        if view.image == names[1]:
+            raise ValueError("camera parameters must be finite")
+        return original(view, width, height)
+
+    monkeypatch.setattr(C, "initialise_view", failing)
+    res = _run(sim)
+    reference = C.run(C.CalibrationOptions(width=1000, height=1000), sim.correspondences)
+    np.testing.assert_allclose(res.camera.params, reference.camera.params, rtol=1e-6, atol=1e-6)
+    R, t = sim.poses[names[1]]
+    assert np.degrees(np.arccos(np.clip((np.trace(res.images[names[1]].R_cam_from_world @ R.T) - 1) / 2, -1, 1))) < 0.5
+
+    monkeypatch.setattr(C, "initialise_view", lambda *a: (_ for _ in ()).throw(ValueError("no")))
+    from calib.errors import InputError
+
+    with pytest.raises(InputError, match="linear initialisation failed"):
+        _run(sim)
