@@ -109,17 +109,17 @@ def _end_progress(progress):
 @rerun_options
 def simulate(out_dir, xi, focal, distance, rotation, noise, n_images, size, k1, k2, p1, p2, tilt_x, tilt_y, seed,
              rrd_path):
-    """Simulate the seed's three-plane target: DIR/correspondences.csv and DIR/truth.yaml."""
+    """Simulate Puig et al.'s three-plane target: DIR/correspondences.csv and DIR/truth.yaml."""
     import yaml
 
     from calib.io.correspondences import write_csv
     from calib.io.atomic import atomic_write_text
     from calib.io.calibration import camera_to_dict
-    from calib.sim.three_planes import seed_setup
+    from calib.sim.three_planes import puig_setup
 
     if not (distance > 0 and noise >= 0 and focal > 0 and xi >= 0):
         _fail("need --distance > 0, --noise >= 0, --f > 0 and --xi >= 0")
-    sim = seed_setup(xi=xi, f=focal, distance=distance, noise_px=noise, n_images=n_images, rotation_deg=rotation,
+    sim = puig_setup(xi=xi, f=focal, distance=distance, noise_px=noise, n_images=n_images, rotation_deg=rotation,
                      size=size, seed=seed, k1=k1, k2=k2, p1=p1, p2=p2, tilt_x=tilt_x, tilt_y=tilt_y)
     counts = {k: len(v) for k, v in sim.correspondences.by_image().items()}
     if min(counts.values(), default=0) < 20:
@@ -258,11 +258,9 @@ def _first_image_size(folder) -> tuple[int, int]:
 @rerun_options
 def detect(images_dir, target_spec, mask_path, out_path, pictures_dir, rrd_path):
     """Detect the target's corners in images and write the correspondence CSV."""
-    import shutil
-    import tempfile
-
     import cv2
 
+    from calib.io.atomic import atomic_folder
     from calib.io.correspondences import write_csv
     from calib.detect import detect_images, draw_detections
     from calib.targets.definitions import DEFAULT_TARGET, load_target
@@ -272,9 +270,7 @@ def detect(images_dir, target_spec, mask_path, out_path, pictures_dir, rrd_path)
     if len(corr) == 0:
         _fail(f"nothing detected in {images_dir} ({'; '.join(report.lines()[:3])})")
     pics = Path(pictures_dir) if pictures_dir else Path(out_path).with_name(Path(out_path).stem + "_detections")
-    pics.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=pics.parent, prefix=f".{pics.name}."))
-    try:
+    with atomic_folder(pics) as tmp:
         for d in report.images:
             if d.status == "ok":
                 img = cv2.imread(d.path, cv2.IMREAD_COLOR)
@@ -286,11 +282,6 @@ def detect(images_dir, target_spec, mask_path, out_path, pictures_dir, rrd_path)
             with viz.recording(rrd_path) as rec:
                 viz.log_correspondences(rec, corr, images=imgs)
         write_csv(out_path, corr)
-        if pics.exists():
-            shutil.rmtree(pics)
-        tmp.rename(pics)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
     click.echo(str(report))
     click.echo(f"wrote {out_path} ({len(corr)} corners) and {pics}")
 
@@ -490,23 +481,14 @@ def _print_reconstruction(rec, message: str) -> None:
 @click.option("--text", is_flag=True, help="Write the text format (cameras.txt, images.txt, points3D.txt).")
 def export_colmap(recon_dir, out_dir, text):
     """Write a reconstruction as a COLMAP model (EUCM cameras) through pycolmap."""
-    import shutil
-    import tempfile
-
+    from calib.io.atomic import atomic_folder
     from omnisfm.io import colmap as colmap_export
     from omnisfm.io import reconstruction as recon_io
 
     rec = recon_io.read(recon_dir)
     out = Path(out_dir)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
-    try:
+    with atomic_folder(out) as tmp:
         report = colmap_export.export(rec, tmp, text=text)
-        if out.exists():
-            shutil.rmtree(out)
-        tmp.rename(out)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
     for line in report.lines():
         click.echo(line)
     click.echo(f"wrote {out}")
@@ -555,12 +537,12 @@ def measure_planes(recon_dir, target_spec, out_path, distances, rrd_path):
     for p in res.planes:
         click.echo(f"  {p.label}: {p.n_points} points, planarity RMS {p.rms:.4g} {unit}")
     for a in res.angles:
-        click.echo(f"  angle {a['planes'][0]}-{a['planes'][1]}: {a['deg']:.3f} +- {a['sigma_deg']:.3f} deg")
+        click.echo(f"  angle {a.planes[0]}-{a.planes[1]}: {a.deg:.3f} +- {a.sigma_deg:.3f} deg")
     if res.point_errors_mm is not None:
         e = res.point_errors_mm
         click.echo(f"  point errors after similarity alignment: mean {e.mean():.3f} mm, max {e.max():.3f} mm")
     for d in res.distances:
-        click.echo(f"  distance {d['tracks'][0]}-{d['tracks'][1]}: {next(v for k, v in d.items() if k != 'tracks'):.4g} {unit}")
+        click.echo(f"  distance {d.tracks[0]}-{d.tracks[1]}: {d.value:.4g} {d.unit}")
     if out_path:
         click.echo(f"wrote {out_path}")
 

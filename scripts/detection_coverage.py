@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """ArUco marker coverage of the ChArUco detection (calib.detect) on rendered catadioptric images
 of the default target: per image size / focal length / xi / supersampling and view, the fully
-visible markers (datasets.render.visible_markers: whole outline in the image, inside the mirror
+visible markers (calib.sim.render.visible_markers: whole outline in the image, inside the mirror
 rim and outside the blind spot by 4 px, unoccluded), the ids of those the detector missed,
 false ids (detected ids of markers not visible at all, not even partly, or not on the target)
 and misplaced ones (reported more than half a marker side from the marker, or twice), then

@@ -67,9 +67,7 @@ or ChArUco boards.
 """
 from __future__ import annotations
 
-import os
 import re
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -77,6 +75,7 @@ import numpy as np
 import yaml
 
 from calib.errors import InputError
+from calib.io.atomic import atomic_write_bytes
 
 TARGETS_DIR = Path(__file__).resolve().parent / "data"
 DEFAULT_TARGET = "corner-charuco"
@@ -544,14 +543,5 @@ def render_printable(target: Target, out_path, dpi: float = 150) -> Path:
     if not ok:
         raise OSError(f"cannot encode {out_path}")
     out_path = Path(out_path)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out_path.parent, prefix=f".{out_path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(buf.tobytes())
-        os.replace(tmp, out_path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write_bytes(out_path, buf.tobytes())
     return out_path

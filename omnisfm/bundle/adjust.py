@@ -43,11 +43,15 @@ from calib.camera.sphere import INTRINSIC_NAMES
 from calib.optim.blas import single_threaded_blas
 from omnisfm.bundle.covariance import covariances
 from omnisfm.bundle.determinability import intrinsics_marginal_information, pivoted_selection
-from omnisfm.bundle.factor import FactorLayout, SphereObservationCache, cam_from_world_from_pose3, pose3_from_cam_from_world
+from omnisfm.bundle.factor import (
+    FactorLayout, SphereObservationCache, cam_from_world_from_pose3, pose3_from_cam_from_world,
+)
 from omnisfm.bundle.graph import Round, Setup, build_round, make_setup
 from omnisfm.bundle.optimise import optimise_gtsam, optimise_lm
-from omnisfm.bundle.problem import (DEFAULT_FREE_INTRINSICS, BundleOptions, BundleProblem, BundleResult, LinearSolver,
-                                    Loss, Optimizer, ScaleGauge, check_options)
+from omnisfm.bundle.problem import (
+    DEFAULT_FREE_INTRINSICS, BundleOptions, BundleProblem, BundleResult, LinearSolver, Loss, Optimizer,
+    ScaleGauge, check_options,
+)
 from omnisfm.bundle.schur import other_hessian
 
 logger = logging.getLogger(__name__)

@@ -20,9 +20,6 @@ from __future__ import annotations
 
 import csv
 import io
-import os
-import shutil
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -32,6 +29,7 @@ from scipy.spatial.transform import Rotation
 
 from calib.camera.sphere import SphereCamera
 from calib.errors import InputError
+from calib.io.atomic import atomic_folder
 from calib.io.calibration import camera_from_dict, camera_to_dict
 
 IMAGES_HEADER = ("image", "qw", "qx", "qy", "qz", "tx", "ty", "tz", "camera")
@@ -109,10 +107,7 @@ def _csv_text(header, rows) -> str:
 
 def write(path, recon: Reconstruction) -> None:
     """Write the folder atomically: into a temporary sibling folder, then swap it in."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}."))
-    try:
+    with atomic_folder(path) as tmp:
         cams = {}
         for cid, cam in recon.cameras.items():
             cams[int(cid)] = camera_to_dict(cam)
@@ -139,16 +134,6 @@ def write(path, recon: Reconstruction) -> None:
         (tmp / "observations.csv").write_text(_csv_text(OBS_HEADER, rows))
         if recon.summary:
             (tmp / "summary.yaml").write_text(yaml.safe_dump(_plain(recon.summary), sort_keys=False))
-        if path.exists():
-            old = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}.old."))
-            os.replace(path, old / "x")
-            os.replace(tmp, path)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
 
 
 def _plain(obj):

@@ -18,15 +18,14 @@ or target frame at `world`; cameras as ChildFromParent transforms, i.e. cam_from
 """
 from __future__ import annotations
 
-import os
 import re
-import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
 from calib.camera.sphere import angle_between_deg
+from calib.io.atomic import atomic_path
 
 FACE_COLOURS = np.array([[230, 80, 60], [70, 170, 90], [60, 110, 220], [220, 180, 50], [160, 90, 200], [90, 200, 210]],
                         dtype=np.uint8)
@@ -44,30 +43,22 @@ def recording(path, application_id: str = "omnisfm"):
     (`blueprint_for`)."""
     import rerun as rr
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    rec = rr.RecordingStream(application_id)
-    rec.save(tmp)
-    logged: list[str] = []
-    original = rec.log
+    with atomic_path(path) as tmp:
+        rec = rr.RecordingStream(application_id)
+        rec.save(str(tmp))
+        logged: list[str] = []
+        original = rec.log
 
-    def log(entity, *args, **kwargs):
-        logged.append(str(entity))
-        return original(entity, *args, **kwargs)
+        def log(entity, *args, **kwargs):
+            logged.append(str(entity))
+            return original(entity, *args, **kwargs)
 
-    rec.log = log
-    try:
+        rec.log = log
         rec.log("world", rr.ViewCoordinates.RDF, static=True)
         yield rec
         rec.send_blueprint(blueprint_for(logged), make_active=True, make_default=True)
         rec.flush()
         rec.disconnect()
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def blueprint_for(paths: list[str]):
