@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Wall time of one full calibration (lifted DLT + decomposition + refinement) on the seed's 45 cm
+"""Wall time of one full calibration (lifted DLT + decomposition + refinement) on Puig et al.'s 45 cm
 setup (xi 0.96, f 360, 1000 x 1000, 1 px noise), side by side with cv2.omnidir.calibrate on the
 same points (each face one planar view, distortion and skew fixed). Runs alternate between the two
 on the same data sets; medians are compared. Target: ratio <= 1.0.
@@ -17,7 +17,7 @@ import numpy as np
 
 from calib import calibrate as C
 from calib.omnidir_baseline import calibrate_omnidir, planar_views
-from calib.sim.three_planes import seed_setup
+from calib.sim.three_planes import puig_setup
 
 
 def main(argv=None) -> int:
@@ -26,7 +26,7 @@ def main(argv=None) -> int:
     ap.add_argument("--images", type=int, default=1)
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.ERROR)
-    sims = [seed_setup(seed=s, n_images=args.images) for s in range(10)]
+    sims = [puig_setup(seed=s, n_images=args.images) for s in range(10)]
     opts = C.CalibrationOptions(width=1000, height=1000)
     for sim in sims[:2]:  # warm up both
         C.run(opts, sim.correspondences)

@@ -6,7 +6,7 @@ z > 0, 1 px noise; initial values perturbed (poses 1 cm / 0.5 deg, points 5 cm, 
 c +-3 px).
 
 pycolmap uses its EUCM camera with beta = 1: alpha = xi / (1 + xi), fx_eucm = fx / (1 + xi)
-(MATH-NOTES). The free intrinsics are fx, fy, cx, cy on both sides with xi (alpha) fixed: pycolmap
+(docs/conventions.md). The free intrinsics are fx, fy, cx, cy on both sides with xi (alpha) fixed: pycolmap
 refines the EUCM extra parameters (alpha, beta) only together (refine_extra_params), so freeing xi
 alone is not expressible there. Gauge: image 0 constant on both sides; scale by our camera
 distance prior, left free in pycolmap (Ceres' LM damping handles the 1-dim null space); the
