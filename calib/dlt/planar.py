@@ -33,6 +33,16 @@ def plane_frame(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     return (points - c) @ R[:, :2], R, c
 
 
+def _cross_rows(rays: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """(3N, 3k): the rows of [r]_x (M q) = 0, linear in the row-major entries of a 3 x k matrix M,
+    for unit rays (N, 3) and homogeneous points q (N, k)."""
+    r = rays
+    zeros = np.zeros_like(q)
+    return np.vstack([np.hstack([zeros, -r[:, 2:3] * q, r[:, 1:2] * q]),
+                      np.hstack([r[:, 2:3] * q, zeros, -r[:, 0:1] * q]),
+                      np.hstack([-r[:, 1:2] * q, r[:, 0:1] * q, zeros])])
+
+
 def planar_pose_from_rays(rays: np.ndarray, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     """cam_from_plane (R, t) from unit rays (N, 3) and plane coordinates (N, 2), N >= 4."""
     if len(rays) < 4:
@@ -40,13 +50,8 @@ def planar_pose_from_rays(rays: np.ndarray, xy: np.ndarray) -> tuple[np.ndarray,
     s = np.sqrt(2) / max(np.sqrt(np.mean(np.sum((xy - xy.mean(0)) ** 2, axis=1))), 1e-12)
     N = np.array([[s, 0, -s * xy[:, 0].mean()], [0, s, -s * xy[:, 1].mean()], [0, 0, 1]])
     q = np.c_[xy, np.ones(len(xy))] @ N.T
-    # [r]_x H q = 0: rows of the cross product, linear in vec(H) (row-major)
     r = rays
-    zeros = np.zeros_like(q)
-    A = np.vstack([np.hstack([zeros, -r[:, 2:3] * q, r[:, 1:2] * q]),
-                   np.hstack([r[:, 2:3] * q, zeros, -r[:, 0:1] * q]),
-                   np.hstack([-r[:, 1:2] * q, r[:, 0:1] * q, zeros])])
-    _, _, Vt = np.linalg.svd(A, full_matrices=False)
+    _, _, Vt = np.linalg.svd(_cross_rows(r, q), full_matrices=False)
     H = Vt[-1].reshape(3, 3) @ N
     scale = 0.5 * (np.linalg.norm(H[:, 0]) + np.linalg.norm(H[:, 1]))
     if not np.isfinite(scale) or scale <= 0:
@@ -69,11 +74,7 @@ def pose_from_rays(rays: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np
     s = np.sqrt(3) / max(np.sqrt(np.mean(np.sum((points - mu) ** 2, axis=1))), 1e-12)
     Q = np.c_[(points - mu) * s, np.ones(len(points))]
     r = rays
-    zeros = np.zeros_like(Q)
-    A = np.vstack([np.hstack([zeros, -r[:, 2:3] * Q, r[:, 1:2] * Q]),
-                   np.hstack([r[:, 2:3] * Q, zeros, -r[:, 0:1] * Q]),
-                   np.hstack([-r[:, 1:2] * Q, r[:, 0:1] * Q, zeros])])
-    _, sv, Vt = np.linalg.svd(A, full_matrices=False)
+    _, sv, Vt = np.linalg.svd(_cross_rows(r, Q), full_matrices=False)
     if not sv[-2] > 1e-9 * sv[0]:
         return None
     P = Vt[-1].reshape(3, 4)
