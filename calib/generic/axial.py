@@ -63,14 +63,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from calib.errors import InputError
-from calib.generic.result import (
-    DEFAULT_REL_TOL,
-    GenericCalibration,
-    TensorFit,
-    fit_tensor,
-    point_ray_distances,
-    points_to_ref,
-)
+from calib.generic.result import (DEFAULT_REL_TOL, GenericCalibration, TensorFit,
+                                   fit_tensor, point_ray_distances, points_to_ref)
 
 __all__ = [
     "PlueckerLine",

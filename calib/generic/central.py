@@ -40,14 +40,8 @@ import numpy as np
 
 from calib.optim.blas import single_threaded_blas
 from calib.errors import InputError
-from calib.generic.result import (
-    DEFAULT_REL_TOL,
-    GenericCalibration,
-    TensorFit,
-    fit_tensor,
-    point_ray_distances,
-    points_to_ref,
-)
+from calib.generic.result import (DEFAULT_REL_TOL, GenericCalibration, TensorFit,
+                                   fit_tensor, point_ray_distances, points_to_ref)
 from calib.camera.so3 import project_to_rotation
 
 __all__ = [

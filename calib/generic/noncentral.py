@@ -59,15 +59,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from calib.errors import InputError
-from calib.generic.result import (
-    DEFAULT_REL_TOL,
-    GenericCalibration,
-    TensorFit,
-    fit_tensor,
-    point_ray_distances,
-    points_to_ref,
-    rays_from_points,
-)
+from calib.generic.result import (DEFAULT_REL_TOL, GenericCalibration, TensorFit,
+                                   fit_tensor, point_ray_distances, points_to_ref, rays_from_points)
 
 __all__ = [
     "NonCentralOptions",
