@@ -497,6 +497,21 @@ def _pose_from_axis_frames(S_ref, p_ref, S_obj, p_obj, theta, z):
     return Rp.T, -Rp.T @ tp
 
 
+def _pair_tensor_failure(fit: TensorFit, Fn: np.ndarray, opts: AxialOptions, what: str, n_coefficients: int,
+                         not_unique: str) -> str | None:
+    """Why a two-view tensor cannot be used (not unique, no distinct solution, rank below 2), or
+    None."""
+    if fit.null_dim > 1:
+        return f"{what} is not unique (null space dimension {fit.null_dim} of {n_coefficients}): {not_unique}"
+    gap = _gap_failure(fit, opts, what)
+    if gap:
+        return gap
+    sv = np.linalg.svd(Fn, compute_uv=False)
+    if sv[1] <= 1e-9 * sv[0]:
+        return f"{what} has rank < 2"
+    return None
+
+
 def _gap_failure(fit: TensorFit, opts: AxialOptions, what: str) -> str | None:
     """Reason of failure when the tensor's least-squares solution is not distinct (the smallest
     singular value not clearly below the next one), else None."""
@@ -529,17 +544,12 @@ def axial_two_view(points, options: AxialOptions | None = None) -> AxialTwoView:
     if n < _min_samples(False):
         return AxialTwoView(ok=False, reason=f"need at least 15 samples for the 16 coefficients of eq. 8, got {n}")
     fit, Fn, Na, Nb = _fit_pair(P[:, 0], P[:, 1], False, opts)
-    if fit.null_dim > 1:
-        return AxialTwoView(ok=False, fit=fit, reason=(
-            f"the tensor of eq. 8 is not unique (null space dimension {fit.null_dim} of 16): "
-            "more than one line meets all rays (a central camera; rays all parallel to one plane), a "
-            "planar object, or too few distinct samples"))
-    gap = _gap_failure(fit, opts, "the tensor of eq. 8")
-    if gap:
-        return AxialTwoView(ok=False, fit=fit, reason=gap)
+    why = _pair_tensor_failure(fit, Fn, opts, "the tensor of eq. 8", 16,
+                               "more than one line meets all rays (a central camera; rays all parallel to one "
+                               "plane), a planar object, or too few distinct samples")
+    if why:
+        return AxialTwoView(ok=False, fit=fit, reason=why)
     U, s, Vt = np.linalg.svd(Fn)
-    if s[1] <= 1e-9 * s[0]:
-        return AxialTwoView(ok=False, fit=fit, reason="the tensor of eq. 8 has rank < 2")
     F = Na.T @ Fn @ Nb
     F /= np.linalg.norm(F)
     axis_ref = _line_from_null(U[:, 2:], Na, "axial_two_view")
@@ -825,16 +835,10 @@ def axial_planar_two_view(points, options: AxialOptions | None = None) -> AxialP
         return AxialPlanarTwoView(ok=False, reason=f"need at least 8 samples for the 9 coefficients of eq. 9, got {n}")
     P3 = np.concatenate([P[:, :2], np.zeros((n, 2, 1))], axis=2)
     fit, Fn, Na, Nb = _fit_pair(P3[:, 0], P3[:, 1], True, opts)
-    if fit.null_dim > 1:
-        return AxialPlanarTwoView(ok=False, fit=fit, reason=(
-            f"the tensor of eq. 9 is not unique (null space dimension {fit.null_dim} of 9): central "
-            "camera or too few distinct samples"))
-    gap = _gap_failure(fit, opts, "the tensor of eq. 9")
-    if gap:
-        return AxialPlanarTwoView(ok=False, fit=fit, reason=gap)
+    why = _pair_tensor_failure(fit, Fn, opts, "the tensor of eq. 9", 9, "central camera or too few distinct samples")
+    if why:
+        return AxialPlanarTwoView(ok=False, fit=fit, reason=why)
     U, s, Vt = np.linalg.svd(Fn)
-    if s[1] <= 1e-9 * s[0]:
-        return AxialPlanarTwoView(ok=False, fit=fit, reason="the tensor of eq. 9 has rank < 2")
     Fn2 = U @ np.diag([s[0], s[1], 0.0]) @ Vt
     F = Na.T @ Fn2 @ Nb
     F /= np.linalg.norm(F)

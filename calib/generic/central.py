@@ -187,6 +187,18 @@ def _extract_2d(Vp: np.ndarray):
 
 
 @single_threaded_blas
+def _unique_fit(rows: np.ndarray, rel_tol: float, fits: list, v: int, what: str, **failure_kw):
+    """Fit the tensor of view v (appended to `fits`); with it a failed result when the null space
+    is not one-dimensional (the tensor is not determined), else None."""
+    fit = fit_tensor(rows, rel_tol)
+    fits.append(fit)
+    if fit.null_dim > 1:
+        return fit, GenericCalibration.failure(
+            f"view {v}: {what} is not unique (null space of dimension {fit.null_dim})", "central",
+            fits=tuple(fits), **failure_kw)
+    return fit, None
+
+
 def calibrate_central_2d(points: np.ndarray, options: CentralOptions = CentralOptions()) -> GenericCalibration:
     """Central 2D camera from V >= 2 views of a 2D object (Sect. 3.1, Table 4).
 
@@ -205,12 +217,10 @@ def calibrate_central_2d(points: np.ndarray, options: CentralOptions = CentralOp
     Pn = (P - m[None]) / s
     fits, Rs, ts_n, Os_n = [], [np.eye(2)], [np.zeros(2)], []
     for v in range(1, V):
-        fit = fit_tensor(central_2d_rows(Pn[:, 0], Pn[:, v]), options.rel_tol)
-        fits.append(fit)
-        if fit.null_dim > 1:
-            return GenericCalibration.failure(
-                f"view {v}: the central 2D tensor is not unique (null space of dimension {fit.null_dim})",
-                "central", dim=2, fits=tuple(fits))
+        fit, failed = _unique_fit(central_2d_rows(Pn[:, 0], Pn[:, v]), options.rel_tol, fits, v,
+                                  "the central 2D tensor", dim=2)
+        if failed:
+            return failed
         if np.hypot(fit.coefficients[0], fit.coefficients[1]) < 1e-9:
             return GenericCalibration.failure(f"view {v}: rotation coefficients of the tensor vanish",
                                               "central", dim=2, fits=tuple(fits))
@@ -399,12 +409,10 @@ def calibrate_central_planar(points: np.ndarray, options: CentralOptions = Centr
     q = Pn[:, :, :2]
     fits, Hs = [], []
     for v in range(1, V):
-        fit = fit_tensor(homography_rows(q[:, 0], q[:, v]), options.rel_tol)
-        fits.append(fit)
-        if fit.null_dim > 1:
-            return GenericCalibration.failure(
-                f"view {v}: the plane homography is not unique (null space of dimension {fit.null_dim})",
-                "central", fits=tuple(fits))
+        fit, failed = _unique_fit(homography_rows(q[:, 0], q[:, v]), options.rel_tol, fits, v,
+                                  "the plane homography")
+        if failed:
+            return failed
         H = fit.coefficients.reshape(3, 3)
         if abs(np.linalg.det(H)) < 1e-12 * np.linalg.norm(H) ** 3:
             return GenericCalibration.failure(f"view {v}: the plane homography is singular", "central",

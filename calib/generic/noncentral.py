@@ -244,6 +244,17 @@ def _normaliser(P: np.ndarray, normalise: bool):
     return c, s
 
 
+def _flat_normalised(points, dim: int, axis: int, where: str, what: str, normalise: bool):
+    """Checked points of a flat object (column `axis` zero: a line or a plane) and their
+    normalised copy with that column exactly 0: (P, Pn, c, s) with Pn = s (P - c_v)."""
+    P = _check_points(points, dim, where)
+    _check_flat(P, axis, where, what)
+    c, s = _normaliser(P, normalise)
+    Pn = s * (P - c[None])
+    Pn[..., axis] = 0.0
+    return P, Pn, c, s
+
+
 def _homogeneous(P: np.ndarray) -> np.ndarray:
     return np.concatenate([P, np.ones(P.shape[:-1] + (1,))], axis=-1)
 
@@ -502,11 +513,7 @@ def calibrate_noncentral_2d_linear(points: np.ndarray, options: NonCentralOption
     """
     opts = options or NonCentralOptions()
     where = "calibrate_noncentral_2d_linear"
-    P = _check_points(points, 2, where)
-    _check_flat(P, 1, where, "linear object Y = 0")
-    c, s = _normaliser(P, opts.normalise)
-    Pn = s * (P - c[None])
-    Pn[..., 1] = 0.0
+    P, Pn, c, s = _flat_normalised(points, 2, 1, where, "linear object Y = 0", opts.normalise)
     fits = _fits_for((TABLE2_2D_LINEAR,), Pn, opts.rel_tol) if len(P) else ()
     reason = _unique_or_reason(fits, 6, len(P), where)
     if reason:
@@ -684,11 +691,7 @@ def calibrate_noncentral_planar(points: np.ndarray,
     """
     opts = options or NonCentralOptions()
     where = "calibrate_noncentral_planar"
-    P = _check_points(points, 3, where)
-    _check_flat(P, 2, where, "planar object Z = 0")
-    c, s = _normaliser(P, opts.normalise)
-    Pn = s * (P - c[None])
-    Pn[..., 2] = 0.0
+    P, Pn, c, s = _flat_normalised(points, 3, 2, where, "planar object Z = 0", opts.normalise)
     if len(P) == 0:
         return GenericCalibration.failure(f"{where}: need at least 13 samples, got 0", KIND, 3)
     A, w_idx = _planar_joint_matrix(Pn)

@@ -225,37 +225,30 @@ def random_poses(camera: RayCamera, n_views: int, rng, *, planar: bool, distance
     poses are rejected until every ray meets the plane Z = 0 in front of its origin, at a depth in
     (0.05, 20) * distance, with |cos| of the incidence angle >= min_cos. Raises InputError when no
     such pose is found in max_tries draws (e.g. a field of view over 180 degrees)."""
-    if camera.dim != 3:
-        raise InputError(f"random_poses: need a 3D camera, got dim {camera.dim}")
-    poses = []
-    for _ in range(int(n_views)):
-        for _try in range(max_tries):
-            pose = random_pose(rng, distance, **pose_kw)
-            if not planar or _poses_ok(camera, pose, 2, distance, min_cos):
-                poses.append(pose)
-                break
-        else:
-            raise InputError(f"random_poses: no plane pose met all {camera.n} rays in front in "
-                             f"{max_tries} tries")
-    return poses
+    return _draw_poses(camera, n_views, rng, 3, planar, random_pose, "random_poses", "plane", distance,
+                       max_tries, min_cos, pose_kw)
 
 
 def random_poses_2d(camera: RayCamera, n_views: int, rng, *, linear: bool, distance: float = 1.0,
                     max_tries: int = 10000, min_cos: float = 0.1, **pose_kw):
     """As ``random_poses`` for 2D cameras: for a linear object every ray must meet the line Y = 0
     in front of its origin."""
-    if camera.dim != 2:
-        raise InputError(f"random_poses_2d: need a 2D camera, got dim {camera.dim}")
+    return _draw_poses(camera, n_views, rng, 2, linear, random_pose_2d, "random_poses_2d", "line", distance,
+                       max_tries, min_cos, pose_kw)
+
+
+def _draw_poses(camera, n_views, rng, dim, flat, draw, where, what, distance, max_tries, min_cos, pose_kw):
+    if camera.dim != dim:
+        raise InputError(f"{where}: need a {dim}D camera, got dim {camera.dim}")
     poses = []
     for _ in range(int(n_views)):
         for _try in range(max_tries):
-            pose = random_pose_2d(rng, distance, **pose_kw)
-            if not linear or _poses_ok(camera, pose, 1, distance, min_cos):
+            pose = draw(rng, distance, **pose_kw)
+            if not flat or _poses_ok(camera, pose, dim - 1, distance, min_cos):
                 poses.append(pose)
                 break
         else:
-            raise InputError(f"random_poses_2d: no line pose met all {camera.n} rays in front in "
-                             f"{max_tries} tries")
+            raise InputError(f"{where}: no {what} pose met all {camera.n} rays in front in {max_tries} tries")
     return poses
 
 
