@@ -6,4 +6,7 @@ __all__, __getattr__, __dir__ = lazy_exports(__name__, {
     "colmap": "omnisfm.io.colmap",
     "Reconstruction": "omnisfm.io.reconstruction",
     "ImagePose": "omnisfm.io.reconstruction",
+    "Rig": "omnisfm.io.reconstruction",
+    "RigCamera": "omnisfm.io.reconstruction",
+    "Frame": "omnisfm.io.reconstruction",
 })

@@ -13,6 +13,21 @@ Folder layout (all text; every file written atomically; the folder is replaced a
                        refinement the point's covariance (world units^2)
     observations.csv   image,track,u,v   the pixels of every track in registered images
     summary.yaml       counts, order of registration and stage-specific figures (optional)
+    rigs.yaml          (only with rigs) {rigs: {<rig id>: {ref_camera: <camera id>, cameras:
+                       {<camera id>: {R_cam_from_rig: 3x3, t_cam_from_rig: [x, y, z],
+                       refine: bool}}}}}: x_cam = R_cam_from_rig x_rig + t_cam_from_rig
+                       (metres); the reference camera's cam_from_rig is the identity; refine
+                       says whether a bundle adjustment may change it (estimated, not known
+                       from a calibration)
+    frames.csv         (only with rigs) frame,rig,qw,qx,qy,qz,tx,ty,tz   rig_from_world of
+                       every frame (images taken at the same instant by the cameras of one rig)
+                       as a Hamilton unit quaternion and translation (metres)
+
+Rigs and frames: images.csv then has a tenth column `frame` (empty for an image in no frame).
+An image of frame f taken by camera c of rig g has cam_from_world = cam_from_rig(g, c) o
+rig_from_world(f) (`Reconstruction.rig_residuals` measures the deviation); images.csv still
+holds every image's cam_from_world, so readers that know nothing of rigs see the same poses.
+One image per camera in a frame.
 
 The scale is arbitrary unless a stage fixes it (e.g. from a known distance).
 """
@@ -33,6 +48,8 @@ from calib.io.atomic import atomic_folder
 from calib.io.calibration import camera_from_dict, camera_to_dict
 
 IMAGES_HEADER = ("image", "qw", "qx", "qy", "qz", "tx", "ty", "tz", "camera")
+FRAME_COLUMN = "frame"  # tenth column of images.csv when the reconstruction has frames
+FRAMES_HEADER = ("frame", "rig", "qw", "qx", "qy", "qz", "tx", "ty", "tz")
 POINTS_HEADER = ("track", "X", "Y", "Z", "n_obs", "error_deg", "r", "g", "b", "plane")
 OBS_HEADER = ("image", "track", "u", "v")
 COV_COLUMNS = ("cxx", "cxy", "cxz", "cyy", "cyz", "czz")
@@ -40,13 +57,53 @@ COV_COLUMNS = ("cxx", "cxy", "cxz", "cyy", "cyz", "czz")
 
 @dataclass(frozen=True)
 class ImagePose:
+    """A registered image: its camera id, cam_from_world (x_cam = R X_world + t, metres) and the
+    frame it belongs to (None when it is in no rig frame)."""
+
     camera: int
     R_cam_from_world: np.ndarray
     t_cam_from_world: np.ndarray
+    frame: str | None = None
 
     @property
     def center_in_world(self) -> np.ndarray:
         return -self.R_cam_from_world.T @ self.t_cam_from_world
+
+
+@dataclass(frozen=True)
+class RigCamera:
+    """One camera of a rig: x_cam = R_cam_from_rig x_rig + t_cam_from_rig (metres); refine: a
+    bundle adjustment may change it (estimated rather than calibrated)."""
+
+    R_cam_from_rig: np.ndarray
+    t_cam_from_rig: np.ndarray
+    refine: bool = False
+
+
+@dataclass(frozen=True)
+class Rig:
+    """Cameras fixed to one another: camera id -> RigCamera; ref_camera's cam_from_rig is the
+    identity (the rig frame is that camera's frame)."""
+
+    ref_camera: int
+    cameras: dict[int, RigCamera]
+
+
+@dataclass(frozen=True)
+class Frame:
+    """Images taken at one instant by the cameras of rig `rig`: rig_from_world (x_rig = R X_world
+    + t, metres) and images (camera id -> image name)."""
+
+    rig: int
+    R_rig_from_world: np.ndarray
+    t_rig_from_world: np.ndarray
+    images: dict[int, str]
+
+
+def compose(R_b_from_a, t_b_from_a, R_a_from_w, t_a_from_w) -> tuple[np.ndarray, np.ndarray]:
+    """b_from_w = b_from_a o a_from_w: (R_ba R_aw, R_ba t_aw + t_ba)."""
+    R_ba, R_aw = np.asarray(R_b_from_a, float), np.asarray(R_a_from_w, float)
+    return R_ba @ R_aw, R_ba @ np.asarray(t_a_from_w, float) + np.asarray(t_b_from_a, float)
 
 
 @dataclass
@@ -64,6 +121,8 @@ class Reconstruction:
     summary: dict = field(default_factory=dict)
     camera_std: dict[int, dict[str, float]] = field(default_factory=dict)
     point_covariances: np.ndarray | None = None  # (P, 3, 3) when known
+    rigs: dict[int, Rig] = field(default_factory=dict)  # rig id -> Rig
+    frames: dict[str, Frame] = field(default_factory=dict)  # frame id -> Frame
 
     def __post_init__(self):
         P, M = len(self.track_ids), len(self.obs_track)
@@ -71,6 +130,40 @@ class Reconstruction:
                   self.obs_image.shape, self.obs_pixels.shape)
         if shapes != ((P, 3), (P, 3), (P,), (P,), (M,), (M, 2)):
             raise InputError(f"inconsistent reconstruction arrays: {P} tracks, {M} observations, shapes {shapes}")
+        for rid, rig in self.rigs.items():
+            bad = [c for c in rig.cameras if c not in self.cameras]
+            if bad or rig.ref_camera not in rig.cameras:
+                raise InputError(f"rig {rid}: cameras {bad} unknown or reference camera {rig.ref_camera} not in the rig")
+        for fid, fr in self.frames.items():
+            if fr.rig not in self.rigs:
+                raise InputError(f"frame {fid} uses unknown rig {fr.rig}")
+            for c, name in fr.images.items():
+                im = self.images.get(name)
+                if c not in self.rigs[fr.rig].cameras or im is None or im.camera != c or im.frame != fid:
+                    raise InputError(f"frame {fid}: image {name} is not a registered image of camera {c} "
+                                     f"of rig {fr.rig} in that frame")
+        for name, im in self.images.items():
+            if im.frame is not None and self.frames.get(im.frame, None) is None:
+                raise InputError(f"image {name} belongs to unknown frame {im.frame}")
+
+    def image_pose_from_frame(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """cam_from_world of a frame's image from the rig: cam_from_rig o rig_from_world."""
+        im = self.images[name]
+        fr = self.frames[im.frame]
+        rc = self.rigs[fr.rig].cameras[im.camera]
+        return compose(rc.R_cam_from_rig, rc.t_cam_from_rig, fr.R_rig_from_world, fr.t_rig_from_world)
+
+    def rig_residuals(self) -> dict[str, tuple[float, float]]:
+        """Per image in a frame: (rotation deg, translation metres) between its cam_from_world and
+        cam_from_rig o rig_from_world (zero when the reconstruction is rig-consistent)."""
+        out = {}
+        for name, im in self.images.items():
+            if im.frame is None:
+                continue
+            R, t = self.image_pose_from_frame(name)
+            ang = Rotation.from_matrix(R.T @ im.R_cam_from_world).magnitude()
+            out[name] = (float(np.degrees(ang)), float(np.linalg.norm(t - im.t_cam_from_world)))
+        return out
 
     @property
     def n_obs(self) -> np.ndarray:
@@ -115,10 +208,18 @@ def write(path, recon: Reconstruction) -> None:
                 cams[int(cid)]["std"] = {k: float(v) for k, v in recon.camera_std[cid].items()}
         (tmp / "cameras.yaml").write_text(yaml.safe_dump({"cameras": cams}, sort_keys=False))
         rows = []
+        with_frames = bool(recon.frames)
         for name, im in recon.images.items():
             q = quat_from_R(im.R_cam_from_world)
-            rows.append([name, *(repr(float(v)) for v in q), *(repr(float(v)) for v in im.t_cam_from_world), im.camera])
-        (tmp / "images.csv").write_text(_csv_text(IMAGES_HEADER, rows))
+            rows.append([name, *(repr(float(v)) for v in q), *(repr(float(v)) for v in im.t_cam_from_world), im.camera]
+                        + ([im.frame or ""] if with_frames else []))
+        (tmp / "images.csv").write_text(_csv_text(IMAGES_HEADER + ((FRAME_COLUMN,) if with_frames else ()), rows))
+        if recon.rigs:
+            (tmp / "rigs.yaml").write_text(yaml.safe_dump(rigs_to_dict(recon.rigs), sort_keys=False))
+        if recon.frames:
+            rows = [[fid, fr.rig, *(repr(float(v)) for v in quat_from_R(fr.R_rig_from_world)),
+                     *(repr(float(v)) for v in fr.t_rig_from_world)] for fid, fr in recon.frames.items()]
+            (tmp / "frames.csv").write_text(_csv_text(FRAMES_HEADER, rows))
         n_obs = recon.n_obs
         rows = [[int(t), *(repr(float(v)) for v in X), int(n), f"{float(e):.6g}", *(int(c) for c in col), pl]
                 for t, X, n, e, col, pl in zip(recon.track_ids, recon.points_in_world, n_obs, recon.error_deg,
@@ -134,6 +235,49 @@ def write(path, recon: Reconstruction) -> None:
         (tmp / "observations.csv").write_text(_csv_text(OBS_HEADER, rows))
         if recon.summary:
             (tmp / "summary.yaml").write_text(yaml.safe_dump(_plain(recon.summary), sort_keys=False))
+
+
+def rigs_to_dict(rigs: dict[int, Rig]) -> dict:
+    """The rigs.yaml document of `rigs` (module docstring)."""
+    out = {}
+    for rid, rig in rigs.items():
+        cams = {int(c): {"R_cam_from_rig": np.asarray(rc.R_cam_from_rig, float).tolist(),
+                         "t_cam_from_rig": np.asarray(rc.t_cam_from_rig, float).tolist(), "refine": bool(rc.refine)}
+                for c, rc in rig.cameras.items()}
+        out[int(rid)] = {"ref_camera": int(rig.ref_camera), "cameras": cams}
+    return {"rigs": out}
+
+
+def rigs_from_dict(doc, where: str) -> dict[int, Rig]:
+    """Rigs from a rigs.yaml document; InputError naming `where` when it is malformed.
+
+    A camera without R_cam_from_rig / t_cam_from_rig gets the identity with refine: true (to be
+    estimated); the reference camera must have the identity (it is set so when omitted). Other
+    keys of a camera entry (e.g. `calib`, `images` of an input rig file) are ignored here."""
+    rigs = {}
+    try:
+        for rid, d in ((doc or {}).get("rigs") or {}).items():
+            cams = {}
+            for cid, cd in (d.get("cameras") or {}).items():
+                cd = cd or {}
+                known = "R_cam_from_rig" in cd and "t_cam_from_rig" in cd
+                R = np.array(cd.get("R_cam_from_rig", np.eye(3)), float).reshape(3, 3)
+                t = np.array(cd.get("t_cam_from_rig", np.zeros(3)), float).reshape(3)
+                if not (np.all(np.isfinite(R)) and np.all(np.isfinite(t))) or abs(np.linalg.det(R) - 1) > 1e-6 \
+                        or np.abs(R.T @ R - np.eye(3)).max() > 1e-6:
+                    raise InputError(f"{where}: rig {rid} camera {cid}: R_cam_from_rig is not a rotation")
+                cams[int(cid)] = RigCamera(R, t, bool(cd.get("refine", not known)))
+            ref = int(d.get("ref_camera", next(iter(cams)) if cams else -1))
+            if ref not in cams:
+                raise InputError(f"{where}: rig {rid}: reference camera {ref} is not one of its cameras")
+            r = cams[ref]
+            if np.abs(r.R_cam_from_rig - np.eye(3)).max() > 1e-9 or np.abs(r.t_cam_from_rig).max() > 1e-12:
+                raise InputError(f"{where}: rig {rid}: the reference camera's cam_from_rig must be the identity")
+            cams[ref] = RigCamera(np.eye(3), np.zeros(3), False)
+            rigs[int(rid)] = Rig(ref, cams)
+    except (AttributeError, TypeError, ValueError) as e:
+        raise InputError(f"{where}: malformed rig file ({e})") from None
+    return rigs
 
 
 def _plain(obj):
@@ -184,7 +328,8 @@ def read(path) -> Reconstruction:
             if cid not in cameras:
                 raise InputError(f"{path / 'images.csv'}: image {row['image']} uses unknown camera {cid}")
             R = R_from_quat([row[k] for k in ("qw", "qx", "qy", "qz")])
-            images[row["image"]] = ImagePose(cid, R, np.array([float(row[k]) for k in ("tx", "ty", "tz")]))
+            images[row["image"]] = ImagePose(cid, R, np.array([float(row[k]) for k in ("tx", "ty", "tz")]),
+                                             row.get(FRAME_COLUMN) or None)
         prow = _read_csv(path / "points.csv", POINTS_HEADER[:6])
         orow = _read_csv(path / "observations.csv", OBS_HEADER) if (path / "observations.csv").exists() else []
         track_ids = np.array([int(r["track"]) for r in prow], dtype=int)
@@ -207,5 +352,21 @@ def read(path) -> Reconstruction:
     summary = {}
     if (path / "summary.yaml").exists():
         summary = yaml.safe_load((path / "summary.yaml").read_text()) or {}
+    rigs, frames = {}, {}
+    if (path / "rigs.yaml").exists():
+        try:
+            rigs = rigs_from_dict(yaml.safe_load((path / "rigs.yaml").read_text()), str(path / "rigs.yaml"))
+        except (OSError, yaml.YAMLError) as e:
+            raise InputError(f"cannot read {path / 'rigs.yaml'}: {e}") from None
+    if (path / "frames.csv").exists():
+        try:
+            for row in _read_csv(path / "frames.csv", FRAMES_HEADER):
+                R = R_from_quat([row[k] for k in ("qw", "qx", "qy", "qz")])
+                frames[row["frame"]] = Frame(int(row["rig"]), R, np.array([float(row[k]) for k in ("tx", "ty", "tz")]), {})
+        except (KeyError, TypeError, ValueError) as e:
+            raise InputError(f"{path / 'frames.csv'}: malformed ({e})") from None
+        for name, im in images.items():
+            if im.frame is not None and im.frame in frames:
+                frames[im.frame].images[im.camera] = name
     return Reconstruction(cameras, images, track_ids, pts, colors, err, plane, obs_image, obs_track, obs_px,
-                          summary, stds, cov)
+                          summary, stds, cov, rigs, frames)
