@@ -16,42 +16,14 @@ from scipy.optimize import least_squares
 from calib.camera import so3
 from calib.camera.sphere import SphereCamera, project_in_cam
 from omnisfm.bundle import adjust as bundle
+from omnisfm.sim.scenes import observed_scene
 from omnisfm.bundle import graph, schur
 from omnisfm.bundle.factor import FactorLayout, SphereObservationCache, cam_from_world_from_pose3, pose3_from_cam_from_world
 
 XI, F = 0.9, 300.0
 
 
-@functools.lru_cache(maxsize=None)
-def scene(seed: int, n_images: int = 5, n_points: int = 300):
-    """(camera, poses, points, obs_image, obs_point, exact pixels, z < 0 mask); every point is
-    seen at least twice."""
-    rng = np.random.default_rng(seed)
-    cam = SphereCamera(width=1000, height=1000, xi=XI, fx=F, fy=F, cx=500.0, cy=500.0)
-    poses = []
-    for _ in range(n_images):
-        R_wc = so3.rot_z(rng.uniform(-np.pi, np.pi)) @ so3.exp(rng.normal(0, 0.15, 3))
-        C = rng.uniform(-1, 1, 3) * np.array([1.0, 1.0, 0.3])
-        poses.append((R_wc.T, -R_wc.T @ C))
-    az = rng.uniform(-np.pi, np.pi, n_points)
-    el = np.radians(rng.uniform(-32, 30, n_points))
-    r = rng.uniform(4, 8, n_points)
-    X = np.column_stack([r * np.cos(el) * np.cos(az), r * np.cos(el) * np.sin(az), r * np.sin(el)])
-    oi, op, uv, zneg = [], [], [], []
-    for i, (R, t) in enumerate(poses):
-        xc = X @ R.T + t
-        pr = project_in_cam(cam.params, xc)
-        idx = np.flatnonzero(pr.valid & cam.in_image(pr.pixels))
-        oi.append(np.full(len(idx), i))
-        op.append(idx)
-        uv.append(pr.pixels[idx])
-        zneg.append(xc[idx, 2] < 0)
-    oi, op, uv, zneg = (np.concatenate(a) for a in (oi, op, uv, zneg))
-    seen = np.bincount(op, minlength=n_points) >= 2
-    keep = seen[op]
-    remap = -np.ones(n_points, int)
-    remap[seen] = np.arange(seen.sum())
-    return cam, poses, X[seen], oi[keep], remap[op[keep]], uv[keep], zneg[keep]
+scene = functools.lru_cache(maxsize=None)(observed_scene)
 
 
 def noisy_problem(seed: int, n_images=5, n_points=300, noise=1.0):

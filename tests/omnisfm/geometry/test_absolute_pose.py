@@ -28,24 +28,15 @@ def normalize(v):
     return v / np.linalg.norm(v, axis=-1, keepdims=True)
 
 
-def make_scene(rng, n):
-    R = Rotation.random(random_state=int(rng.integers(1 << 31))).as_matrix()
-    c = rng.normal(size=3)
-    t = -R @ c
-    Xc = normalize(rng.normal(size=(n, 3))) * rng.uniform(2.0, 8.0, size=(n, 1))
-    Xw = (Xc - t) @ R  # R^T (Xc - t)
-    return R, t, normalize(Xc), Xw
-
-
 def rot_err_deg(Ra, Rb):
     return float(np.rad2deg(Rotation.from_matrix(Ra @ Rb.T).magnitude()))
 
 
-def test_p3p_noise_free():
+def test_p3p_noise_free(scenes):
     rng = np.random.default_rng(SEED)
     n_neg = 0
     for _ in range(200):
-        R, t, rays, Xw = make_scene(rng, 3)
+        R, t, rays, Xw = scenes.one_view(rng, 3)
         n_neg += int(np.sum(rays[:, 2] < 0))
         sols = p3p(rays, Xw)
         assert 1 <= len(sols) <= 4
@@ -62,9 +53,9 @@ def test_p3p_collinear_returns_empty():
     assert p3p(rays, Xw) == []
 
 
-def test_estimate_noise_free_exact():
+def test_estimate_noise_free_exact(scenes):
     rng = np.random.default_rng(SEED + 1)
-    R, t, rays, Xw = make_scene(rng, 50)
+    R, t, rays, Xw = scenes.one_view(rng, 50)
     res = estimate_absolute_pose(rays, Xw, AbsolutePoseOptions(ransac=seeded(np.random.default_rng(0))))
     assert res.success, res.message
     assert rot_err_deg(res.R_cam_from_world, R) < 1e-7
@@ -72,10 +63,10 @@ def test_estimate_noise_free_exact():
     assert res.n_inliers == 50 and np.all(res.residuals_deg < 1e-6)
 
 
-def test_estimate_noisy_with_outliers():
+def test_estimate_noisy_with_outliers(scenes):
     rng = np.random.default_rng(SEED + 2)
     n, n_out = 200, 60
-    R, t, rays, Xw = make_scene(rng, n)
+    R, t, rays, Xw = scenes.one_view(rng, n)
     assert 0.35 < np.mean(rays[:, 2] < 0) < 0.65
     rays = perturb(rays, SIGMA, rng)
     out = rng.choice(n, n_out, replace=False)
@@ -102,9 +93,9 @@ def _assert_failed(res):
     return res.message
 
 
-def test_degenerate_cases():
+def test_degenerate_cases(scenes):
     rng = np.random.default_rng(SEED + 3)
-    R, t, rays, Xw = make_scene(rng, 30)
+    R, t, rays, Xw = scenes.one_view(rng, 30)
     assert "too few points" in _assert_failed(estimate_absolute_pose(rays[:3], Xw[:3]))
     # collinear world points
     Xl = np.outer(rng.uniform(1, 5, 30), [1.0, 2.0, 0.5]) + np.array([0.0, 0.0, 3.0])
@@ -120,12 +111,12 @@ def test_degenerate_cases():
     assert "too few inliers" in _assert_failed(estimate_absolute_pose(rr, Xr, opts))
 
 
-def test_antipodal_rays_not_accepted():
+def test_antipodal_rays_not_accepted(scenes):
     # every ray flipped (points behind their rays): the point-reflected scene is
     # a mirror image, so no proper pose explains it and chirality along the
     # rays (P3P depths > 0, angular test) must reject it.
     rng = np.random.default_rng(SEED + 4)
-    R, t, rays, Xw = make_scene(rng, 40)
+    R, t, rays, Xw = scenes.one_view(rng, 40)
     res = estimate_absolute_pose(-rays, Xw, AbsolutePoseOptions(ransac=seeded(np.random.default_rng(0))))
     assert not res.success and "too few inliers" in res.message
     assert res.n_inliers <= 10
@@ -144,7 +135,7 @@ def test_shape_errors():
         p3p(np.ones((4, 3)), np.ones((4, 3)))
 
 
-def test_covariance_weighted_with_pixel_noise():
+def test_covariance_weighted_with_pixel_noise(scenes):
     # seeds SEED+50..: 1 px pixel noise through a catadioptric camera (xi 0.9, f 300), 30 %
     # random outliers; with the rays' covariances the pose is right and, over 10 scenes, at least
     # as accurate (RMS) as with equal angular weights.
@@ -155,7 +146,7 @@ def test_covariance_weighted_with_pixel_noise():
     ew, eu = [], []
     for k in range(10):
         rng = np.random.default_rng(SEED + 50 + k)
-        R, t, rays, Xw = make_scene(rng, 600)
+        R, t, rays, Xw = scenes.one_view(rng, 600)
         px, ok = cam.project(rays)
         ok &= cam.in_image(px, -2)
         px, Xw = px[ok][:200], Xw[ok][:200]

@@ -23,15 +23,6 @@ def normalize(v):
     return v / np.linalg.norm(v, axis=-1, keepdims=True)
 
 
-def make_scene(rng, n, dmin=2.0, dmax=8.0):
-    R = Rotation.from_rotvec(rng.normal(size=3) * 0.3).as_matrix()
-    c2 = normalize(rng.normal(size=3))  # centre of cam2 in cam1, |baseline| = 1
-    t = -R @ c2
-    X1 = normalize(rng.normal(size=(n, 3))) * rng.uniform(dmin, dmax, size=(n, 1))
-    X2 = X1 @ R.T + t
-    return R, t, normalize(X1), normalize(X2)
-
-
 def rot_err_deg(Ra, Rb):
     return float(np.rad2deg(Rotation.from_matrix(Ra @ Rb.T).magnitude()))
 
@@ -46,11 +37,11 @@ def e_distance(E, Et):
     return min(np.linalg.norm(E - Et), np.linalg.norm(E + Et))
 
 
-def test_five_point_noise_free_matches_truth():
+def test_five_point_noise_free_matches_truth(scenes):
     rng = np.random.default_rng(SEED)
     n_neg = 0
     for _ in range(30):
-        R, t, r1, r2 = make_scene(rng, 5)
+        R, t, r1, r2 = scenes.two_view(rng, 5)
         n_neg += int(np.sum(r1[:, 2] < 0))
         Es = essential_five_point(r1, r2)
         assert 1 <= len(Es) <= 10
@@ -63,9 +54,9 @@ def test_five_point_noise_free_matches_truth():
     assert n_neg > 30  # about half of the 150 rays look backwards (z < 0)
 
 
-def test_eight_point_noise_free_and_weights():
+def test_eight_point_noise_free_and_weights(scenes):
     rng = np.random.default_rng(SEED + 1)
-    R, t, r1, r2 = make_scene(rng, 50)
+    R, t, r1, r2 = scenes.two_view(rng, 50)
     Et = essential_from_pose(R, t)
     assert e_distance(essential_eight_point(r1, r2), Et) < 1e-10
     E = essential_eight_point(r1, r2, weights=rng.uniform(0.5, 2.0, 50))
@@ -74,9 +65,9 @@ def test_eight_point_noise_free_and_weights():
     np.testing.assert_allclose(s, [1.0, 1.0, 0.0], atol=1e-12)
 
 
-def test_decompose_essential_chirality_along_rays():
+def test_decompose_essential_chirality_along_rays(scenes):
     rng = np.random.default_rng(SEED + 2)
-    R, t, r1, r2 = make_scene(rng, 100)
+    R, t, r1, r2 = scenes.two_view(rng, 100)
     assert 0.3 < np.mean(r1[:, 2] < 0) < 0.7 and 0.3 < np.mean(r2[:, 2] < 0) < 0.7
     for sign in (1.0, -1.0):
         Rh, th, in_front, cands = decompose_essential(sign * essential_from_pose(R, t), r1, r2)
@@ -89,10 +80,10 @@ def test_decompose_essential_chirality_along_rays():
     assert np.count_nonzero(in_front) < 100
 
 
-def _outlier_scene(seed, sigma):
+def _outlier_scene(scenes, seed, sigma):
     rng = np.random.default_rng(seed)
     n, n_out = 200, 60  # 30 % outliers
-    R, t, r1, r2 = make_scene(rng, n)
+    R, t, r1, r2 = scenes.two_view(rng, n)
     r1 = perturb_rays(r1, sigma, rng)
     r2 = perturb_rays(r2, sigma, rng)
     out = rng.choice(n, n_out, replace=False)
@@ -102,12 +93,12 @@ def _outlier_scene(seed, sigma):
     return R, t, r1, r2, is_out
 
 
-def test_estimate_relative_pose_1px_noise_30pct_outliers():
+def test_estimate_relative_pose_1px_noise_30pct_outliers(scenes):
     # sigma = 1/300 rad per axis.  Note: with 140 inliers the statistical floor
     # (measured with a full two-view bundle adjustment on 20 scenes) is
     # median 0.06 deg rotation / 0.13 deg translation, max 0.13 / 0.43 deg;
     # the bounds below are set from the 40-scene maximum of this estimator.
-    R, t, r1, r2, is_out = _outlier_scene(SEED + 3, SIGMA_1PX)
+    R, t, r1, r2, is_out = _outlier_scene(scenes, SEED + 3, SIGMA_1PX)
     assert 0.35 < np.mean(r1[:, 2] < 0) < 0.65
     opts = RelativePoseOptions(max_angular_error_deg=1.0, ransac=RansacOptions(seed=np.random.default_rng(SEED)))
     res = estimate_relative_pose(r1, r2, opts)
@@ -125,10 +116,10 @@ def test_estimate_relative_pose_1px_noise_30pct_outliers():
     assert 0.7 < np.mean(s**2) / SIGMA_1PX**2 < 1.3
 
 
-def test_estimate_relative_pose_low_noise_tight_bounds():
+def test_estimate_relative_pose_low_noise_tight_bounds(scenes):
     # sigma = 0.001 rad per axis (1 px at f = 1000 px): the brief's bounds
     # rotation < 0.05 deg and translation < 0.2 deg are met here.
-    R, t, r1, r2, is_out = _outlier_scene(SEED + 4, 1e-3)
+    R, t, r1, r2, is_out = _outlier_scene(scenes, SEED + 4, 1e-3)
     opts = RelativePoseOptions(max_angular_error_deg=0.5, ransac=RansacOptions(seed=np.random.default_rng(SEED)))
     res = estimate_relative_pose(r1, r2, opts)
     assert res.success, res.message
@@ -138,9 +129,9 @@ def test_estimate_relative_pose_low_noise_tight_bounds():
     assert np.count_nonzero(res.inlier_mask & ~is_out) >= 135
 
 
-def test_estimate_relative_pose_noise_free_both_solvers():
+def test_estimate_relative_pose_noise_free_both_solvers(scenes):
     rng = np.random.default_rng(SEED + 5)
-    R, t, r1, r2 = make_scene(rng, 60)
+    R, t, r1, r2 = scenes.two_view(rng, 60)
     for solver in ("five_point", "eight_point"):
         res = estimate_relative_pose(
             r1, r2, RelativePoseOptions(minimal_solver=solver, ransac=RansacOptions(seed=np.random.default_rng(1)))
@@ -151,8 +142,8 @@ def test_estimate_relative_pose_noise_free_both_solvers():
         assert res.n_inliers == 60
 
 
-def test_reproducible_with_seed():
-    R, t, r1, r2, _ = _outlier_scene(SEED + 6, SIGMA_1PX)
+def test_reproducible_with_seed(scenes):
+    R, t, r1, r2, _ = _outlier_scene(scenes, SEED + 6, SIGMA_1PX)
     a = estimate_relative_pose(r1, r2, RelativePoseOptions(max_angular_error_deg=1.0, ransac=RansacOptions(seed=7)))
     b = estimate_relative_pose(r1, r2, RelativePoseOptions(max_angular_error_deg=1.0, ransac=RansacOptions(seed=7)))
     np.testing.assert_array_equal(a.R_cam2_from_cam1, b.R_cam2_from_cam1)
@@ -167,9 +158,9 @@ def _assert_failed(res):
     return res.message
 
 
-def test_degenerate_too_few_matches():
+def test_degenerate_too_few_matches(scenes):
     rng = np.random.default_rng(SEED + 7)
-    _, _, r1, r2 = make_scene(rng, 7)
+    _, _, r1, r2 = scenes.two_view(rng, 7)
     msg = _assert_failed(estimate_relative_pose(r1[:4], r2[:4]))
     assert "too few matches" in msg
     msg = _assert_failed(estimate_relative_pose(r1, r2, RelativePoseOptions(minimal_solver="eight_point")))
@@ -208,9 +199,9 @@ def test_degenerate_all_outliers():
     assert "too few inliers" in msg
 
 
-def test_degenerate_nan_input():
+def test_degenerate_nan_input(scenes):
     rng = np.random.default_rng(SEED + 11)
-    _, _, r1, r2 = make_scene(rng, 50)
+    _, _, r1, r2 = scenes.two_view(rng, 50)
     r1[3, 1] = np.nan
     assert "NaN" in _assert_failed(estimate_relative_pose(r1, r2))
 
@@ -224,11 +215,11 @@ def test_shape_errors_raise_value_error_with_shapes():
         essential_five_point(np.ones((4, 3)), np.ones((4, 3)))
 
 
-def test_antipodal_partner_rays_rejected_by_chirality():
+def test_antipodal_partner_rays_rejected_by_chirality(scenes):
     # r2 -> -r2 leaves the epipolar error at exactly zero; only chirality
     # along the rays (positive midpoint depths) can reject these matches.
     rng = np.random.default_rng(SEED + 12)
-    R, t, r1, r2 = make_scene(rng, 100)
+    R, t, r1, r2 = scenes.two_view(rng, 100)
     r2 = r2.copy()
     r2[:15] *= -1.0
     res = estimate_relative_pose(r1, r2, RelativePoseOptions(ransac=RansacOptions(seed=np.random.default_rng(0))))

@@ -29,19 +29,10 @@ def perturb(rays, sigma, rng):
     return np.cos(th) * rays + np.sin(th) * v
 
 
-def make_scene(rng, n, v, dmin=2.0, dmax=5.0):
-    R = Rotation.random(v, random_state=int(rng.integers(1 << 31))).as_matrix()
-    C = rng.normal(size=(v, 3))
-    t = -np.einsum("vij,vj->vi", R, C)
-    X = normalize(rng.normal(size=(n, 3))) * rng.uniform(dmin, dmax, size=(n, 1))
-    P = np.einsum("vij,nj->nvi", R, X) + t
-    return R, t, C, X, normalize(P)
-
-
 @pytest.mark.parametrize("v", [2, 3, 5])
-def test_noise_free_exact_all_methods(v):
+def test_noise_free_exact_all_methods(scenes, v):
     rng = np.random.default_rng(SEED + v)
-    R, t, C, X, rays = make_scene(rng, 300, v)
+    R, t, C, X, rays = scenes.multi_view(rng, 300, v)
     assert 0.35 < np.mean(rays[..., 2] < 0) < 0.65  # rays behind the image plane
     for method in ("linear", "midpoint"):
         res = triangulate(rays, R, t, TriangulationOptions(method=method, min_angle_deg=0.5))
@@ -58,9 +49,9 @@ def test_noise_free_exact_all_methods(v):
     np.testing.assert_allclose(triangulate_midpoint(dirs_world[0], C), X[0], atol=1e-9)
 
 
-def test_refine_point_converges_from_perturbed_start():
+def test_refine_point_converges_from_perturbed_start(scenes):
     rng = np.random.default_rng(SEED)
-    R, t, C, X, rays = make_scene(rng, 20, 3)
+    R, t, C, X, rays = scenes.multi_view(rng, 20, 3)
     for i in range(20):
         X0 = X[i] + rng.normal(scale=0.1, size=3)
         Xr = refine_point(X0, rays[i], R, t)
@@ -76,9 +67,9 @@ def test_angular_residual_norm_is_the_angle():
     np.testing.assert_allclose(np.linalg.norm(f, axis=1), ang, atol=1e-12)
 
 
-def test_point_behind_a_ray_rejected():
+def test_point_behind_a_ray_rejected(scenes):
     rng = np.random.default_rng(SEED + 10)
-    R, t, C, X, rays = make_scene(rng, 50, 3)
+    R, t, C, X, rays = scenes.multi_view(rng, 50, 3)
     bad = rays.copy()
     bad[:25, 1] *= -1.0  # antipodal ray: same line, opposite direction
     res = triangulate(bad, R, t)
@@ -102,9 +93,9 @@ def test_small_angle_rejected():
     assert np.all(res.success | (res.reason == "behind a ray"))
 
 
-def test_large_error_rejected():
+def test_large_error_rejected(scenes):
     rng = np.random.default_rng(SEED + 12)
-    R, t, C, X, rays = make_scene(rng, 30, 3)
+    R, t, C, X, rays = scenes.multi_view(rng, 30, 3)
     rays = rays.copy()
     rays[:, 2] = perturb(rays[:, 2], np.deg2rad(3.0), rng)  # 3 deg noise in one view
     res = triangulate(rays, R, t, TriangulationOptions(max_error_deg=0.5))
@@ -114,9 +105,9 @@ def test_large_error_rejected():
 
 
 @pytest.mark.parametrize("v", [2, 3])
-def test_covariance_consistent_with_noise(v):
+def test_covariance_consistent_with_noise(scenes, v):
     rng = np.random.default_rng(SEED + 20 + v)
-    R, t, C, X, rays = make_scene(rng, 500, v)
+    R, t, C, X, rays = scenes.multi_view(rng, 500, v)
     noisy = perturb(rays, SIGMA, rng)
     opts = TriangulationOptions(sigma_rad=SIGMA, max_error_deg=1.0, min_angle_deg=2.0)
     res = triangulate(noisy, R, t, opts)
@@ -132,9 +123,9 @@ def test_covariance_consistent_with_noise(v):
     assert np.all(np.isfinite(res.covariance[ok]))
 
 
-def test_tracks_of_varying_length_and_point_accessor():
+def test_tracks_of_varying_length_and_point_accessor(scenes):
     rng = np.random.default_rng(SEED + 30)
-    R, t, C, X, rays = make_scene(rng, 10, 4)
+    R, t, C, X, rays = scenes.multi_view(rng, 10, 4)
     tracks = [(np.arange(2 + i % 3), rays[i, : 2 + i % 3]) for i in range(10)]
     tracks.append((np.array([1]), rays[0, 1:2]))  # single view
     res = triangulate_tracks(tracks, R, t)
@@ -144,9 +135,9 @@ def test_tracks_of_varying_length_and_point_accessor():
     assert p.success and p.reason == "ok" and p.covariance.shape == (3, 3)
 
 
-def test_non_finite_and_shape_errors():
+def test_non_finite_and_shape_errors(scenes):
     rng = np.random.default_rng(SEED + 31)
-    R, t, C, X, rays = make_scene(rng, 5, 2)
+    R, t, C, X, rays = scenes.multi_view(rng, 5, 2)
     rays = rays.copy()
     rays[2, 0, 0] = np.nan
     res = triangulate(rays, R, t)
@@ -159,7 +150,7 @@ def test_non_finite_and_shape_errors():
 
 
 @pytest.mark.parametrize("v", [2, 3])
-def test_covariance_from_pixel_noise(v):
+def test_covariance_from_pixel_noise(scenes, v):
     # seed SEED+40+v: 1 px pixel noise through a catadioptric camera (xi 0.9, f 300), where one
     # pixel spans 0.36 deg at the centre and ~0.1 deg at the rim. With the rays' covariances the
     # point covariances match the errors (Mahalanobis^2 ~ chi^2 with 3 dof) and the points are at
@@ -170,7 +161,7 @@ def test_covariance_from_pixel_noise(v):
 
     cam = SphereCamera(width=1000, height=1000, xi=0.9, fx=300.0, fy=300.0, cx=500.0, cy=500.0)
     rng = np.random.default_rng(SEED + 40 + v)
-    R, t, C, X, _ = make_scene(rng, 1500, v)
+    R, t, C, X, _ = scenes.multi_view(rng, 1500, v)
     P = np.einsum("vij,nj->nvi", R, X) + t
     px, ok = cam.project(P.reshape(-1, 3))
     ok &= cam.in_image(px, -5)

@@ -1,22 +1,10 @@
 """Matching primitives: ratio/mutual descriptor matching and guided matching on rays (seeded)."""
 import numpy as np
 
-from calib.camera import so3
 from omnisfm.sfm.features import _one_to_one, guided_matches, match_descriptors
 from omnisfm.geometry.relative_pose import essential_from_pose
 
 SEED = 23
-
-
-def _pair(rng, n=300):
-    X = rng.normal(size=(n, 3))
-    X = X / np.linalg.norm(X, axis=1, keepdims=True) * rng.uniform(2, 6, size=(n, 1))
-    R, t = so3.exp(rng.normal(size=3) * 0.3), np.array([0.4, -0.1, 0.2])
-    r1 = X / np.linalg.norm(X, axis=1, keepdims=True)
-    x2 = X @ R.T + t
-    r2 = x2 / np.linalg.norm(x2, axis=1, keepdims=True)
-    d = rng.normal(size=(n, 128)).astype(np.float32)
-    return r1, r2, d, R, t
 
 
 def test_descriptor_matching_is_mutual_with_ratio():
@@ -29,9 +17,10 @@ def test_descriptor_matching_is_mutual_with_ratio():
     assert len(match_descriptors(d1[:1], d2)) == 0
 
 
-def test_guided_matches_recover_true_pairs_behind_the_image_plane():
+def test_guided_matches_recover_true_pairs_behind_the_image_plane(scenes):
     rng = np.random.default_rng(SEED)
-    r1, r2, d, R, t = _pair(rng)
+    R, t, r1, r2 = scenes.two_view(rng, 300, 2.0, 6.0)
+    d = rng.normal(size=(len(r1), 128)).astype(np.float32)
     assert (r1[:, 2] < 0).mean() > 0.3
     perm = rng.permutation(len(r2))
     d2 = d[perm] + rng.normal(scale=0.3, size=d.shape).astype(np.float32)
