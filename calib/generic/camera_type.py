@@ -1,0 +1,343 @@
+"""Camera-type detection: is a camera central, axial or non-central? (Ramalingam and Sturm 2017,
+Sect. 8 and Table 6: the rank deficiencies of the calibration tensors tell the camera type.)
+
+Input: correspondences ``points`` (n, V >= 3, 3), the object point that sample i sees in view v,
+in view v's object frame (metres); a planar object has Z = 0 in every view.
+
+What is computed, per model (``central``, ``axial``, ``non-central``):
+
+1. The linear algorithm of that model and the null-space dimension of its tensors (the paper's
+   Table 6 evidence, ``ModelEvidence.null_dim`` / ``n_coefficients``):
+   3D objects: central ``calibrate_central_3d`` (Table 5, V and W, 12 coefficients each), axial
+   ``calibrate_axial`` (eq. 8, 16 coefficients), non-central ``calibrate_noncentral_3d`` (Table 3,
+   30 coefficients each); planar objects: central ``calibrate_central_planar`` (homographies, 9),
+   axial ``axial_planar_two_view`` (eq. 9, 9 coefficients; the paper gives no full axial
+   calibration from planes, so the axial model is initialised from the other models' results),
+   non-central ``calibrate_noncentral_planar`` (Sect. 2.4, 14 coefficients). The linear
+   algorithms use views 0..2 (0..1 for the two-view tensors).
+2. A ray-point bundle adjustment (Sect. 7, ``raybundle.refine_rays``) of the motions and rays
+   under that model's constraint (rays through one centre / meeting one axis / free), started from
+   every usable linear result converted to the model (its rays constrained), and from the
+   refined next simpler model (a central solution is an axial one with any axis through its
+   centre, an axial solution a non-central one), so that the residuals are nested:
+   S_central >= S_axial >= S_non-central up to the optimiser's tolerance.
+   ``ModelEvidence.rss`` is the sum of squared point-to-ray distances (m^2), ``rms`` its RMS.
+
+Decision statistic (why not the ranks alone): with noise no singular value is zero and a rank
+decision needs a threshold on a singular-value gap that depends on the noise level, the scaling of
+the tensors' monomials and the number of samples; worse, the null-space dimension does not order
+the models (Table 6: the non-central tensor of exact central data has a 5-dimensional null space,
+so the non-central algorithm fails on the camera type it should also accept). Residuals of the
+refined models are in metres and nested, so the decision is a model selection on them: the
+Bayesian information criterion with the noise variance estimated from the most general model,
+
+    sigma^2 = S_nc / (m - p_nc),     BIC_k = S_k / sigma^2 + p_k log(m),
+
+m = 2 n V the number of residuals (a point's distance to its ray has two components), p_k the
+model's parameter count: 6 (V - 1) motion parameters plus central 3 + 2 n (centre, directions),
+axial 4 + 3 n (Pluecker axis, foot point and direction per ray), non-central 4 n. The verdict is
+the model of smallest BIC. Under a simpler true model the extra parameters reduce S by about
+sigma^2 per parameter, far below the log(m) (about 7 for a few hundred samples) they cost, so the
+criterion tolerates a misestimated noise variance (in-plane noise of a planar object gives
+point-to-ray distances of unequal variance) by a factor of several; a model whose constraint is
+violated by more than the noise raises S_k by (violation / sigma)^2 per residual. This is Torr's
+GRIC idea (Torr 1998) in its plain BIC form; no threshold depends on the noise level, which is
+estimated from the data. When the most general model leaves no redundancy (m <= p_nc) the noise
+cannot be estimated and the verdict is the simplest model whose RMS residual is below
+``CameraTypeOptions.min_sigma``.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from calib.errors import InputError
+from calib.generic.axial import AxialOptions, axial_planar_two_view, axial_rank, calibrate_axial
+from calib.generic.central import CentralOptions, calibrate_central_3d, calibrate_central_planar
+from calib.generic.noncentral import (
+    NonCentralOptions,
+    calibrate_noncentral_3d,
+    calibrate_noncentral_planar,
+    noncentral_tensor_fits,
+)
+from calib.generic.raybundle import RayBundleOptions, closest_point_to_rays, refine_rays
+from calib.generic.result import GenericCalibration, TensorFit, point_ray_distances, points_to_ref
+
+__all__ = ["MODELS", "CameraTypeOptions", "ModelEvidence", "CameraTypeResult", "detect_camera_type",
+           "check_correspondences", "is_planar", "fit_model", "axis_from_rays", "model_parameters",
+           "calibrate_model"]
+
+log = logging.getLogger(__name__)
+
+MODELS = ("central", "axial", "non-central")
+
+
+@dataclass(frozen=True, kw_only=True)
+class CameraTypeOptions:
+    """max_nfev: function evaluations of each ray bundle adjustment. planar_tol: |Z| at or below
+    planar_tol times the points' extent counts as planar. rel_tol: singular values at or below
+    rel_tol times the largest count as zero in the reported null-space dimensions (exact data; with
+    noise they are 0). min_sigma: noise floor (metres) used only when the noise cannot be estimated
+    (no redundancy in the non-central model). dense_max_params: passed to RayBundleOptions (0: the
+    sparse LSMR trust-region steps, much faster than dense SVD steps for a few hundred rays)."""
+
+    max_nfev: int = 60
+    planar_tol: float = 1e-9
+    rel_tol: float = 1e-9
+    min_sigma: float = 1e-9
+    dense_max_params: int = 0
+
+
+@dataclass(frozen=True)
+class ModelEvidence:
+    """Evidence for one model. model: "central" | "axial" | "non-central". linear_ok, linear_reason:
+    did the model's linear algorithm succeed (and why not). null_dim, n_coefficients: the
+    null-space dimension of the model's tensor (for several tensors the largest) out of its number
+    of coefficients (Table 6's r/n); smallest_sv: its smallest singular value relative to the
+    largest. n_params: parameters of the refined model; rss (m^2), rms (m): residual of the refined
+    model (NaN if it could not be fitted); bic: the decision statistic (see the module docstring).
+    calibration: the refined GenericCalibration (None if it could not be fitted)."""
+
+    model: str
+    linear_ok: bool
+    linear_reason: str
+    null_dim: int
+    n_coefficients: int
+    smallest_sv: float
+    n_params: int
+    rss: float
+    rms: float
+    bic: float
+    calibration: GenericCalibration | None = field(default=None, repr=False)
+
+
+@dataclass(frozen=True)
+class CameraTypeResult:
+    """verdict: "central" | "axial" | "non-central". planar: planar object. n_samples, n_views.
+    sigma: estimated noise (metres, RMS per residual component). n_residuals: m = 2 n V.
+    evidence: one ModelEvidence per model, in MODELS order."""
+
+    verdict: str
+    planar: bool
+    n_samples: int
+    n_views: int
+    sigma: float
+    n_residuals: int
+    evidence: tuple[ModelEvidence, ...]
+
+    def model(self, name: str) -> ModelEvidence:
+        for e in self.evidence:
+            if e.model == name:
+                return e
+        raise KeyError(name)
+
+
+def is_planar(points: np.ndarray, tol: float = 1e-9) -> bool:
+    """True if column 2 (Z) of points (n, V, 3) is 0 within tol times the points' extent in every
+    view; InputError if some views are planar and others not."""
+    P = np.asarray(points, float)
+    ext = max(float(np.abs(P).max(initial=0.0)), 1e-300)
+    flat = np.all(np.abs(P[:, :, 2]) <= tol * ext, axis=0)
+    if np.all(flat):
+        return True
+    if np.any(flat):
+        raise InputError(f"correspondences mix planar views (Z = 0: views {np.flatnonzero(flat).tolist()}) "
+                         f"and 3D views ({np.flatnonzero(~flat).tolist()})")
+    return False
+
+
+def check_correspondences(points: np.ndarray, where: str, min_views: int = 3) -> np.ndarray:
+    """points as float (n, V, 3); InputError (one line) for a wrong shape, fewer than min_views
+    views, non-finite values or mixed planar and 3D views."""
+    P = np.asarray(points, dtype=float)
+    if P.ndim != 3 or P.shape[2] != 3 or P.shape[0] < 1:
+        raise InputError(f"{where}: points must have shape (n, V, 3), got {P.shape}")
+    if P.shape[1] < min_views:
+        raise InputError(f"{where}: need at least {min_views} views of the object, got {P.shape[1]}")
+    if not np.all(np.isfinite(P)):
+        raise InputError(f"{where}: points {P.shape} contain non-finite values")
+    is_planar(P)
+    return P
+
+
+def model_parameters(model: str, n: int, V: int) -> int:
+    """Parameters of a refined model: 6 (V - 1) for the motions plus central 3 + 2 n, axial
+    4 + 3 n, non-central 4 n."""
+    per = {"central": 3 + 2 * n, "axial": 4 + 3 * n, "non-central": 4 * n}
+    if model not in per:
+        raise InputError(f"model must be one of {MODELS}, got {model!r}")
+    return 6 * (V - 1) + per[model]
+
+
+def axis_from_rays(origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The line meeting the rays (origins (n, 3), unit directions (n, 3)) best, linearly: the
+    Pluecker line (a, m) with a . (o_i x u_i) + m . u_i = 0 for all i (two lines meet iff their
+    reciprocal product vanishes), the smallest right singular vector, with the constraint
+    a . m = 0 enforced by removing m's component along a. Returns (point (3,), unit direction (3,)),
+    the point being the line's point closest to the origin."""
+    o = np.asarray(origins, float)
+    u = np.asarray(directions, float)
+    A = np.concatenate([np.cross(o, u), u], axis=1)
+    scale = max(float(np.sqrt(np.mean(np.sum(o * o, axis=1)))), 1e-12)
+    A[:, :3] /= scale       # m has the units of a length: balance the columns
+    _, _, Vt = np.linalg.svd(A, full_matrices=False)
+    a, m = Vt[-1, :3], Vt[-1, 3:] * scale
+    na = float(np.linalg.norm(a))
+    if na < 1e-12:
+        return closest_point_to_rays(o, u), np.array([0.0, 0.0, 1.0])
+    a, m = a / na, m / na
+    m = m - (m @ a) * a
+    return np.cross(a, m), a
+
+
+def _as_model(cal: GenericCalibration, model: str, P: np.ndarray) -> GenericCalibration:
+    """A calibration converted to ``model``'s ray constraint, as the start of a ray bundle
+    adjustment: central rays through the point closest to the rays, axial rays meeting the line
+    that meets them best (a central calibration: the line through its centre along the principal
+    axis of its ray directions), non-central rays unchanged."""
+    o, u = cal.origins, cal.directions
+    if model == "non-central":
+        return replace(cal, kind=model)
+    if model == "central":
+        c = cal.centre if cal.centre is not None else closest_point_to_rays(o, u)
+        return replace(cal, kind=model, centre=np.asarray(c, float))
+    if cal.kind == "axial" and cal.axis_point is not None:
+        return replace(cal, kind=model)
+    if cal.kind == "central":
+        c = cal.centre if cal.centre is not None else closest_point_to_rays(o, u)
+        _, _, Vt = np.linalg.svd(u - u.mean(axis=0), full_matrices=False)
+        return replace(cal, kind=model, axis_point=np.asarray(c, float), axis_dir=Vt[-1])
+    p, a = axis_from_rays(o, u)
+    return replace(cal, kind=model, axis_point=p, axis_dir=a)
+
+
+def fit_model(points: np.ndarray, model: str, inits, options: RayBundleOptions) -> GenericCalibration | None:
+    """Refine ``model`` on points (n, V, 3) from each successful initial calibration of ``inits``
+    (converted with its rays constrained to the model) by the ray bundle adjustment; the result of
+    lowest RMS, or None when no initial calibration is usable."""
+    best = None
+    for cal in inits:
+        if cal is None or not cal.ok:
+            continue
+        try:
+            res = refine_rays(points, _as_model(cal, model, points), replace(options, kind=model))
+        except (InputError, np.linalg.LinAlgError, ValueError) as e:  # degenerate start
+            log.info("ray bundle (%s) from a %s start failed: %s", model, cal.kind, e)
+            continue
+        c = res.calibration
+        if np.isfinite(c.rms_distance) and (best is None or c.rms_distance < best.rms_distance):
+            best = c
+    return best
+
+
+def _fit_summary(fits) -> tuple[int, int, float]:
+    fits = [f for f in fits if isinstance(f, TensorFit)]
+    if not fits:
+        return -1, 0, float("nan")
+    worst = max(fits, key=lambda f: (f.null_dim, -f.singular_values[-1]))
+    s = worst.singular_values
+    return int(worst.null_dim), int(worst.n_coefficients), float(s[-1] / s[0]) if s[0] > 0 else float("nan")
+
+
+def _linear_3d(P3, rel_tol):
+    """Linear results and tensor fits of the three models on three views of a 3D object."""
+    central = calibrate_central_3d(P3, CentralOptions(rel_tol=rel_tol))
+    ax_fit = axial_rank(P3, planar=False, options=AxialOptions(rel_tol=rel_tol))
+    axial = calibrate_axial(P3, AxialOptions(rel_tol=rel_tol)) if ax_fit.null_dim <= 1 else \
+        GenericCalibration.failure(f"the tensor of eq. 8 has a null space of dimension {ax_fit.null_dim}", "axial")
+    nc = calibrate_noncentral_3d(P3, NonCentralOptions(rel_tol=rel_tol))
+    nc_fits = nc.fits or noncentral_tensor_fits(P3, "3d", NonCentralOptions(rel_tol=rel_tol))
+    return {"central": (central, central.fits), "axial": (axial, (ax_fit,)), "non-central": (nc, nc_fits)}
+
+
+def _linear_planar(P3, rel_tol):
+    """Linear results and tensor fits of the three models on three views of a planar object."""
+    central = calibrate_central_planar(P3, CentralOptions(rel_tol=rel_tol))
+    two = axial_planar_two_view(P3, AxialOptions(rel_tol=rel_tol))
+    ax_fit = two.fit if two.fit is not None else axial_rank(P3, planar=True, options=AxialOptions(rel_tol=rel_tol))
+    axial = GenericCalibration.failure("no linear axial calibration from planes (Sect. 6.1 gives only the "
+                                       "axis' piercing points); started from the other models", "axial")
+    nc = calibrate_noncentral_planar(P3, NonCentralOptions(rel_tol=rel_tol))
+    nc_fits = nc.fits or noncentral_tensor_fits(P3, "planar", NonCentralOptions(rel_tol=rel_tol))
+    nc_fits = tuple(nc_fits)[:2]  # V and W alone (14 coefficients), as Table 6
+    reason = two.reason if not two.ok else axial.reason
+    return {"central": (central, central.fits), "axial": (replace(axial, reason=reason), (ax_fit,)),
+            "non-central": (nc, nc_fits)}
+
+
+def detect_camera_type(points: np.ndarray, options: CameraTypeOptions = CameraTypeOptions()) -> CameraTypeResult:
+    """Decide whether correspondences points (n, V >= 3, 3) (metres, each view's object frame;
+    planar objects with Z = 0) come from a central, axial or non-central camera (module
+    docstring: linear algorithms, ray bundle adjustment per model, BIC). InputError on bad input.
+    """
+    P = check_correspondences(points, "detect_camera_type")
+    n, V, _ = P.shape
+    planar = is_planar(P, options.planar_tol)
+    P3 = P[:, :3]
+    linear = (_linear_planar if planar else _linear_3d)(P3, options.rel_tol)
+    ba = RayBundleOptions(max_nfev=options.max_nfev, dense_max_params=options.dense_max_params)
+    all_linear = [linear[k][0] for k in MODELS]
+    refined: dict[str, GenericCalibration | None] = {}
+    refined["central"] = fit_model(P, "central", all_linear, ba)
+    refined["axial"] = fit_model(P, "axial", [linear["axial"][0], refined["central"], linear["non-central"][0]], ba)
+    refined["non-central"] = fit_model(P, "non-central", [linear["non-central"][0], refined["axial"]], ba)
+    m = 2 * n * V
+    rss = {}
+    for k in MODELS:
+        c = refined[k]
+        if c is None:
+            rss[k] = float("nan")
+            continue
+        Pr = points_to_ref(P, c.R_obj_from_ref, c.t_obj_from_ref)
+        rss[k] = float(np.sum(point_ray_distances(Pr, c.origins, c.directions) ** 2))
+    p = {k: model_parameters(k, n, V) for k in MODELS}
+    dof = m - p["non-central"]
+    if dof > 0 and np.isfinite(rss["non-central"]):
+        sigma = float(np.sqrt(max(rss["non-central"] / dof, options.min_sigma ** 2)))
+    else:
+        sigma = float(options.min_sigma)
+    bic = {k: (rss[k] / sigma ** 2 + p[k] * np.log(m)) if np.isfinite(rss[k]) else float("inf") for k in MODELS}
+    if dof > 0:
+        verdict = min(MODELS, key=lambda k: bic[k])
+    else:
+        ok = [k for k in MODELS if np.isfinite(rss[k]) and np.sqrt(rss[k] / m) <= options.min_sigma]
+        verdict = ok[0] if ok else "non-central"
+    evidence = []
+    for k in MODELS:
+        cal, fits = linear[k]
+        nd, nc_, sv = _fit_summary(fits)
+        r = rss[k]
+        evidence.append(ModelEvidence(model=k, linear_ok=bool(cal.ok), linear_reason=cal.reason,
+                                      null_dim=nd, n_coefficients=nc_, smallest_sv=sv, n_params=p[k],
+                                      rss=r, rms=float(np.sqrt(r / m)) if np.isfinite(r) else float("nan"),
+                                      bic=float(bic[k]), calibration=refined[k]))
+    log.info("camera type: %s (sigma %.3g m; BIC %s)", verdict, sigma,
+             ", ".join(f"{k} {bic[k]:.1f}" for k in MODELS))
+    return CameraTypeResult(verdict=verdict, planar=planar, n_samples=n, n_views=V, sigma=sigma,
+                            n_residuals=m, evidence=tuple(evidence))
+
+
+def calibrate_model(points: np.ndarray, model: str,
+                    options: CameraTypeOptions = CameraTypeOptions()) -> GenericCalibration:
+    """Calibrate ``model`` ("central" | "axial" | "non-central") from points (n, V >= 3, 3)
+    (metres, each view's object frame; planar objects with Z = 0): the model's linear algorithm
+    on views 0..2 and the ray bundle adjustment (Sect. 7) on all views, started from the model's
+    own linear result and, when it fails or the data need it, from the other models' linear
+    results with their rays constrained to the model (as in ``detect_camera_type``). Returns the
+    refined GenericCalibration (frame: the first view's object frame), or a failure (ok False) when
+    no linear algorithm gave a start."""
+    if model not in MODELS:
+        raise InputError(f"calibrate_model: model must be one of {MODELS}, got {model!r}")
+    P = check_correspondences(points, "calibrate_model")
+    planar = is_planar(P, options.planar_tol)
+    linear = (_linear_planar if planar else _linear_3d)(P[:, :3], options.rel_tol)
+    ba = RayBundleOptions(max_nfev=max(options.max_nfev, 100), dense_max_params=options.dense_max_params)
+    own = linear[model][0]
+    inits = [own] + [linear[k][0] for k in MODELS if k != model]
+    cal = fit_model(P, model, inits, ba)
+    if cal is None:
+        reasons = "; ".join(f"{k}: {linear[k][0].reason}" for k in MODELS)
+        return GenericCalibration.failure(f"no linear algorithm gave a start ({reasons})", model)
+    return cal
