@@ -9,12 +9,25 @@ nearly the same effect on the image and cannot be estimated together (Puig et al
 Table 3); with distortion on, the default is radial-tangential, which is what cv2.omnidir and
 OpenCV users expect and which also absorbs small tilts. Tilt is available with no or radial
 distortion only.
+
+Uncertainty: the covariance of the estimate is the Gauss-Newton one, Cov = s^2 (J^T J)^-1 at the
+optimum. By default s is the a-posteriori noise estimate sigma0 = sqrt(2 F / r) (F the cost
+0.5 sum |r_k|^2, r = n_residuals - n_parameters the redundancy; the a-posteriori variance factor
+of photogrammetry, e.g. Foerstner and Wrobel 2016, Sect. 4.2.3); with `sigma_known` it is the
+given `sigma_px`.
+
+Degenerate lens models: `fixed` holds intrinsics at given values (not estimated). When strongly
+correlated parameters form a group (correlation_warnings), `suggest_fixes` finds the parameters
+whose fixing decorrelates the group (from the marginal information of the intrinsics,
+Cov_rest|fixed = (Lambda_rest,rest)^-1) and re-runs the calibration with them fixed to report its
+RMS (CalibrationResult.suggestions).
 """
 from __future__ import annotations
 
 import enum
 import logging
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
@@ -53,10 +66,21 @@ class CalibrationOptions:
     loss: Loss = Loss.LINEAR
     loss_scale_px: float = 2.0
     max_iterations: int = 300
+    fixed: Mapping[str, float] = field(default_factory=dict)  # name -> value held (not estimated)
+    sigma_px: float = 1.0  # the pixel noise, used for the covariances with sigma_known
+    sigma_known: bool = False  # False: the covariances are scaled by the estimated sigma0
+    suggest_fixes: bool = True  # on a correlated group: which parameters to fix, and the RMS then
 
     def __post_init__(self):
         if self.width <= 0 or self.height <= 0:
             raise InputError(f"image size must be positive, got {self.width} x {self.height}")
+        bad = [n for n in self.fixed if n not in INTRINSIC_NAMES]
+        if bad:
+            raise InputError(f"cannot fix unknown intrinsic(s) {', '.join(bad)}; choose from {', '.join(INTRINSIC_NAMES)}")
+        if not all(np.isfinite(float(v)) for v in self.fixed.values()):
+            raise InputError("fixed intrinsics need finite values")
+        if not self.sigma_px > 0:
+            raise InputError(f"the pixel noise must be positive, got {self.sigma_px}")
         if self.tilt and self.distortion is Distortion.RADTAN:
             raise InputError("tilt and tangential distortion cannot be estimated together (Puig et al. 2011, Sect. 5.2): "
                              "use --distortion radial or none with --tilt")
@@ -72,6 +96,7 @@ class CalibrationOptions:
             free |= {"p1", "p2"}
         if self.tilt:
             free |= {"tilt_x", "tilt_y"}
+        free -= set(self.fixed)
         return np.array([n in free for n in INTRINSIC_NAMES])
 
 
@@ -81,6 +106,17 @@ class ImageResult:
     t_cam_from_world: np.ndarray
     rms_px: float
     n_points: int
+
+
+@dataclass(frozen=True)
+class FixSuggestion:
+    """Parameters to fix (name -> value) that decorrelate a group, and the RMS of the calibration
+    re-run with them fixed (NaN when that re-run failed; `message` then says why)."""
+    group: tuple[str, ...]
+    fix: dict[str, float]
+    rms_px: float
+    max_correlation: float  # the largest remaining correlation in the group, predicted
+    message: str = ""
 
 
 @dataclass(frozen=True)
@@ -96,6 +132,11 @@ class CalibrationResult:
     cost_history: list[float]  # 0.5 * sum of squared residuals (robust cost), initial then per iteration
     warnings: list[str] = field(default_factory=list)
     iterations: int = 0
+    sigma0_px: float = float("nan")  # a-posteriori noise estimate sqrt(2 cost / redundancy)
+    redundancy: int = 0  # n_residuals - n_parameters
+    sigma_known: bool = False  # the covariances use options.sigma_px instead of sigma0
+    fixed: dict[str, float] = field(default_factory=dict)  # held at these values
+    suggestions: list[FixSuggestion] = field(default_factory=list)
 
 
 @dataclass(frozen=True)
@@ -270,10 +311,10 @@ def _initialise(views: list[_View], width: int, height: int):
     return cam0, [inits[i][1] for i in range(len(views))]
 
 
-def correlation_warnings(corr: np.ndarray, names) -> list[str]:
-    """One warning per group of parameters linked by correlations above CORRELATION_WARNING
-    (connected components), naming the strongest pair."""
-    n = len(names)
+def correlated_groups(corr: np.ndarray) -> list[list[int]]:
+    """Groups of parameters linked by correlations above CORRELATION_WARNING (connected
+    components), as sorted index lists."""
+    n = len(corr)
     strong = np.abs(np.nan_to_num(corr)) > CORRELATION_WARNING
     np.fill_diagonal(strong, False)
     seen, out = set(), []
@@ -287,7 +328,15 @@ def correlation_warnings(corr: np.ndarray, names) -> list[str]:
                 group.add(k)
                 stack += list(np.flatnonzero(strong[k]))
         seen |= group
-        g = sorted(group)
+        out.append(sorted(int(k) for k in group))
+    return out
+
+
+def correlation_warnings(corr: np.ndarray, names) -> list[str]:
+    """One warning per group of parameters linked by correlations above CORRELATION_WARNING
+    (correlated_groups), naming the strongest pair."""
+    out = []
+    for g in correlated_groups(corr):
         sub = np.abs(np.nan_to_num(corr))[np.ix_(g, g)] - np.eye(len(g))
         a, b = np.unravel_index(np.argmax(sub), sub.shape)
         pair = f"{names[g[a]]}-{names[g[b]]} {corr[g[a], g[b]]:+.3f}"
@@ -298,6 +347,80 @@ def correlation_warnings(corr: np.ndarray, names) -> list[str]:
             out.append(f"{', '.join(names[k] for k in g)} are correlated above {CORRELATION_WARNING} (strongest "
                        f"{pair}): their individual values are poorly determined, their combination is not")
     return out
+
+
+#: Which parameters a suggestion may fix, and the value it fixes them at (None: the estimate).
+FIXABLE = {"k2": 0.0, "p2": 0.0, "p1": 0.0, "k1": 0.0, "tilt_y": 0.0, "tilt_x": 0.0, "skew": 0.0, "xi": None}
+
+
+def _max_correlation(info: np.ndarray, keep: list[int], fixable: np.ndarray) -> float:
+    """The largest correlation among `keep` when the others are fixed, Cov = (Lambda_kk)^-1,
+    over the pairs with at least one fixable parameter."""
+    if len(keep) < 2:
+        return 0.0
+    try:
+        cov = np.linalg.inv(info[np.ix_(keep, keep)])
+    except np.linalg.LinAlgError:
+        return 1.0
+    sd = np.sqrt(np.abs(np.diag(cov)))
+    c = np.nan_to_num(np.abs(cov / np.outer(sd, sd)), nan=1.0) - np.eye(len(keep))
+    f = fixable[keep]
+    return float(c[f[:, None] | f[None, :]].max(initial=0.0))
+
+
+def suggest_fixes(options: CalibrationOptions, correspondences: Correspondences,
+                  result: CalibrationResult) -> CalibrationResult:
+    """For each correlated group of the result (correlated_groups), the parameters to fix: those of
+    FIXABLE in the group, in FIXABLE's order (distortion first, xi last), until the group's largest
+    remaining correlation involving a fixable parameter is below CORRELATION_WARNING (predicted
+    from the marginal information Lambda = Cov^-1 of the intrinsics), then pruned to a minimal set;
+    the calibration is re-run with them fixed (distortion, tilt and skew at 0, xi at its estimate)
+    and its RMS reported. Returns the result with `suggestions` and one warning per suggestion."""
+    names = list(result.estimated)
+    if not len(names) or not np.isfinite(result.covariance).all():
+        return result
+    try:
+        info = np.linalg.inv(result.covariance)
+    except np.linalg.LinAlgError:
+        return result
+    fixable = np.array([n in FIXABLE for n in names])
+    out, warns = [], []
+    for g in correlated_groups(result.correlation):
+        order = sorted((k for k in g if fixable[k]), key=lambda k: list(FIXABLE).index(names[k]))
+        chosen: list[int] = []
+        for k in order:
+            if _max_correlation(info, [q for q in g if q not in chosen], fixable) <= CORRELATION_WARNING:
+                break
+            chosen.append(k)
+        for k in list(chosen):  # minimal: drop those not needed
+            trial = [q for q in chosen if q != k]
+            if trial and _max_correlation(info, [q for q in g if q not in trial], fixable) <= CORRELATION_WARNING:
+                chosen = trial
+        keep = [q for q in g if q not in chosen]
+        fix = {}
+        for k in chosen:
+            v = FIXABLE[names[k]]
+            fix[names[k]] = float(getattr(result.camera, names[k]) if v is None else v)
+        if not fix:
+            continue
+        group = tuple(names[k] for k in g)
+        flags = " ".join(f"--fix {k}={v:.6g}" for k, v in fix.items())
+        try:
+            again = run(replace(options, fixed={**dict(options.fixed), **fix}, suggest_fixes=False), correspondences)
+            rms, msg = again.rms_px, ""
+            still = [w for w in again.warnings if "correlated" in w]
+            text = (f"to decorrelate {', '.join(group)}, fix {', '.join(fix)} ({flags}): re-run with them fixed, "
+                    f"the RMS becomes {rms:.4f} px (now {result.rms_px:.4f} px)"
+                    + (f"; the re-run still warns: {'; '.join(still)}" if still else ""))
+        except (ValueError, np.linalg.LinAlgError) as e:  # DegenerateTargetError is a ValueError
+            rms, msg = float("nan"), str(e)
+            text = f"to decorrelate {', '.join(group)}, fix {', '.join(fix)} ({flags}); the re-run failed: {e}"
+        log.warning(text)
+        out.append(FixSuggestion(group, fix, float(rms), _max_correlation(info, keep, fixable), msg))
+        warns.append(text)
+    if not out:
+        return result
+    return replace(result, suggestions=result.suggestions + out, warnings=result.warnings + warns)
 
 
 def _views(corr: Correspondences) -> list[_View]:
@@ -317,6 +440,11 @@ def run(options: CalibrationOptions, correspondences: Correspondences,
     """
     views = _views(correspondences)
     cam0, poses = _initialise(views, options.width, options.height)
+    if options.fixed:
+        p0 = cam0.params.copy()
+        for n, v in options.fixed.items():
+            p0[INTRINSIC_NAMES.index(n)] = float(v)
+        cam0 = cam0.with_params(p0)
     log.info("initialisation: xi=%.4f fx=%.2f fy=%.2f cx=%.2f cy=%.2f", cam0.xi, cam0.fx, cam0.fy, cam0.cx, cam0.cy)
     if len(views) > 1:  # align each pose to the shared intrinsics first
         free_pose_only = np.zeros(N_INTRINSICS, dtype=bool)
@@ -328,10 +456,13 @@ def run(options: CalibrationOptions, correspondences: Correspondences,
     warnings: list[str] = []
     r = res.residuals
     n_obs, n_par = len(r), len(res.x)
-    sigma2 = float(2 * res.cost / max(n_obs - n_par, 1))
+    redundancy = n_obs - n_par
+    sigma0 = float(np.sqrt(2 * res.cost / max(redundancy, 1)))
+    sigma2 = float(options.sigma_px ** 2) if options.sigma_known else sigma0 ** 2
     J = res.jac  # at the solution (for robust losses, weighted so that J^T J is the Gauss-Newton Hessian)
     try:
         cov_full = sigma2 * np.linalg.inv(J.T @ J)
+        cov_full = 0.5 * (cov_full + cov_full.T)
     except np.linalg.LinAlgError:
         cov_full = np.full((n_par, n_par), np.nan)
         warnings.append("the normal equations are singular: parameter uncertainties are unavailable")
@@ -353,7 +484,12 @@ def run(options: CalibrationOptions, correspondences: Correspondences,
             warnings.append(f"image {v.image}: some points project outside the model's domain")
     for w in warnings:
         log.warning(w)
-    return CalibrationResult(
+    result = CalibrationResult(
         camera=camera, images=images, rms_px=float(np.sqrt(np.mean(r**2) * 2)),
         std={n: float(s) for n, s in zip(names, std_vals)}, correlation=corr, estimated=names, covariance=cov,
-        initial_camera=cam0, cost_history=list(res.history), warnings=warnings, iterations=res.iterations)
+        initial_camera=cam0, cost_history=list(res.history), warnings=warnings, iterations=res.iterations,
+        sigma0_px=sigma0, redundancy=int(redundancy), sigma_known=bool(options.sigma_known),
+        fixed={n: float(v) for n, v in options.fixed.items()})
+    if options.suggest_fixes:
+        result = suggest_fixes(options, correspondences, result)
+    return result

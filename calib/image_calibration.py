@@ -13,7 +13,7 @@
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
@@ -83,8 +83,9 @@ def run(options: ImageCalibrationOptions, images, target, mask=None,
     copts = options.calibration or C.CalibrationOptions(width=w, height=h, distortion=options.distortion,
                                                         tilt=options.tilt)
     rejected: list[RejectedCorner] = []
+    round_opts = replace(copts, suggest_fixes=False)  # suggestions once, on the final corners
     for round_ in range(options.outlier_rounds + 1):
-        result = C.run(copts, corr, progress=None if progress is None else (lambda i, c: progress("refine", i, 0)))
+        result = C.run(round_opts, corr, progress=None if progress is None else (lambda i, c: progress("refine", i, 0)))
         err = np.zeros(len(corr))
         for name, idx in corr.by_image().items():
             im = result.images[name]
@@ -107,6 +108,8 @@ def run(options: ImageCalibrationOptions, images, target, mask=None,
             unusable[name] = "too few corners left after outlier rejection"
         keep &= np.array([counts.get(str(i), 0) >= MIN_POINTS for i in corr.image], dtype=bool)
         corr, ids = _subset(corr, keep), ids[keep]
+    if copts.suggest_fixes:
+        result = C.suggest_fixes(copts, corr, result)
     return ImageCalibration(result, corr, ids, report, unusable, rejected)
 
 

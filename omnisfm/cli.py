@@ -74,6 +74,18 @@ def rerun_options(func):
     return wrapper
 
 
+def sigma_options(func):
+    """--sigma-px S (the pixel noise assumed a priori) and --sigma-known (take S as the true noise:
+    covariances from S; otherwise they are scaled by the a-posteriori sigma0 estimated from the
+    residuals, and S only starts the thresholds)."""
+    func = click.option("--sigma-known", is_flag=True,
+                        help="--sigma-px is the known pixel noise: report covariances for it instead of scaling "
+                             "them by the sigma0 estimated from the residuals.")(func)
+    return click.option("--sigma-px", default=1.0, show_default=True, type=float,
+                        help="Pixel noise sigma assumed a priori (thresholds start from it; covariances follow "
+                             "the estimated sigma0 unless --sigma-known).")(func)
+
+
 def _iteration_progress(label: str):
     """A progress callback printing the cost per iteration on stderr when it is a terminal."""
     if not sys.stderr.isatty():
@@ -157,14 +169,18 @@ def simulate(out_dir, xi, focal, distance, rotation, noise, n_images, size, k1, 
 @click.option("--robust-loss", type=click.Choice(["huber", "cauchy"]), default="huber", show_default=True)
 @click.option("--robust-scale", type=float, default=2.0, show_default=True, help="Robust loss scale (px).")
 @click.option("--report", "report_dir", type=click.Path(file_okay=False), help="Folder for the report figures (PNG).")
+@click.option("--fix", "fix_specs", multiple=True, metavar="NAME=VALUE",
+              help="Hold an intrinsic at a value, not estimated (repeatable), e.g. --fix xi=1 --fix k2=0.")
+@sigma_options
 @rerun_options
 def calibrate(corr_path, image_size, images_dir, target_spec, mask_path, out_path, distortion, tilt, est_skew, robust,
-              robust_loss, robust_scale, report_dir, rrd_path):
+              robust_loss, robust_scale, report_dir, fix_specs, sigma_px, sigma_known, rrd_path):
     """Calibrate from 3D-2D correspondences, or from images of a target."""
     from calib import calibrate as C
     from calib.io.correspondences import read_csv
     from calib.io.calibration import write_calibration
 
+    fixed = _parse_fix(fix_specs)
     if (corr_path is None) == (images_dir is None):
         _fail("give exactly one of --correspondences and --images")
     if robust_scale <= 0:
@@ -183,7 +199,8 @@ def calibrate(corr_path, image_size, images_dir, target_spec, mask_path, out_pat
         corr = read_csv(corr_path)
         corr.validate(w, h)
         options = C.CalibrationOptions(width=w, height=h, distortion=C.Distortion(distortion), tilt=tilt,
-                                       skew=est_skew, loss=loss, loss_scale_px=robust_scale)
+                                       skew=est_skew, loss=loss, loss_scale_px=robust_scale, fixed=fixed,
+                                       sigma_px=sigma_px, sigma_known=sigma_known)
         result = C.run(options, corr, progress=progress)
     else:
         from calib import image_calibration as IC
@@ -193,7 +210,8 @@ def calibrate(corr_path, image_size, images_dir, target_spec, mask_path, out_pat
         mask = _read_mask(mask_path) if mask_path else None
         sizes = _first_image_size(images_dir)
         options = C.CalibrationOptions(width=sizes[0], height=sizes[1], distortion=C.Distortion(distortion),
-                                       tilt=tilt, skew=est_skew, loss=loss, loss_scale_px=robust_scale)
+                                       tilt=tilt, skew=est_skew, loss=loss, loss_scale_px=robust_scale, fixed=fixed,
+                                       sigma_px=sigma_px, sigma_known=sigma_known)
         detection = IC.run(IC.ImageCalibrationOptions(calibration=options), images_dir, target, mask=mask,
                            progress=_stage_progress("calibrate"))
         result, corr = detection.result, detection.correspondences
@@ -221,6 +239,20 @@ def calibrate(corr_path, image_size, images_dir, target_spec, mask_path, out_pat
             click.echo(f"  rejected corner {r.corner_id} of image {r.image}: {r.error_px:.2f} px")
     _print_calibration(result)
     click.echo(f"wrote {out_path}" + (f" and {rrd_path}" if rrd_path else ""))
+
+
+def _parse_fix(specs) -> dict[str, float]:
+    """--fix NAME=VALUE (repeatable) to {name: value}."""
+    out = {}
+    for spec in specs:
+        name, sep, value = spec.partition("=")
+        try:
+            if not sep:
+                raise ValueError
+            out[name.strip()] = float(value)
+        except ValueError:
+            _fail(f"--fix takes NAME=VALUE (e.g. xi=1.0 or k2=0), got {spec!r}")
+    return out
 
 
 def _read_mask(path):
@@ -315,11 +347,19 @@ def target_list():
 
 def _print_calibration(result) -> None:
     cam = result.camera
-    click.echo(f"RMS {result.rms_px:.3f} px over {sum(im.n_points for im in result.images.values())} points "
+    click.echo(f"RMS {result.rms_px:.3f} px, sigma0 {result.sigma0_px:.3f} px ({result.redundancy} degrees of "
+               f"freedom; 1-sigma {'from the given --sigma-px' if result.sigma_known else 'scaled by sigma0'}) over "
+               f"{sum(im.n_points for im in result.images.values())} points "
                f"in {len(result.images)} image(s), {result.iterations} iterations")
     for name in ("xi", "fx", "fy", "cx", "cy", "skew", "k1", "k2", "p1", "p2", "tilt_x", "tilt_y"):
         if name in result.std:
             click.echo(f"  {name:7s} {getattr(cam, name):12.6g}  +- {result.std[name]:.3g}")
+        elif name in result.fixed:
+            click.echo(f"  {name:7s} {getattr(cam, name):12.6g}  (fixed)")
+    for sug in result.suggestions:
+        flags = " ".join(f"--fix {k}={v:.6g}" for k, v in sug.fix.items())
+        click.echo(f"  suggestion: {flags} decorrelates {', '.join(sug.group)}; calibration re-run with them fixed: "
+                   + (f"RMS {sug.rms_px:.4f} px" if np.isfinite(sug.rms_px) else f"failed ({sug.message})"))
     for name, im in result.images.items():
         click.echo(f"  image {name}: {im.n_points} points, RMS {im.rms_px:.3f} px")
     if result.warnings:

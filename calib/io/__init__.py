@@ -13,5 +13,6 @@ __all__, __getattr__, __dir__ = lazy_exports(__name__, {
     "atomic_folder": "calib.io.atomic",
     "read_calibration": "calib.io.calibration",
     "write_calibration": "calib.io.calibration",
+    "IntrinsicsCovariance": "calib.io.calibration",
     "Correspondences": "calib.io.correspondences",
 })

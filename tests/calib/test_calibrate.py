@@ -98,6 +98,12 @@ def test_correlation_warning():
     res = _run(sim, distortion=C.Distortion.RADIAL)
     assert any("correlated" in w and "xi" in w for w in res.warnings)
     assert res.correlation.shape == (len(res.estimated),) * 2
+    # the group gets a suggestion, and its RMS is that of the calibration re-run with it fixed
+    (sug,) = res.suggestions
+    assert sug.fix and set(sug.fix) <= set(sug.group) and sug.max_correlation <= C.CORRELATION_WARNING
+    again = _run(sim, distortion=C.Distortion.RADIAL, fixed=sug.fix, suggest_fixes=False)
+    assert sug.rms_px == pytest.approx(again.rms_px, rel=1e-12)
+    assert any("--fix" in w and "RMS becomes" in w for w in res.warnings)
 
 
 def test_degenerate_image_named():
@@ -224,3 +230,24 @@ def test_a_view_without_linear_initialisation_gets_its_pose_from_the_others(monk
 
     with pytest.raises(InputError, match="linear initialisation failed"):
         _run(sim)
+
+
+def test_fix_holds_the_value_and_the_rest_is_estimated():
+    # seed 4: xi held at a wrong value is kept exactly, reported as fixed, not among the estimated
+    sim = puig_setup(xi=0.96, f=360.0, noise_px=0.5, seed=4)
+    res = _run(sim, fixed={"xi": 0.9, "k2": 0.0}, distortion=C.Distortion.RADIAL)
+    assert res.camera.xi == 0.9 and res.camera.k2 == 0.0
+    assert res.fixed == {"xi": 0.9, "k2": 0.0}
+    assert "xi" not in res.estimated and "k2" not in res.estimated and "k1" in res.estimated
+    assert res.covariance.shape == (len(res.estimated),) * 2
+    with pytest.raises(C.InputError):
+        C.CalibrationOptions(width=10, height=10, fixed={"focal": 1.0})
+
+
+def test_sigma0_recovers_the_noise_level():
+    # seed 6, 0.7 px per coordinate: sigma0 within 10 %, and the 1-sigma scale with it
+    sim = puig_setup(xi=0.96, f=360.0, noise_px=0.7, n_images=2, seed=6)
+    est = _run(sim)
+    assert abs(est.sigma0_px / 0.7 - 1) < 0.1
+    known = _run(sim, sigma_px=1.4, sigma_known=True)
+    assert known.std["fx"] / est.std["fx"] == pytest.approx(1.4 / est.sigma0_px, rel=1e-6)
