@@ -633,7 +633,7 @@ def demo(out_dir, quick, seed):
 @click.argument("path", type=click.Path())
 @click.option("--save", "save_path", type=click.Path(dir_okay=False), help="Write the recording instead of opening it.")
 def view(path, save_path):
-    """Open a recording (.rrd), or log a calibration (calib.yaml) or reconstruction folder and open it."""
+    """Open a recording (.rrd), or log a calibration (calib.yaml), generic camera (.npz) or reconstruction folder and open it."""
     import tempfile
 
     from omnisfm.viz import log as viz
@@ -650,6 +650,10 @@ def view(path, save_path):
                 from omnisfm.io import reconstruction as recon_io
 
                 viz.log_reconstruction(rec, recon_io.read(p))
+            elif p.suffix == ".npz":
+                from calib.generic.camera import GenericCamera
+
+                viz.log_generic_camera(rec, GenericCamera.load(p))
             else:
                 from calib.io.calibration import read_calibration
 
@@ -659,6 +663,93 @@ def view(path, save_path):
         click.echo(f"wrote {rrd}")
         return
     _open_viewer(rrd)
+
+
+# ------------------------------------------------------------- generic calibration (Ramalingam and Sturm 2017)
+
+def _read_generic(corr_path):
+    from calib.generic.io import read_correspondences
+
+    return read_correspondences(corr_path)
+
+
+@cli.command("camera-type")
+@click.option("--correspondences", "corr_path", required=True, type=click.Path(dir_okay=False),
+              help="CSV sample,view,X,Y,Z (the points each pixel sees, each in its view's object frame, m).")
+def camera_type(corr_path):
+    """Tell whether the camera is central, axial or non-central; the last line is the verdict alone."""
+    from calib.generic.camera_type import detect_camera_type
+
+    corr = _read_generic(corr_path)
+    res = detect_camera_type(corr.points)
+    click.echo(f"{res.n_samples} samples, {res.n_views} views, {'planar' if res.planar else '3D'} object; "
+               f"noise estimate {1e3 * res.sigma:.4g} mm (non-central model); {res.n_residuals} residuals")
+    click.echo(f"  {'model':12s} {'linear':>7s} {'rank r/n':>9s} {'min sv':>9s} {'params':>7s} {'RMS mm':>9s} {'BIC':>12s}")
+    for e in res.evidence:
+        rank = f"{e.null_dim}/{e.n_coefficients}" if e.n_coefficients else "-"
+        click.echo(f"  {e.model:12s} {'ok' if e.linear_ok else 'failed':>7s} {rank:>9s} {e.smallest_sv:9.2e} "
+                   f"{e.n_params:7d} {1e3 * e.rms:9.4f} {e.bic:12.1f}")
+    click.echo("  (rank: null-space dimension of the model's linear tensor; BIC = RSS / sigma^2 + params log(residuals), "
+               "smallest wins)")
+    click.echo(res.verdict)
+
+
+@cli.command("calibrate-generic")
+@click.option("--correspondences", "corr_path", required=True, type=click.Path(dir_okay=False),
+              help="CSV sample,view,X,Y,Z[,u,v].")
+@click.option("--model", required=True, type=click.Choice(["central", "axial", "non-central"]))
+@click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False), help="camera.npz to write.")
+def calibrate_generic(corr_path, model, out_path):
+    """Calibrate a generic (ray-based) camera and write its ray table (.npz)."""
+    from calib.generic.camera import GenericCamera
+    from calib.generic.camera_type import calibrate_model
+
+    corr = _read_generic(corr_path)
+    cal = calibrate_model(corr.points, model)
+    if not cal.ok:
+        _fail(f"the {model} calibration failed: {cal.reason}")
+    cam = GenericCamera(pixels=corr.pixels, origins=cal.origins, directions=cal.directions, kind=cal.kind)
+    cam.save(out_path)
+    from scipy.spatial.transform import Rotation
+
+    click.echo(f"{model} camera from {len(corr.samples)} samples in {len(corr.views)} views; RMS point-ray "
+               f"distance {1e3 * cal.rms_distance:.4g} mm (frame: view {corr.views[0]}'s object frame)")
+    for v, R, t in zip(corr.views, cal.R_obj_from_ref, cal.t_obj_from_ref):
+        rv = np.degrees(Rotation.from_matrix(R).as_rotvec())
+        click.echo(f"  view {v}: R_obj_from_ref rotation vector {np.round(rv, 4).tolist()} deg, "
+                   f"t_obj_from_ref {np.round(t, 6).tolist()} m")
+    if cal.centre is not None:
+        click.echo(f"  centre {np.round(cal.centre, 6).tolist()} m")
+    if cal.axis_dir is not None:
+        click.echo(f"  axis through {np.round(cal.axis_point, 6).tolist()} m along {np.round(cal.axis_dir, 6).tolist()}")
+    click.echo(f"wrote {out_path}")
+
+
+@cli.command("generic-correspondences")
+@click.option("--images", "images_dir", required=True, type=click.Path(file_okay=False),
+              help="Images of a board seen by a static camera (one board pose each).")
+@click.option("--target", "target_spec", default=None, help="Target name, YAML file or inline spec.")
+@click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False), help="CSV sample,view,X,Y,Z,u,v.")
+@click.option("--step", default=10.0, show_default=True, type=float, help="Pixel grid spacing (px).")
+@click.option("--views", "n_views", default=3, show_default=True, type=click.IntRange(3, 50),
+              help="Number of images used (those whose boards overlap most).")
+@click.option("--method", type=click.Choice(["homography", "barycentric"]), default="homography", show_default=True)
+def generic_correspondences(images_dir, target_spec, out_path, step, n_views, method):
+    """For a pixel grid, the board points each pixel sees in several images (dense correspondences)."""
+    from calib.detect import detect_images
+    from calib.generic.dense import DenseOptions, dense_from_detections
+    from calib.generic.io import write_correspondences
+    from calib.targets.definitions import DEFAULT_TARGET, load_target
+
+    corr, report = detect_images(images_dir, load_target(target_spec or DEFAULT_TARGET))
+    if len(corr) == 0:
+        _fail(f"nothing detected in {images_dir}")
+    w, h = _first_image_size(images_dir)
+    dense = dense_from_detections(corr, w, h, DenseOptions(step=step, n_views=n_views, method=method))
+    write_correspondences(out_path, dense.points, pixels=dense.pixels)
+    click.echo(f"{report.n_usable} image(s) with detections; views {', '.join(dense.names)}: "
+               f"{len(dense.pixels)} samples on a {step:g} px grid")
+    click.echo(f"wrote {out_path}")
 
 
 def main(argv=None) -> int:

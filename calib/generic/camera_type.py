@@ -17,10 +17,14 @@ What is computed, per model (``central``, ``axial``, ``non-central``):
    algorithms use views 0..2 (0..1 for the two-view tensors).
 2. A ray-point bundle adjustment (Sect. 7, ``raybundle.refine_rays``) of the motions and rays
    under that model's constraint (rays through one centre / meeting one axis / free), started from
-   every usable linear result converted to the model (its rays constrained), and from the
-   refined next simpler model (a central solution is an axial one with any axis through its
-   centre, an axial solution a non-central one), so that the residuals are nested:
-   S_central >= S_axial >= S_non-central up to the optimiser's tolerance.
+   every usable linear result converted to the model (its rays constrained), and from the other
+   refined models: central first; non-central from its linear result and the refined central
+   one (a central solution is a non-central one); axial from the refined central (any axis
+   through the centre) and the refined non-central one (the line meeting its rays best,
+   ``axis_from_rays``): planes give no linear axial calibration and a start from the central
+   solution alone can stall far from the axial optimum; non-central again from the refined axial
+   one if that fits better. The residuals are so nested: S_central >= S_axial >= S_non-central
+   up to the optimiser's tolerance.
    ``ModelEvidence.rss`` is the sum of squared point-to-ray distances (m^2), ``rms`` its RMS.
 
 Decision statistic (why not the ranks alone): with noise no singular value is zero and a rank
@@ -267,6 +271,24 @@ def _linear_planar(P3, rel_tol):
             "non-central": (nc, nc_fits)}
 
 
+def _refine_models(P, linear, ba, up_to: str) -> dict:
+    """The refined models (module docstring, step 2) needed for ``up_to``: "central" alone,
+    "non-central" (central, non-central) or "axial" (all three, nested)."""
+    refined: dict[str, GenericCalibration | None] = {}
+    refined["central"] = fit_model(P, "central", [linear[k][0] for k in MODELS], ba)
+    if up_to == "central":
+        return refined
+    nc = fit_model(P, "non-central", [linear["non-central"][0], refined["central"]], ba)
+    refined["non-central"] = nc
+    if up_to == "non-central":
+        return refined
+    refined["axial"] = fit_model(P, "axial", [linear["axial"][0], refined["central"], nc,
+                                              linear["non-central"][0]], ba)
+    if refined["axial"] is not None and (nc is None or nc.rms_distance > refined["axial"].rms_distance):
+        refined["non-central"] = fit_model(P, "non-central", [nc, refined["axial"]], ba)
+    return refined
+
+
 def detect_camera_type(points: np.ndarray, options: CameraTypeOptions = CameraTypeOptions()) -> CameraTypeResult:
     """Decide whether correspondences points (n, V >= 3, 3) (metres, each view's object frame;
     planar objects with Z = 0) come from a central, axial or non-central camera (module
@@ -278,11 +300,7 @@ def detect_camera_type(points: np.ndarray, options: CameraTypeOptions = CameraTy
     P3 = P[:, :3]
     linear = (_linear_planar if planar else _linear_3d)(P3, options.rel_tol)
     ba = RayBundleOptions(max_nfev=options.max_nfev, dense_max_params=options.dense_max_params)
-    all_linear = [linear[k][0] for k in MODELS]
-    refined: dict[str, GenericCalibration | None] = {}
-    refined["central"] = fit_model(P, "central", all_linear, ba)
-    refined["axial"] = fit_model(P, "axial", [linear["axial"][0], refined["central"], linear["non-central"][0]], ba)
-    refined["non-central"] = fit_model(P, "non-central", [linear["non-central"][0], refined["axial"]], ba)
+    refined = _refine_models(P, linear, ba, "axial")
     m = 2 * n * V
     rss = {}
     for k in MODELS:
@@ -323,9 +341,9 @@ def calibrate_model(points: np.ndarray, model: str,
                     options: CameraTypeOptions = CameraTypeOptions()) -> GenericCalibration:
     """Calibrate ``model`` ("central" | "axial" | "non-central") from points (n, V >= 3, 3)
     (metres, each view's object frame; planar objects with Z = 0): the model's linear algorithm
-    on views 0..2 and the ray bundle adjustment (Sect. 7) on all views, started from the model's
-    own linear result and, when it fails or the data need it, from the other models' linear
-    results with their rays constrained to the model (as in ``detect_camera_type``). Returns the
+    on views 0..2 and the ray bundle adjustment (Sect. 7) on all views, started as in
+    ``detect_camera_type`` (from every linear result and the simpler refined models, the
+    lowest residual kept). Returns the
     refined GenericCalibration (frame: the first view's object frame), or a failure (ok False) when
     no linear algorithm gave a start."""
     if model not in MODELS:
@@ -334,9 +352,7 @@ def calibrate_model(points: np.ndarray, model: str,
     planar = is_planar(P, options.planar_tol)
     linear = (_linear_planar if planar else _linear_3d)(P[:, :3], options.rel_tol)
     ba = RayBundleOptions(max_nfev=max(options.max_nfev, 100), dense_max_params=options.dense_max_params)
-    own = linear[model][0]
-    inits = [own] + [linear[k][0] for k in MODELS if k != model]
-    cal = fit_model(P, model, inits, ba)
+    cal = _refine_models(P, linear, ba, model)[model]
     if cal is None:
         reasons = "; ".join(f"{k}: {linear[k][0].reason}" for k in MODELS)
         return GenericCalibration.failure(f"no linear algorithm gave a start ({reasons})", model)

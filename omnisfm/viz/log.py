@@ -132,6 +132,21 @@ def log_calibration_file(rec, camera, doc: dict) -> None:
     rec.log("camera/rays", rr.Arrows3D(vectors=0.2 * rays[ok], colors=[90, 160, 255]), static=True)
 
 
+def log_generic_camera(rec, camera, max_rays: int = 2000, length: float = 0.2) -> None:
+    """Log a generic camera (calib.generic.camera.GenericCamera): its rays as arrows of `length`
+    metres from their origins (at most `max_rays`, evenly subsampled), coloured by segment, at
+    camera/rays; the origins as points at camera/origins."""
+    import rerun as rr
+
+    idx = np.linspace(0, camera.n - 1, min(camera.n, max_rays)).astype(int)
+    seg = camera.segments[idx]
+    colours = FACE_COLOURS[seg % len(FACE_COLOURS)]
+    rec.log("camera/rays", rr.Arrows3D(origins=camera.origins[idx], vectors=length * camera.directions[idx],
+                                       colors=colours), static=True)
+    rec.log("camera/origins", rr.Points3D(camera.origins[idx], colors=colours, radii=0.002), static=True)
+    rec.log("camera/kind", rr.TextDocument(f"generic camera: {camera.kind}, {camera.n} rays"), static=True)
+
+
 def error_colours(err: np.ndarray, full_scale: float) -> np.ndarray:
     """Green (0) to red (>= full_scale) colours for non-negative errors."""
     e = np.clip(np.asarray(err, float) / full_scale, 0, 1)
