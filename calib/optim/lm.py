@@ -189,6 +189,7 @@ def minimise(stepper: Stepper, x0, options: LMOptions = LMOptions(), *, n_proble
             cost_new = np.where(trial, np.asarray(stepper.cost(x_new, trial), dtype=float), np.inf)
         with np.errstate(invalid="ignore", divide="ignore"):
             gain = np.where(trial, (cost - cost_new) / np.where(trial, decrease, 1.0), -1.0)
+            small = (cost - cost_new <= options.ftol * cost) | (cost_new == 0.0)
         accept = trial & np.isfinite(cost_new) & (cost_new < cost) & (gain > 0)
         reject = run & ~accept
         lam[reject] *= nu[reject]
@@ -202,7 +203,6 @@ def minimise(stepper: Stepper, x0, options: LMOptions = LMOptions(), *, n_proble
         lam[accept] *= np.maximum(1.0 / 3.0, 1.0 - (2.0 * gain[accept] - 1.0) ** 3)
         nu[accept] = 2.0
         iterations[accept] += 1
-        small = (cost - cost_new <= options.ftol * cost) | (cost_new == 0.0)
         if options.xtol > 0:
             step, size = _step_norms(x_new, x, B)
             small |= step <= options.xtol * (size + options.xtol)
