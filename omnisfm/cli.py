@@ -389,13 +389,19 @@ def _stage_progress(label: str):
               help="With --images: where the scene is visible: auto (mirror disc or image circle when found), "
                    "none, or a mask image file.")
 @click.option("--guided", is_flag=True, help="With --images: add matches consistent with each pair's pose.")
+@click.option("--engine", type=click.Choice(["native", "colmap", "colmap-incremental", "colmap-global", "colmap-hierarchical"]),
+              default="native", show_default=True,
+              help="Mapper: the native one on rays, or COLMAP's on the rays' equirectangular pixels "
+                   "(colmap: incremental or global by the number of images).")
+@click.option("--workspace", "workspace_dir", type=click.Path(file_okay=False),
+              help="COLMAP engines: folder of the COLMAP database, reused by a second run (default: OUT.colmap).")
 @click.option("--no-refine", is_flag=True, help="Skip the joint refinement at the end.")
 @click.option("--refine-intrinsics", default="xi,fx,fy,cx,cy", show_default=True,
               help="Intrinsics the refinement may move (comma separated; empty: none).")
 @rerun_options
 @click.option("--seed", default=0, show_default=True, type=int)
 def reconstruct(calib_path, tracks_path, images_dir, out_dir, sigma_px, threshold_deg, min_angle_deg, mask_spec,
-                guided, no_refine, refine_intrinsics, rrd_path, seed):
+                guided, engine, workspace_dir, no_refine, refine_intrinsics, rrd_path, seed):
     """Reconstruct cameras and points from 2D tracks or from images."""
     from calib.io.calibration import read_calibration
     from omnisfm.io import reconstruction as recon_io
@@ -418,13 +424,21 @@ def reconstruct(calib_path, tracks_path, images_dir, out_dir, sigma_px, threshol
     mode = {"auto": P.MaskMode.AUTO, "none": P.MaskMode.NONE}.get(mask_spec, P.MaskMode.GIVEN)
     if mode is P.MaskMode.GIVEN:
         mask = _read_mask(mask_spec)
+    from omnisfm.sfm import colmap_engine as CE
+
+    engine = P.Engine(engine)
+    workspace = None
+    if engine is not P.Engine.NATIVE:
+        workspace = workspace_dir or str(out_dir).rstrip("/\\") + ".colmap"
     options = P.PipelineOptions(
-        matching=MatchingOptions(seed=seed, guided=guided), mask=mode,
+        matching=MatchingOptions(seed=seed, guided=guided), mask=mode, engine=engine,
+        colmap=CE.ColmapOptions(sigma_px=sigma_px, max_angular_error_deg=threshold_deg, seed=seed),
         reconstruct=RC.ReconstructOptions(max_angular_error_deg=threshold_deg, min_triangulation_angle_deg=min_angle_deg,
                                           sigma_px=sigma_px, seed=seed),
         refine=None if no_refine else _refine_options(refine_intrinsics, None, 2.0, 4.0, sigma_px))
     progress = _stage_progress("reconstruct")
-    result = P.run(options, P.PipelineInputs(camera=camera, images=images, tracks=tracks, mask=mask), progress=progress)
+    result = P.run(options, P.PipelineInputs(camera=camera, images=images, tracks=tracks, mask=mask, workspace=workspace),
+                   progress=progress)
     _end_progress(progress)
     if result.mask_description and images is not None:
         log.info("mask: %s", result.mask_description)

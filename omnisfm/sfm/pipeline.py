@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import enum
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable
 
 import numpy as np
@@ -22,13 +22,14 @@ from calib.camera.sphere import SphereCamera
 from calib.errors import InputError
 from omnisfm import measure as M
 from omnisfm.io.reconstruction import Reconstruction
+from omnisfm.sfm import colmap_engine as CE
 from omnisfm.sfm import incremental as RC
 from omnisfm.sfm import refine as RF
 from omnisfm.sfm.features import MatchingOptions, MatchingReport, match_images
 from omnisfm.sfm.masks import scene_mask
 from omnisfm.sfm.tracks import Tracks
 
-__all__ = ["MaskMode", "PipelineOptions", "PipelineInputs", "PipelineResult", "run"]
+__all__ = ["MaskMode", "Engine", "PipelineOptions", "PipelineInputs", "PipelineResult", "run"]
 
 log = logging.getLogger(__name__)
 
@@ -43,11 +44,40 @@ class MaskMode(enum.Enum):
     GIVEN = "given"
 
 
+class Engine(enum.Enum):
+    """Which mapper reconstructs: the project's incremental mapper on rays (NATIVE), one of
+    COLMAP's mappers on the rays' equirectangular pixels (omnisfm.sfm.colmap_engine), or COLMAP
+    chosen by the number of images (COLMAP: incremental up to COLMAP_GLOBAL_FROM images, global
+    above)."""
+    NATIVE = "native"
+    COLMAP = "colmap"
+    COLMAP_INCREMENTAL = "colmap-incremental"
+    COLMAP_GLOBAL = "colmap-global"
+    COLMAP_HIERARCHICAL = "colmap-hierarchical"
+
+
+COLMAP_GLOBAL_FROM = 1000
+
+_COLMAP_MAPPERS = {Engine.COLMAP_INCREMENTAL: CE.Mapper.INCREMENTAL, Engine.COLMAP_GLOBAL: CE.Mapper.GLOBAL,
+                   Engine.COLMAP_HIERARCHICAL: CE.Mapper.HIERARCHICAL}
+
+
+def colmap_mapper(engine: Engine, n_images: int) -> CE.Mapper | None:
+    """The COLMAP mapper an engine runs on n_images images (None for the native engine)."""
+    if engine is Engine.NATIVE:
+        return None
+    if engine is Engine.COLMAP:
+        return CE.Mapper.GLOBAL if n_images >= COLMAP_GLOBAL_FROM else CE.Mapper.INCREMENTAL
+    return _COLMAP_MAPPERS[engine]
+
+
 @dataclass(frozen=True, kw_only=True)
 class PipelineOptions:
     matching: MatchingOptions = MatchingOptions()
     mask: MaskMode = MaskMode.AUTO
+    engine: Engine = Engine.NATIVE
     reconstruct: RC.ReconstructOptions = RC.ReconstructOptions()
+    colmap: CE.ColmapOptions = CE.ColmapOptions()  # with a COLMAP engine (its mapper is set by `engine`)
     refine: RF.RefineOptions | None = RF.RefineOptions()  # None: no joint refinement
     measure: M.MeasureOptions | None = None  # None: no measurement
 
@@ -63,6 +93,7 @@ class PipelineInputs:
     mask: np.ndarray | None = None
     target_points: dict[int, np.ndarray] | None = None
     target_labels: dict[int, str] | None = None
+    workspace: str | None = None  # COLMAP engines: the folder of the COLMAP database (None: a temporary one)
 
 
 @dataclass(frozen=True)
@@ -122,6 +153,14 @@ def run(options: PipelineOptions, inputs: PipelineInputs, progress: Progress | N
     if mask is not None:
         log.info("mask: %s", mask_desc)
     report = None
+    n_images = len(inputs.images) if inputs.images is not None else len(inputs.tracks.image_names())
+    mapper = colmap_mapper(options.engine, n_images)
+    if mapper is not None:
+        rec, tracks = _run_colmap(options, inputs, mask, mapper, progress)
+        partial = dict(tracks=tracks, mask=mask, mask_description=mask_desc, reconstruction=rec)
+        if not rec.success:
+            return PipelineResult(False, f"reconstruction failed: {rec.message}", **partial)
+        return _finish(options, inputs, rec, partial, progress)
     if inputs.images is not None:
         masks = None if mask is None else {n: mask for n in inputs.images}
         tracks, report = match_images(options.matching, inputs.camera, inputs.images, masks, progress=progress)
@@ -136,6 +175,24 @@ def run(options: PipelineOptions, inputs: PipelineInputs, progress: Progress | N
     partial = dict(tracks=tracks, matching=report, mask=mask, mask_description=mask_desc, reconstruction=rec)
     if not rec.success:
         return PipelineResult(False, f"reconstruction failed: {rec.message}", **partial)
+    return _finish(options, inputs, rec, partial, progress)
+
+
+def _run_colmap(options: PipelineOptions, inputs: PipelineInputs, mask, mapper: CE.Mapper, progress):
+    """A COLMAP engine in the inputs' workspace (or a temporary folder)."""
+    import tempfile
+
+    copts = replace(options.colmap, mapper=mapper)
+    kw = dict(tracks=inputs.tracks, images=inputs.images, mask=mask, progress=progress)
+    if inputs.workspace is not None:
+        return CE.run(copts, inputs.camera, inputs.workspace, **kw), inputs.tracks
+    with tempfile.TemporaryDirectory(prefix="omnisfm-colmap-") as ws:
+        return CE.run(copts, inputs.camera, ws, **kw), inputs.tracks
+
+
+def _finish(options: PipelineOptions, inputs: PipelineInputs, rec: RC.ReconstructResult, partial: dict,
+            progress) -> PipelineResult:
+    """Refinement and measurement after a successful reconstruction stage."""
     refined = None
     if options.refine is not None:
         it_progress = None

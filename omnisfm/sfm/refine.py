@@ -94,7 +94,7 @@ def run(options: RefineOptions, recon: Reconstruction,
     keep_obs &= np.isin(recon.obs_track, recon.track_ids[keep_pts])
     X = res.points_in_world[keep_pts]
     tids = recon.track_ids[keep_pts]
-    err = _angular_rms(cameras, images, tids, X, recon.obs_image[keep_obs], recon.obs_track[keep_obs],
+    err = angular_rms_deg(cameras, images, tids, X, recon.obs_image[keep_obs], recon.obs_track[keep_obs],
                        recon.obs_pixels[keep_obs])
     std = {}
     for cid, cov in zip(cam_ids, res.intrinsics_covariances or []):
@@ -122,8 +122,10 @@ def run(options: RefineOptions, recon: Reconstruction,
     return RefineResult(True, msg, refined, res, pcov, list(res.warnings))
 
 
-def _angular_rms(cameras, images, tids, X, obs_image, obs_track, obs_pixels) -> np.ndarray:
-    """RMS angle (deg) between each observation's ray and the direction to its point."""
+def angular_rms_deg(cameras, images, tids, X, obs_image, obs_track, obs_pixels) -> np.ndarray:
+    """RMS angle (deg) between each observation's ray and the direction to its point, (P,):
+    cameras id -> SphereCamera, images name -> ImagePose, tids (P,) track ids of the points X
+    (P, 3) in the world frame, observations (M,) image names, (M,) track ids, (M, 2) pixels."""
     pos = {int(t): i for i, t in enumerate(tids)}
     sq = np.zeros(len(tids))
     n = np.zeros(len(tids))

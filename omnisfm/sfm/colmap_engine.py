@@ -1,0 +1,408 @@
+"""The COLMAP engine: a reconstruction stage that runs COLMAP's mappers on unit rays.
+
+`run(options, camera, workspace, tracks=... | images=..., mask=None, progress=None) ->
+omnisfm.sfm.incremental.ReconstructResult`, so that the pipeline chains the project's refinement
+(omnisfm.sfm.refine, the true sphere model) after it exactly as after the native mapper.
+
+1. The bridge: every observation is lifted to its unit ray by the sphere model and stored in the
+   workspace's COLMAP database (omnisfm.sfm.colmap_db) as the pixel of a virtual
+   equirectangular camera (omnisfm.geometry.equirect) whose poles lie where the camera sees
+   least. The original pixels stay in the sidecar.
+2. Keypoints: with tracks, one keypoint per observation; with images, OpenCV SIFT inside the
+   scene mask of the original omnidirectional image (omnisfm.sfm.features.detect_features),
+   descriptors in COLMAP's RootSIFT uint8 form.
+3. Matches: with tracks, the pairs sharing tracks; with images, COLMAP's matchers on the stored
+   descriptors (exhaustive for small sets, sequential for video; COLMAP's loop detection and
+   vocabulary-tree matcher need a vocabulary file, which is not available offline, so they are
+   not used), their own geometric verification skipped.
+4. Geometric verification on rays: the project's relative pose (omnisfm.geometry.relative_pose,
+   RANSAC with an angular inlier test, weighted by the pixel noise), written as CALIBRATED
+   two-view geometries of the virtual cameras.
+5. Mapping: COLMAP's incremental, global (GLOMAP) or hierarchical mapper with the camera fixed
+   (the equirectangular camera has no free parameter, and focal / extra refinement is off). The
+   largest model becomes the project's Reconstruction: cam_from_world = R_eq_from_cam^T
+   eq_from_world, points and their tracks, observations in the ORIGINAL pixels, one sphere
+   camera.
+
+Resumable: every step reads the database first and does only what is missing (keypoints of images
+not yet written, pairs not yet matched or verified); the mapped model is kept in
+`<workspace>/sparse_<mapper>` and reused by a second run with the same mapper.
+"""
+from __future__ import annotations
+
+import enum
+import logging
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from calib.camera.rays import lift_pixels, ray_covariances
+from calib.camera.sphere import SphereCamera
+from calib.errors import InputError
+from omnisfm.geometry.equirect import EquirectMap, equirect_for_camera
+from omnisfm.geometry.ransac import RansacOptions
+from omnisfm.geometry.relative_pose import RelativePoseOptions, estimate_relative_pose
+from omnisfm.io.reconstruction import ImagePose, Reconstruction
+from omnisfm.sfm import colmap_db as DB
+from omnisfm.sfm.features import FeatureOptions, detect_features
+from omnisfm.sfm.incremental import ReconstructResult
+from omnisfm.sfm.refine import angular_rms_deg
+from omnisfm.sfm.tracks import Tracks
+
+__all__ = ["Mapper", "Matcher", "ColmapOptions", "run"]
+
+log = logging.getLogger(__name__)
+
+Progress = Callable[[str, int, int], None]
+
+
+class Mapper(enum.Enum):
+    INCREMENTAL = "incremental"
+    GLOBAL = "global"
+    HIERARCHICAL = "hierarchical"
+
+
+class Matcher(enum.Enum):
+    """Which image pairs are matched: all (EXHAUSTIVE), each image with the next
+    `sequential_overlap` ones (SEQUENTIAL), or by the number of images (AUTO)."""
+    AUTO = "auto"
+    EXHAUSTIVE = "exhaustive"
+    SEQUENTIAL = "sequential"
+
+
+@dataclass(frozen=True, kw_only=True)
+class ColmapOptions:
+    mapper: Mapper = Mapper.INCREMENTAL
+    matcher: Matcher = Matcher.AUTO
+    exhaustive_max_images: int = 60  # AUTO: exhaustive up to this many images, else sequential
+    sequential_overlap: int = 10
+    features: FeatureOptions = FeatureOptions()
+    sigma_px: float = 1.0  # pixel noise; the verification threshold is 3 sigma on the sphere
+    max_angular_error_deg: float | None = None  # verification threshold (None: from sigma_px)
+    min_matches: int = 15  # verified matches a pair needs
+    max_reprojection_px: float = 4.0  # COLMAP's filter threshold, in virtual equirectangular pixels
+    num_threads: int = 2
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.sequential_overlap < 1 or self.min_matches < 5 or self.sigma_px <= 0:
+            raise InputError("sequential_overlap >= 1, min_matches >= 5 and sigma_px > 0 are required")
+
+
+def _sigma_rad(camera: SphereCamera, sigma_px: float) -> float:
+    return (1.0 + camera.xi) * sigma_px / (0.5 * (camera.fx + camera.fy))
+
+
+# -- 1-2: images and keypoints ---------------------------------------------------------------
+
+def _keypoints_from_tracks(camera, tracks: Tracks, mask) -> dict[str, tuple[DB.ImageKeypoints, np.ndarray, None]]:
+    out = {}
+    for name in tracks.image_names():
+        sel = np.flatnonzero(tracks.image == name)
+        rays, ok = lift_pixels(camera, tracks.pixels[sel], mask)
+        sel = sel[ok]
+        cols = (tracks.colors[sel] if tracks.colors is not None else np.full((len(sel), 3), 160)).astype(np.uint8)
+        out[name] = (DB.ImageKeypoints(tracks.pixels[sel], cols, tracks.track[sel].astype(int)), rays[ok], None)
+    return out
+
+
+def _keypoints_from_image(camera, image, mask, options: FeatureOptions):
+    f = detect_features(image, mask, options)
+    rays, ok = lift_pixels(camera, f.pixels, mask)
+    kp = DB.ImageKeypoints(f.pixels[ok], f.colors[ok], np.full(int(ok.sum()), -1, dtype=int))
+    return kp, rays[ok], DB.rootsift_uint8(f.descriptors[ok])
+
+
+def _pairs(names: list[str], matcher: Matcher, options: ColmapOptions) -> list[tuple[str, str]]:
+    if matcher is Matcher.EXHAUSTIVE:
+        return [(a, b) for i, a in enumerate(names) for b in names[i + 1:]]
+    w = options.sequential_overlap
+    return [(names[i], names[j]) for i in range(len(names)) for j in range(i + 1, min(len(names), i + 1 + w))]
+
+
+def _matcher(options: ColmapOptions, n_images: int) -> Matcher:
+    if options.matcher is not Matcher.AUTO:
+        return options.matcher
+    return Matcher.EXHAUSTIVE if n_images <= options.exhaustive_max_images else Matcher.SEQUENTIAL
+
+
+# -- the stage ---------------------------------------------------------------------------------
+
+def run(options: ColmapOptions, camera: SphereCamera, workspace, *, tracks: Tracks | None = None,
+        images: dict[str, np.ndarray] | None = None, mask: np.ndarray | None = None,
+        progress: Progress | None = None) -> ReconstructResult:
+    """Features -> database -> matches -> verification on rays -> COLMAP mapper -> Reconstruction
+    (see the module docstring). progress(stage, done, total) with stage "features", "matching",
+    "verification", "mapping"."""
+    import pycolmap
+
+    if (tracks is None) == (images is None):
+        raise InputError("give exactly one of tracks and images")
+    ws = Path(workspace)
+    ws.mkdir(parents=True, exist_ok=True)
+    db_path, side_path = ws / DB.DB_NAME, ws / DB.SIDECAR_NAME
+    timings: dict[str, float] = {}
+    eq, pole_share = equirect_for_camera(camera, mask)
+    names = tracks.image_names() if tracks is not None else list(images)
+    if len(names) < 2:
+        return ReconstructResult(False, f"need at least two images, got {len(names)}", None)
+    matcher = _matcher(options, len(names))
+
+    # 1-2. keypoints (only the images the database does not hold yet)
+    t0 = time.perf_counter()
+    sidecar = DB.read_sidecar(side_path)
+    rays: dict[str, np.ndarray] = {}
+    with DB.open_database(db_path) as db:
+        cams = db.read_all_cameras()
+        if cams:
+            c = cams[0]
+            if (c.model.name, c.width, c.height) != ("EQUIRECTANGULAR", eq.width, eq.height):
+                raise InputError(f"{db_path} was made for another camera ({c.model.name} {c.width} x {c.height}); "
+                                 "use another workspace")
+            cid = c.camera_id
+        else:
+            cid = DB.write_camera(db, eq)
+        present = {im.name: im.image_id for im in db.read_all_images()}
+        from_tracks = _keypoints_from_tracks(camera, tracks, mask) if tracks is not None else None
+        for k, name in enumerate(names):
+            if name in present and name in sidecar:
+                kp = sidecar[name]
+                r, ok = lift_pixels(camera, kp.pixels, None)
+                rays[name] = r
+            else:
+                if name in present:
+                    raise InputError(f"{db_path} holds image {name} but {side_path} does not; use a fresh workspace")
+                kp, r, desc = (from_tracks[name] if from_tracks is not None
+                               else _keypoints_from_image(camera, images[name], mask, options.features))
+                present[name] = DB.write_image(db, name, cid, eq.pixels_from_rays(r) if len(r) else np.zeros((0, 2)),
+                                               desc)
+                sidecar[name] = kp
+                rays[name] = r
+            if progress:
+                progress("features", k + 1, len(names))
+    DB.write_sidecar(side_path, sidecar)
+    timings["features_s"] = time.perf_counter() - t0
+    ids = {n: present[n] for n in names}
+
+    # 3. matches
+    t0 = time.perf_counter()
+    if tracks is not None:
+        _matches_from_tracks(db_path, names, ids, sidecar, _pairs(names, matcher, options), options, progress)
+    else:
+        _colmap_match(db_path, matcher, options)
+    timings["matching_s"] = time.perf_counter() - t0
+
+    # 4. verification on rays
+    t0 = time.perf_counter()
+    n_verified = _verify(db_path, camera, eq, names, ids, rays, options, progress)
+    timings["verification_s"] = time.perf_counter() - t0
+    if n_verified == 0:
+        return ReconstructResult(False, "no image pair has enough verified matches", None)
+
+    # 5. mapping
+    t0 = time.perf_counter()
+    model_dir = ws / f"sparse_{options.mapper.value}"
+    model = _map(db_path, ws, model_dir, options, len(names), progress)
+    timings["mapping_s"] = time.perf_counter() - t0
+    if model is None:
+        return ReconstructResult(False, f"COLMAP's {options.mapper.value} mapper reconstructed nothing", None)
+    recon = _convert(model, camera, eq, sidecar)
+    if tracks is not None and tracks.plane.any():
+        label = {int(t): str(pl) for t, pl in zip(tracks.track, tracks.plane) if pl}
+        recon.plane[:] = [label.get(int(t), "") for t in recon.track_ids]
+    order = list(recon.images)
+    unregistered = {n: f"not registered by COLMAP's {options.mapper.value} mapper" for n in names if n not in recon.images}
+    recon.summary.update({"engine": f"colmap-{options.mapper.value}", "matcher": matcher.value,
+                          "equirect": {"width": eq.width, "height": eq.height,
+                                       "pole_axis": int(np.argmax(np.abs(eq.R_eq_from_cam[1]))),
+                                       "near_pole_share": [float(s) for s in pole_share]},
+                          "verified_pairs": int(n_verified), "timings": timings,
+                          "registration_order": order, "unregistered": unregistered})
+    msg = (f"COLMAP {options.mapper.value}: registered {len(order)} of {len(names)} images, "
+           f"{len(recon.track_ids)} points")
+    return ReconstructResult(True, msg, recon, order, unregistered)
+
+
+def _matches_from_tracks(db_path, names, ids, sidecar, pairs, options: ColmapOptions, progress) -> None:
+    """Raw matches of each pair: the keypoints of the same input track."""
+    with DB.open_database(db_path) as db:
+        for k, (a, b) in enumerate(pairs):
+            ia, ib = ids[a], ids[b]
+            if not db.exists_matches(ia, ib):
+                _, ka, kb = np.intersect1d(sidecar[a].track, sidecar[b].track, assume_unique=True, return_indices=True)
+                if len(ka) >= options.min_matches:
+                    m = np.column_stack([ka, kb]) if ia < ib else np.column_stack([kb, ka])
+                    db.write_matches(min(ia, ib), max(ia, ib), m.astype(np.uint32))
+            if progress and (k % 100 == 0 or k + 1 == len(pairs)):
+                progress("matching", k + 1, len(pairs))
+
+
+def _colmap_match(db_path, matcher: Matcher, options: ColmapOptions) -> None:
+    """COLMAP's matcher on the stored descriptors, its own verification skipped (done on rays)."""
+    import pycolmap
+
+    mopts = pycolmap.FeatureMatchingOptions()
+    mopts.num_threads = options.num_threads
+    mopts.skip_geometric_verification = True
+    mopts.sift.max_ratio = options.features.ratio
+    mopts.sift.cross_check = options.features.mutual
+    if matcher is Matcher.EXHAUSTIVE:
+        pycolmap.match_exhaustive(str(db_path), matching_options=mopts, device=pycolmap.Device.cpu)
+    else:
+        popts = pycolmap.SequentialPairingOptions()
+        popts.overlap = options.sequential_overlap
+        popts.quadratic_overlap = False
+        popts.loop_detection = False  # needs a vocabulary tree file: not available offline
+        popts.num_threads = options.num_threads
+        pycolmap.match_sequential(str(db_path), matching_options=mopts, pairing_options=popts,
+                                  device=pycolmap.Device.cpu)
+
+
+def _verify(db_path, camera, eq: EquirectMap, names, ids, rays, options: ColmapOptions, progress) -> int:
+    """The project's relative pose on rays for every matched pair without a two-view geometry."""
+    by_id = {ids[n]: n for n in names}
+    thr = options.max_angular_error_deg
+    if thr is None:
+        thr = float(np.degrees(3 * _sigma_rad(camera, options.sigma_px)))
+    rng = np.random.default_rng(options.seed)
+    rel_opts = RelativePoseOptions(max_angular_error_deg=thr, ransac=replace(RelativePoseOptions().ransac, seed=rng),
+                                   min_inliers=options.min_matches)
+    covs = {n: ray_covariances(camera, r, options.sigma_px) for n, r in rays.items()}
+    R_eq = eq.R_eq_from_cam
+    import pycolmap
+
+    with DB.open_database(db_path) as db:
+        pair_ids, mats = db.read_all_matches()
+        done_ids, _ = db.read_two_view_geometry_num_inliers()
+        done = set(int(p) for p in done_ids)
+        n_ok = sum(1 for p, n in zip(*db.read_two_view_geometry_num_inliers()) if n > 0)
+        todo = [(p, m) for p, m in zip(pair_ids, mats) if int(p) not in done]
+        for k, (p, m) in enumerate(todo):
+            i1, i2 = pycolmap.pair_id_to_image_pair(p)
+            a, b = by_id.get(i1), by_id.get(i2)
+            m = np.asarray(m, dtype=int).reshape(-1, 2)
+            if a is None or b is None:
+                continue
+            ok = False
+            if len(m) >= options.min_matches:
+                rel = estimate_relative_pose(rays[a][m[:, 0]], rays[b][m[:, 1]], rel_opts,
+                                             covariances=(covs[a][m[:, 0]], covs[b][m[:, 1]]))
+                if rel.success and rel.n_inliers >= options.min_matches:
+                    # virtual cameras: R' = R_eq R R_eq^T, t' = R_eq t
+                    DB.write_two_view(db, i1, i2, m[rel.inlier_mask], R_eq @ rel.R_cam2_from_cam1 @ R_eq.T,
+                                      R_eq @ rel.t_cam2_from_cam1)
+                    ok = True
+            if not ok:
+                db.write_two_view_geometry(i1, i2, pycolmap.TwoViewGeometry())  # UNDEFINED: tried, failed
+            n_ok += ok
+            if progress and (k % 50 == 0 or k + 1 == len(todo)):
+                progress("verification", k + 1, len(todo))
+    return n_ok
+
+
+def _map(db_path, ws: Path, model_dir: Path, options: ColmapOptions, n_images: int, progress):
+    """The chosen COLMAP mapper with the camera fixed; the largest model (pycolmap.Reconstruction),
+    read back from model_dir when a previous run wrote it."""
+    import pycolmap
+
+    if (model_dir / "images.bin").exists():
+        log.info("reusing the mapped model in %s", model_dir)
+        return pycolmap.Reconstruction(str(model_dir))
+    out = ws / f"mapper_{options.mapper.value}"
+    out.mkdir(exist_ok=True)
+    inc = pycolmap.IncrementalPipelineOptions()
+    inc.ba_refine_focal_length = False
+    inc.ba_refine_principal_point = False
+    inc.ba_refine_extra_params = False
+    inc.mapper.abs_pose_refine_focal_length = False
+    inc.mapper.abs_pose_refine_extra_params = False
+    inc.mapper.filter_max_reproj_error = options.max_reprojection_px
+    # "forward motion" (along the virtual camera's e_z) is no degeneracy for rays on the sphere
+    inc.mapper.init_max_forward_motion = 1.0
+    inc.min_num_matches = options.min_matches
+    inc.num_threads = options.num_threads
+    inc.random_seed = options.seed
+    inc.extract_colors = False
+    if progress:
+        progress("mapping", 0, n_images)
+    if options.mapper is Mapper.INCREMENTAL:
+        count = [2]
+
+        def next_image():
+            count[0] += 1
+            if progress:
+                progress("mapping", min(count[0], n_images), n_images)
+
+        models = pycolmap.incremental_mapping(str(db_path), str(ws), str(out), inc, next_image_callback=next_image)
+    elif options.mapper is Mapper.GLOBAL:
+        g = pycolmap.GlobalPipelineOptions()
+        g.min_num_matches = options.min_matches
+        g.num_threads = options.num_threads
+        g.random_seed = options.seed
+        g.mapper.bundle_adjustment.refine_focal_length = False
+        g.mapper.bundle_adjustment.refine_principal_point = False
+        g.mapper.bundle_adjustment.refine_extra_params = False
+        g.mapper.bundle_adjustment.ceres.use_gpu = False
+        g.mapper.global_positioning.use_gpu = False
+        models = pycolmap.global_mapping(str(db_path), str(ws), str(out), g)
+    else:
+        h = pycolmap.HierarchicalPipelineOptions()
+        h.incremental_options = inc
+        h.num_threads = options.num_threads
+        h.num_workers = 1
+        models = pycolmap.hierarchical_mapping(str(db_path), str(ws), str(out), h)
+    if progress:
+        progress("mapping", n_images, n_images)
+    if not models:
+        return None
+    best = max(models.values(), key=lambda r: r.num_reg_images())
+    if len(models) > 1:
+        log.info("COLMAP made %d models; keeping the largest (%d images)", len(models), best.num_reg_images())
+    model_dir.mkdir(exist_ok=True)
+    best.write(str(model_dir))
+    return best
+
+
+def _convert(model, camera: SphereCamera, eq: EquirectMap, sidecar: dict[str, DB.ImageKeypoints]) -> Reconstruction:
+    """A COLMAP model of the virtual cameras -> the project's Reconstruction (original pixels)."""
+    images, names_by_id = {}, {}
+    for image_id, im in model.images.items():
+        if not im.has_pose:
+            continue
+        pose = im.cam_from_world()
+        R, t = eq.cam_from_eq(np.asarray(pose.rotation.matrix()), np.asarray(pose.translation))
+        images[im.name] = ImagePose(0, R, t)
+        names_by_id[image_id] = im.name
+    pts, tids, cols, obs_im, obs_tr, obs_px = [], [], [], [], [], []
+    used: set[int] = set()
+    next_id = 1 + max([int(k.track.max()) for k in sidecar.values() if len(k.track)] + [0])
+    for pid, p in model.points3D.items():
+        elems = [(names_by_id[e.image_id], e.point2D_idx) for e in p.track.elements if e.image_id in names_by_id]
+        if len(elems) < 2:
+            continue
+        inputs = [int(sidecar[n].track[k]) for n, k in elems]
+        ids, counts = np.unique([i for i in inputs if i >= 0], return_counts=True) if any(i >= 0 for i in inputs) \
+            else (np.zeros(0, int), np.zeros(0, int))
+        if len(ids) and int(ids[np.argmax(counts)]) not in used:
+            tid = int(ids[np.argmax(counts)])  # the input track most of its observations belong to
+        else:
+            tid, next_id = next_id, next_id + 1
+        used.add(tid)
+        tids.append(tid)
+        pts.append(np.asarray(p.xyz, float))
+        cols.append(np.mean([sidecar[n].colors[k] for n, k in elems], axis=0))
+        for n, k in elems:
+            obs_im.append(n)
+            obs_tr.append(tid)
+            obs_px.append(sidecar[n].pixels[k])
+    tids_a = np.array(tids, dtype=int)
+    X = np.array(pts, float).reshape(-1, 3)
+    obs_im_a, obs_tr_a = np.array(obs_im, dtype=object), np.array(obs_tr, dtype=int)
+    obs_px_a = np.array(obs_px, float).reshape(-1, 2)
+    cameras = {0: camera}
+    err = angular_rms_deg(cameras, images, tids_a, X, obs_im_a, obs_tr_a, obs_px_a)
+    return Reconstruction(cameras, images, tids_a, X, np.rint(np.array(cols).reshape(-1, 3)).astype(np.uint8), err,
+                          np.full(len(tids_a), "", dtype=object), obs_im_a, obs_tr_a, obs_px_a, summary={})

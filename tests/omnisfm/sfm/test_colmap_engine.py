@@ -1,0 +1,76 @@
+"""The COLMAP engine: its database written and read back, and COLMAP's incremental mapper on the
+rays of a moving catadioptric camera (synthetic corridor tracks, seed 0) against the truth."""
+import numpy as np
+import pytest
+
+pycolmap = pytest.importorskip("pycolmap")
+
+from omnisfm.geometry.equirect import EquirectMap, pole_rotation  # noqa: E402
+from omnisfm.geometry.similarity import similarity_align  # noqa: E402
+from omnisfm.sfm import colmap_db as DB  # noqa: E402
+from omnisfm.sfm import colmap_engine as CE  # noqa: E402
+from omnisfm.sim.scenes import default_camera  # noqa: E402
+from omnisfm.sim.trajectory import corridor_scene  # noqa: E402
+
+
+def test_database_written_and_read_back(tmp_path):
+    rng = np.random.default_rng(0)
+    eq = EquirectMap(width=992, height=496, R_eq_from_cam=pole_rotation(2))
+    kps = [rng.uniform([0, 0], [992, 496], size=(n, 2)) for n in (30, 40, 50)]
+    descs = [rng.integers(0, 256, size=(len(k), 128), dtype=np.uint8) for k in kps]
+    with DB.open_database(tmp_path / DB.DB_NAME) as db:
+        cid = DB.write_camera(db, eq)
+        ids = [DB.write_image(db, f"im{i}", cid, k, d) for i, (k, d) in enumerate(zip(kps, descs))]
+        m = np.column_stack([np.arange(20), np.arange(20)[::-1]])
+        db.write_matches(ids[0], ids[1], m.astype(np.uint32))
+        R = pole_rotation(1)
+        DB.write_two_view(db, ids[0], ids[1], m[:15], R, np.array([0.6, 0.0, 0.8]))
+    side = {f"im{i}": DB.ImageKeypoints(k * 1.5, rng.integers(0, 256, (len(k), 3)).astype(np.uint8),
+                                        np.arange(len(k))) for i, k in enumerate(kps)}
+    DB.write_sidecar(tmp_path / DB.SIDECAR_NAME, side)
+
+    got = DB.read_database(tmp_path / DB.DB_NAME)
+    assert got.cameras == {cid: ("EQUIRECTANGULAR", 992, 496, [992.0, 496.0])}
+    assert list(got.image_ids) == ["im0", "im1", "im2"]
+    for i, name in enumerate(got.image_ids):
+        iid = got.image_ids[name]
+        assert np.abs(got.keypoints[iid] - kps[i]).max() < 1e-3  # float32
+        assert np.array_equal(got.descriptors[iid], descs[i])
+    assert np.array_equal(got.matches[(ids[0], ids[1])], m)
+    tv = got.two_views[(ids[0], ids[1])]
+    assert tv.config == "CALIBRATED" and np.array_equal(tv.inliers, m[:15])
+    assert np.allclose(tv.R_cam2_from_cam1, R) and np.allclose(tv.t_cam2_from_cam1, [0.6, 0, 0.8])
+    back = DB.read_sidecar(tmp_path / DB.SIDECAR_NAME)
+    for n in side:
+        assert np.array_equal(back[n].pixels, side[n].pixels) and np.array_equal(back[n].colors, side[n].colors)
+        assert np.array_equal(back[n].track, side[n].track)
+    with DB.open_database(tmp_path / DB.DB_NAME) as db:  # every image in a frame of the camera's rig
+        frames = db.read_all_frames()
+        assert len(frames) == 3 and all(f.rig_id == db.read_all_rigs()[0].rig_id for f in frames)
+
+
+def test_incremental_on_corridor_tracks(tmp_path):
+    cam = default_camera()
+    scene = corridor_scene(cam, 12, seed=0)
+    tracks = scene.tracks(0.05, np.random.default_rng(1))
+    opts = CE.ColmapOptions(mapper=CE.Mapper.INCREMENTAL)
+    res = CE.run(opts, cam, tmp_path, tracks=tracks)
+    assert res.success, res.message
+    rec = res.reconstruction
+    assert set(rec.images) == set(scene.poses)
+    names = list(rec.images)
+    est = np.array([rec.images[n].center_in_world for n in names])
+    true = np.array([-R.T @ t for R, t in (scene.poses[n] for n in names)])
+    s, R, t = similarity_align(est, true)
+    rms = np.sqrt(np.mean(np.sum((s * est @ R.T + t - true) ** 2, axis=1)))
+    assert 0 < rms < 0.02  # metres, on a 2.2 m path at 1 px noise
+    # observations are the ORIGINAL pixels of the input tracks, and COLMAP dropped the outliers
+    truth_px = {(i, int(p)): uv for i, p, uv in zip(scene.obs_image, scene.obs_point, scene.obs_pixels)}
+    d = np.array([np.linalg.norm(truth_px[(i, int(t))] - uv) for i, t, uv in
+                  zip(rec.obs_image, rec.obs_track, rec.obs_pixels) if (i, int(t)) in truth_px])
+    assert len(d) == len(rec.obs_track) and np.mean(d == 0) > 0.99
+    # a second run reuses the database and the mapped model
+    again = CE.run(opts, cam, tmp_path, tracks=tracks)
+    assert again.success and again.reconstruction.summary["verified_pairs"] == rec.summary["verified_pairs"]
+    assert again.reconstruction.summary["timings"]["mapping_s"] < 0.2 * rec.summary["timings"]["mapping_s"]
+    assert np.allclose(again.reconstruction.points_in_world, rec.points_in_world)
