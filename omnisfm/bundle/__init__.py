@@ -4,7 +4,7 @@
 (cam_from_world) and points (world, metres) from pixel observations, with robust losses, outlier
 rounds, gauge handling and covariances.
 
-Modules: adjust (`run`), problem (options, problem, result, enums), factor (the GTSAM sphere factor
+Modules: adjust (`run`, `run_local`: only some images free), problem (options, problem, result, enums), factor (the GTSAM sphere factor
 and the one Pose3 world_from_cam <-> cam_from_world conversion), graph (one round's factor graph and
 its gauge), schur (normal equations with the points eliminated), optimise (Levenberg-Marquardt over
 the graph), determinability (undetermined points and intrinsics), covariance.
@@ -15,6 +15,7 @@ __all__, __getattr__, __dir__ = lazy_exports(__name__, {
     "adjust": "omnisfm.bundle.adjust",
     "factor": "omnisfm.bundle.factor",
     "run": "omnisfm.bundle.adjust",
+    "run_local": "omnisfm.bundle.adjust",
     "BundleOptions": "omnisfm.bundle.problem",
     "BundleProblem": "omnisfm.bundle.problem",
     "BundleResult": "omnisfm.bundle.problem",

@@ -35,13 +35,13 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from calib.camera.sphere import INTRINSIC_NAMES
 from calib.optim.blas import single_threaded_blas
-from omnisfm.bundle.covariance import covariances
+from omnisfm.bundle.covariance import covariances, variance_factor
 from omnisfm.bundle.determinability import intrinsics_marginal_information, pivoted_selection
 from omnisfm.bundle.factor import (
     FactorLayout, SphereObservationCache, cam_from_world_from_pose3, pose3_from_cam_from_world,
@@ -67,6 +67,7 @@ __all__ = [
     "DEFAULT_FREE_INTRINSICS",
     "INTRINSIC_NAMES",
     "run",
+    "run_local",
     "pose3_from_cam_from_world",
     "cam_from_world_from_pose3",
 ]
@@ -179,7 +180,48 @@ def run(options: BundleOptions, problem: BundleProblem,
     """Refine cameras (free intrinsics), poses and points (module docstring).
 
     progress(iteration, cost) is called with the initial cost and after every LM iteration
-    (iterations counted across outlier rounds)."""
+    (iterations counted across outlier rounds).
+
+    With intrinsics priors and the noise not known (BundleOptions.sigma_known False), the problem
+    is refined again from the result with pixel_sigma multiplied by the estimated sigma0 until
+    sigma0 is within sigma_tolerance of 1 (sigma_rounds at most), so that the prior is weighed
+    against the observations at their estimated noise; the result's cost history, iteration
+    count and warnings cover every round, its initial cost and RMS are those of the first."""
+    res = _run(options, problem, progress, None)
+    rounds = 0
+    while (options.intrinsics_priors and not options.sigma_known and res.success and np.isfinite(res.sigma0)
+           and abs(res.sigma0 - 1.0) > options.sigma_tolerance and rounds < options.sigma_rounds):
+        rounds += 1
+        options = replace(options, pixel_sigma=res.pixel_sigma * res.sigma0)
+        logger.info("sigma0 %.3f: refining again with pixel_sigma %.4g px", res.sigma0, options.pixel_sigma)
+        again = _run(options, replace(problem, cameras=res.cameras, poses=res.poses,
+                                      points_in_world=res.points_in_world), progress, None)
+        if not again.success:
+            break
+        res = replace(again, cost_history=res.cost_history + again.cost_history, initial_cost=res.initial_cost,
+                      initial_rms_px=res.initial_rms_px, warnings=tuple(dict.fromkeys(res.warnings + again.warnings)),
+                      iterations=res.iterations + again.iterations, time_s=res.time_s + again.time_s)
+    return res
+
+
+@single_threaded_blas
+def run_local(options: BundleOptions, problem: BundleProblem, free_image: np.ndarray,
+              progress: Callable[[int, float], None] | None = None) -> BundleResult:
+    """Local bundle adjustment: only the images with free_image (n_images,) bool move (with the
+    free intrinsics and the points); the others are held at their poses.
+
+    When two or more held images observe the used points they fix the similarity gauge and no
+    scale factor is added (the local window may then move relative to them, as it should after
+    drift); otherwise `options.fixed_image` (which must be held) and the scale gauge of
+    BundleOptions apply, as in `run`. Used by the incremental mapper after each registration
+    (omnisfm.sfm.incremental)."""
+    free_image = np.asarray(free_image, dtype=bool)
+    if free_image.shape != (problem.n_images,):
+        raise ValueError(f"free_image must have shape ({problem.n_images},), got {free_image.shape}")
+    return _run(options, problem, progress, free_image)
+
+
+def _run(options: BundleOptions, problem: BundleProblem, progress, free_image) -> BundleResult:
     t0 = time.perf_counter()
     if not isinstance(options, BundleOptions) or not isinstance(problem, BundleProblem):
         raise TypeError("run(options: BundleOptions, problem: BundleProblem, progress=None)")
@@ -194,13 +236,20 @@ def run(options: BundleOptions, problem: BundleProblem,
     params0 = np.array([c.params for c in problem.cameras])
     state = (params0, np.array([p[0] for p in problem.poses]), np.array([p[1] for p in problem.poses]),
              problem.points_in_world.copy())
-    free_image = np.ones(n_img, dtype=bool)
-    if not options.fixed_points:
-        free_image[options.fixed_image] = False
+    local = free_image is not None
+    if not local:
+        free_image = np.ones(n_img, dtype=bool)
+        if not options.fixed_points:
+            free_image[options.fixed_image] = False
     free_idx = np.array([INTRINSIC_NAMES.index(n) for n in INTRINSIC_NAMES if n in options.free_intrinsics], int)
 
     def new_setup(used, state):
-        return make_setup(problem, options, used, state, free_image, free_idx, warn)
+        setup, err = make_setup(problem, options, used, state, free_image, free_idx, warn)
+        if local and setup is not None and setup.gauge is not None:
+            held_seen = np.unique(problem.obs_image[setup.used])
+            if np.count_nonzero(~free_image[held_seen]) >= 2:
+                setup.gauge = None  # the held images fix the gauge
+        return setup, err
 
     # Observations that cannot be projected at the initial state cannot be linearised: leave out.
     used = np.all(np.isfinite(_all_residuals(problem, state)), axis=1)
@@ -226,15 +275,23 @@ def run(options: BundleOptions, problem: BundleProblem,
     success, message = True, "converged"
     if ref.histories and len(ref.histories[-1]) - 1 >= options.max_iterations:
         message = f"stopped after max_iterations = {options.max_iterations}"
+    tr_other = None
     if options.compute_covariances:
         try:
-            cov_int, cov_pose, cov_pt = covariances(ref.rnd, ref.values, options, n_cams, n_img, P)
+            cov_int, cov_pose, cov_pt, tr_other = covariances(ref.rnd, ref.values, options, n_cams, n_img, P)
         except (RuntimeError, np.linalg.LinAlgError) as exc:
             success = False
             message = f"covariances unavailable (indeterminate system): {exc}"
             warn(message)
+    sigma0, redundancy = variance_factor(ref.rnd, ref.values, tr_other)
+    scale = 1.0 if options.sigma_known or not np.isfinite(sigma0) else sigma0 ** 2
+    if scale != 1.0:
+        cov_int = None if cov_int is None else [scale * c for c in cov_int]
+        cov_pose = None if cov_pose is None else scale * cov_pose
+        cov_pt = None if cov_pt is None else scale * cov_pt
     return BundleResult(success, message, [problem.cameras[c].with_params(params[c]) for c in range(n_cams)],
                         [(R[i].copy(), t[i].copy()) for i in range(n_img)], X, tuple(ref.histories),
                         ref.histories[0][0], ref.histories[-1][-1], ref.initial_rms, final_rms, res_all, used_final,
                         cov_int, cov_pose, cov_pt, tuple(warnings), ref.n_removed,
-                        tuple(tuple(f) for f in fixed_names), ref.iterations, time.perf_counter() - t0)
+                        tuple(tuple(f) for f in fixed_names), ref.iterations, time.perf_counter() - t0,
+                        sigma0, redundancy, float(options.pixel_sigma), scale)
