@@ -8,6 +8,7 @@ __all__, __getattr__, __dir__ = lazy_exports(__name__, {
     "absolute_pose": "omnisfm.geometry.absolute_pose",
     "triangulation": "omnisfm.geometry.triangulation",
     "similarity": "omnisfm.geometry.similarity",
+    "equirect": "omnisfm.geometry.equirect",
     "estimate_relative_pose": "omnisfm.geometry.relative_pose",
     "estimate_absolute_pose": "omnisfm.geometry.absolute_pose",
     "triangulate": "omnisfm.geometry.triangulation",

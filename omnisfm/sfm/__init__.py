@@ -1,5 +1,6 @@
 """Structure from motion: features and matching on rays, tracks, scene masks, the
-incremental mapper, the refinement stage and the pipeline that chains them."""
+incremental mapper, the COLMAP engine and its database, the refinement stage and the pipeline
+that chains them."""
 from calib.lazy import lazy_exports
 
 __all__, __getattr__, __dir__ = lazy_exports(__name__, {
@@ -9,6 +10,8 @@ __all__, __getattr__, __dir__ = lazy_exports(__name__, {
     "incremental": "omnisfm.sfm.incremental",
     "refine": "omnisfm.sfm.refine",
     "pipeline": "omnisfm.sfm.pipeline",
+    "colmap_db": "omnisfm.sfm.colmap_db",
+    "colmap_engine": "omnisfm.sfm.colmap_engine",
     "Tracks": "omnisfm.sfm.tracks",
     "MatchingOptions": "omnisfm.sfm.features",
     "MatchingReport": "omnisfm.sfm.features",

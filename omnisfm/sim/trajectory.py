@@ -4,7 +4,7 @@ benchmark (scripts/bench_engines.py) and tests.
 The corridor runs along world x, `width` x `height` metres in cross-section, its walls, floor and
 ceiling covered by points (`density` per square metre, uniform). The camera centre moves along x
 by `step` metres per image with a slow sideways and vertical sway; its optical axis points across
-the corridor (world +y, so a catadioptric camera's blind spot and the antipode face the walls)
+the corridor (world -y, so a catadioptric camera's blind spot and the antipode face the walls)
 with a slow oscillating rotation. A point is observed when it projects inside the image and lies
 within `max_range` metres (what a real camera's resolution allows to match). Observations carry
 Gaussian pixel noise; `Scene.tracks(outlier_fraction)` replaces a fraction by random pixels.
@@ -22,7 +22,7 @@ __all__ = ["corridor_scene", "corridor_poses"]
 
 def corridor_poses(n_images: int, step: float = 0.2) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """image name -> (R_cam_from_world, t_cam_from_world) along the corridor."""
-    R_base = so3.exp(np.array([-np.pi / 2, 0.0, 0.0]))  # camera z -> world +y
+    R_base = so3.exp(np.array([-np.pi / 2, 0.0, 0.0]))  # cam_from_world: camera z = world -y
     poses = {}
     for i in range(n_images):
         C = np.array([step * i, 0.3 * np.sin(i / 10), 0.1 * np.cos(i / 7)])

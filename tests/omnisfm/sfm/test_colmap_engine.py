@@ -74,3 +74,45 @@ def test_incremental_on_corridor_tracks(tmp_path):
     assert again.success and again.reconstruction.summary["verified_pairs"] == rec.summary["verified_pairs"]
     assert again.reconstruction.summary["timings"]["mapping_s"] < 0.2 * rec.summary["timings"]["mapping_s"]
     assert np.allclose(again.reconstruction.points_in_world, rec.points_in_world)
+
+
+def test_rendered_sequence_end_to_end_through_cli(tmp_path):
+    """A rendered catadioptric sequence of a textured room (seed 0): reconstruct --images --engine
+    colmap-incremental; every frame registered, the trajectory against the truth after a
+    similarity, and the workspace reused by a second run."""
+    import cv2
+    import yaml
+
+    from calib.camera.sphere import SphereCamera
+    from calib.io.calibration import camera_to_dict
+    from calib.sim.textured_scene import catadioptric_sequence, make_room
+    from omnisfm.cli import main
+    from omnisfm.io import reconstruction as recon_io
+
+    S = 400
+    cam = SphereCamera(width=S, height=S, xi=0.9, fx=S / 3.2, fy=S / 3.2, cx=S / 2, cy=S / 2)
+    vv, uu = np.mgrid[0:S, 0:S]
+    r = np.hypot(uu - S / 2, vv - S / 2)
+    mask = (r < 0.48 * S) & (r > 0.08 * S)  # mirror rim and the central blind spot
+    images, poses = catadioptric_sequence(cam, make_room(length=6.0, width=3.0, height=2.5, seed=0), 8, mask=mask)
+    (tmp_path / "imgs").mkdir()
+    for name, im in images.items():
+        cv2.imwrite(str(tmp_path / "imgs" / name), im)
+    cv2.imwrite(str(tmp_path / "mask.png"), mask.astype(np.uint8) * 255)
+    (tmp_path / "calib.yaml").write_text(yaml.safe_dump({"model": "sphere", **camera_to_dict(cam)}))
+    args = ["reconstruct", "--calib", str(tmp_path / "calib.yaml"), "--images", str(tmp_path / "imgs"),
+            "--mask", str(tmp_path / "mask.png"), "--out", str(tmp_path / "rec"), "--engine", "colmap-incremental"]
+    assert main(args) == 0
+    assert (tmp_path / "rec.colmap" / "database.db").exists()
+    rec = recon_io.read(tmp_path / "rec")
+    assert set(rec.images) == set(poses)
+    names = list(rec.images)
+    est = np.array([rec.images[n].center_in_world for n in names])
+    true = np.array([-R.T @ t for R, t in (poses[n] for n in names)])
+    s, R, t = similarity_align(est, true)
+    rms = np.sqrt(np.mean(np.sum((s * est @ R.T + t - true) ** 2, axis=1)))
+    assert 0 < rms < 0.01  # metres, on a 3 m path
+    assert len(rec.track_ids) > 500 and np.median(rec.error_deg) < 0.2
+    assert main(args) == 0  # resumes from the workspace
+    again = recon_io.read(tmp_path / "rec")
+    assert set(again.images) == set(poses) and len(again.track_ids) == pytest.approx(len(rec.track_ids), rel=0.02)
