@@ -7,6 +7,9 @@ same cx, cy. What COLMAP cannot represent is left out and reported, never silent
     approximation; the report names the parameters);
   - observations with z <= 0 in the camera frame are dropped, since COLMAP's EUCM does not project
     them (img_from_cam is NaN there), and points left with fewer than two observations too.
+Each point's error (COLMAP's Point3D.error, what its summary averages) is, as COLMAP defines it,
+the mean reprojection error in pixels of its exported observations, here through the project's
+own camera model (equal to COLMAP's own where the exported camera is exact).
 """
 from __future__ import annotations
 
@@ -42,6 +45,22 @@ def eucm_params(camera) -> list[float]:
     """[fx, fy, cx, cy, alpha, beta] of the EUCM camera equal to the sphere model without distortion."""
     a = 1.0 + camera.xi
     return [camera.fx / a, camera.fy / a, camera.cx, camera.cy, camera.xi / a, 1.0]
+
+
+def point_reprojection_errors(recon: Reconstruction) -> np.ndarray:
+    """Reprojection error (px) of every observation (M,) through the reconstruction's own
+    sphere-model cameras (with their distortion and tilt): |project(R X + t) - uv|; NaN for an
+    observation of an unknown image or point, or one the model cannot project."""
+    index = recon.point_index()
+    err = np.full(len(recon.obs_track), np.nan)
+    for name, im in recon.images.items():
+        sel = np.flatnonzero((recon.obs_image == name) & np.isin(recon.obs_track, recon.track_ids))
+        if len(sel) == 0:
+            continue
+        X = recon.points_in_world[[index[int(t)] for t in recon.obs_track[sel]]]
+        px, ok = recon.cameras[im.camera].project_world(X, im.R_cam_from_world, im.t_cam_from_world)
+        err[sel] = np.where(ok, np.linalg.norm(px - recon.obs_pixels[sel], axis=1), np.nan)
+    return err
 
 
 def export(recon: Reconstruction, out_dir, text: bool = False) -> ExportReport:
@@ -82,10 +101,12 @@ def export(recon: Reconstruction, out_dir, text: bool = False) -> ExportReport:
         rec.add_image_with_trivial_frame(img, pycolmap.Rigid3d(pycolmap.Rotation3d(im.R_cam_from_world),
                                                                im.t_cam_from_world))
     n_obs = 0
+    errors = point_reprojection_errors(recon)
     for t, ks in usable.items():
         track = pycolmap.Track([pycolmap.TrackElement(image_ids[str(recon.obs_image[k])], p2d_index[k]) for k in ks])
         i = index[t]
-        rec.add_point3D(recon.points_in_world[i], track, recon.colors[i].astype(np.uint8))
+        pid = rec.add_point3D(recon.points_in_world[i], track, recon.colors[i].astype(np.uint8))
+        rec.point3D(pid).error = float(np.mean([errors[k] for k in ks]))
         n_obs += len(ks)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

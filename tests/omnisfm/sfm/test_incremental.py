@@ -179,6 +179,12 @@ def test_export_colmap_is_exact_on_kept_observations(tmp_path, capsys):
     c = m.camera(1)
     x = np.array([[0.3, -0.2, 1.0], [-1.0, 0.4, 0.2]])
     np.testing.assert_allclose(c.img_from_cam(x), cam.project(x)[0], atol=1e-9)
+    # each point's error is its observations' mean reprojection error (here the camera is exact in EUCM)
+    stored = np.array([p.error for p in m.points3D.values()])
+    m.update_point_3d_errors()
+    recomputed = np.array([p.error for p in m.points3D.values()])
+    assert np.all(stored > 0) and np.allclose(stored, recomputed, rtol=1e-6, atol=1e-9)
+    assert 0.5 < m.compute_mean_reprojection_error() < 2.0  # 1 px noise
     assert main(["export-colmap", str(tmp_path / "nope"), "--out", str(tmp_path / "c2")]) == 2
     assert not (tmp_path / "c2").exists()
 
