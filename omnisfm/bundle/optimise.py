@@ -43,7 +43,8 @@ class SchurStepper:
     def linearise(self, values, which=None) -> np.ndarray:
         cache = self.rnd.setup.cache
         cache.sync(values, with_jacobians=True)
-        self.ne = normal_equations(cache, self.cols, other_hessian(self.rnd.other, values, self.cols))
+        self.ne = normal_equations(cache, self.cols, other_hessian(self.rnd.other, values, self.cols,
+                                                                   sparse=self.cols.sparse_reduced))
         return _NOT_STATIONARY
 
     def step(self, values, lam, which=None):

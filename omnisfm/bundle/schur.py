@@ -15,8 +15,13 @@ to [1e-6, 1e32] as GTSAM's LM does, or I),
     S = H_cc,d - W^T Hxx_d^-1 W,   S d_c = -(g_c - W^T Hxx_d^-1 g_x),
     d_x = -Hxx_d^-1 (g_x + W d_c)
 
-(Triggs et al. 2000, Sect. 6.1). S is solved by dense Cholesky; the 3x3 blocks are inverted in one
-batched numpy call. The same reduction without damping gives the covariances
+(Triggs et al. 2000, Sect. 6.1). The 3x3 blocks are inverted in one batched numpy call. S is
+block-sparse: two images couple only when they see a common point. Up to SPARSE_REDUCED_LIMIT
+columns it is solved by dense Cholesky; above, it is assembled sparse (scipy.sparse, never a dense
+D x D array) and solved by sparse Cholesky (CHOLMOD through scikit-sparse when it is installed,
+else SuperLU with a minimum-degree ordering of S), and above PCG_LIMIT columns by conjugate
+gradients preconditioned with the inverse 6x6 / 3x3 diagonal blocks (Agarwal et al. 2010, "Bundle
+adjustment in the large", Sect. 4). The same reduction without damping gives the covariances
 (omnisfm.bundle.covariance) and the intrinsics' marginal information
 (omnisfm.bundle.determinability).
 """
@@ -29,10 +34,20 @@ import scipy.sparse as sp
 
 from omnisfm.bundle.factor import FactorLayout, SphereObservationCache, intrinsics_key, point_key, pose_key
 
-__all__ = ["DENSE_COUPLING_LIMIT", "Columns", "NormalEquations", "normal_equations", "other_hessian"]
+__all__ = ["DENSE_COUPLING_LIMIT", "SPARSE_REDUCED_LIMIT", "PCG_LIMIT", "Columns", "NormalEquations",
+           "normal_equations", "other_hessian"]
 
 #: Above this many entries of the dense point-camera coupling W (3 P x D) it is kept sparse.
 DENSE_COUPLING_LIMIT = 4_000_000
+#: Above this many columns the reduced camera system S is assembled and factored sparse.
+SPARSE_REDUCED_LIMIT = 1500
+#: Above this many columns S is solved by preconditioned conjugate gradients.
+PCG_LIMIT = 60_000
+
+try:  # optional: CHOLMOD's supernodal sparse Cholesky
+    from sksparse.cholmod import cholesky as _cholmod  # type: ignore
+except ImportError:  # pragma: no cover - depends on the environment
+    _cholmod = None
 
 
 class Columns:
@@ -100,13 +115,17 @@ class Columns:
         self.extra_rows = np.flatnonzero(x_row)
         self.elim_rows = np.flatnonzero(self.elim[op])
         self.elim_pt = self.elim_index[op[self.elim_rows]]
-        # per image: rows (not of gauge points) and their common columns
+        # per image: rows (not of gauge points) and their common columns (one sort, not a scan per image)
         self.image_groups = []
+        cand = np.flatnonzero(~x_row)
+        order = cand[np.argsort(oi[cand], kind="stable")]
+        bounds = np.searchsorted(oi[order], np.arange(n_img + 1))
         for i in range(n_img):
-            rows = np.flatnonzero((oi == i) & ~x_row)
+            rows = order[bounds[i]:bounds[i + 1]]
             if len(rows) and np.any(C[rows[0]] < D):
                 self.image_groups.append((rows, C[rows[0]]))
-        self.dense = 3 * len(self.elim_points) * (D + 1) <= DENSE_COUPLING_LIMIT
+        self.sparse_reduced = D > SPARSE_REDUCED_LIMIT
+        self.dense = 3 * len(self.elim_points) * (D + 1) <= DENSE_COUPLING_LIMIT and not self.sparse_reduced
         self.pose_free_row = (pc >= 0).astype(float)
         self.all_poses_free = bool(np.all(pc >= 0))
         self.all_rows_elim = len(self.elim_rows) == cache.M
@@ -133,13 +152,14 @@ class Columns:
         return vv
 
 
-def other_hessian(other: gtsam.NonlinearFactorGraph, values: gtsam.Values, cols: Columns):
+def other_hessian(other: gtsam.NonlinearFactorGraph, values: gtsam.Values, cols: Columns, sparse: bool = False):
     """GTSAM's linearisation of the gauge and prior factors as (H (D, D), eta (D,), f) with the
-    linearised cost 1/2 d^T H d - eta^T d + 1/2 f."""
+    linearised cost 1/2 d^T H d - eta^T d + 1/2 f; sparse: H as a scipy.sparse CSR matrix (the
+    factors touch a few columns)."""
     D = cols.D
-    H, eta, f = np.zeros((D, D)), np.zeros(D), 0.0
+    eta, f = np.zeros(D), 0.0
     if other.size() == 0:
-        return H, eta, f
+        return (sp.csr_matrix((D, D)) if sparse else np.zeros((D, D))), eta, f
     lin = other.linearize(values)
     present = set(lin.keyVector())
     keys = [k for k in cols.keys if k in present]
@@ -152,8 +172,12 @@ def other_hessian(other: gtsam.NonlinearFactorGraph, values: gtsam.Values, cols:
     idx = np.concatenate(idx)
     aug = lin.augmentedHessian(order)
     n = len(idx)
-    H[np.ix_(idx, idx)] = aug[:n, :n]
     eta[idx] = aug[:n, n]
+    if sparse:
+        H = sp.csr_matrix((aug[:n, :n].ravel(), (np.repeat(idx, n), np.tile(idx, n))), shape=(D, D))
+    else:
+        H = np.zeros((D, D))
+        H[np.ix_(idx, idx)] = aug[:n, :n]
     return H, eta, float(aug[n, n])
 
 
@@ -176,6 +200,7 @@ class NormalEquations:
         self.cols, self.s, self.rw = cols, s, rw
         M = cache.M
         # camera-side Jacobian rows A (M, 2, wc) in columns cols.C
+        sparse_S = cols.sparse_reduced
         A = np.empty((M, 2, wc))
         if cols.all_poses_free:
             np.multiply(cache.J_pose, s[:, None, None], out=A[:, :, :6])
@@ -191,10 +216,22 @@ class NormalEquations:
                     else:
                         A[rows, :, 6:6 + len(idx)] = cache.J_intr_full[rows][:, :, idx] * s[rows, None, None]
         self.A = A
-        Hcc = np.zeros((D + 1, D + 1))
-        for rows, cc in cols.image_groups:
-            Ai = A[rows].reshape(-1, wc)
-            Hcc[np.ix_(cc, cc)] += Ai.T @ Ai
+        if sparse_S:
+            blocks, bc = [], []
+            for rows, cc in cols.image_groups:
+                Ai = A[rows].reshape(-1, wc)
+                blocks.append(Ai.T @ Ai)
+                bc.append(cc)
+            rr = [np.repeat(cc, wc) for cc in bc]
+            ccs = [np.tile(cc, wc) for cc in bc]
+            ent_r = np.concatenate(rr) if rr else np.zeros(0, int)
+            ent_c = np.concatenate(ccs) if ccs else np.zeros(0, int)
+            ent_v = np.concatenate([b.ravel() for b in blocks]) if blocks else np.zeros(0)
+        else:
+            Hcc = np.zeros((D + 1, D + 1))
+            for rows, cc in cols.image_groups:
+                Ai = A[rows].reshape(-1, wc)
+                Hcc[np.ix_(cc, cc)] += Ai.T @ Ai
         Ar = A[:, 0] * rw[:, 0:1] + A[:, 1] * rw[:, 1:2]  # A^T r per row (M, wc)
         gc = np.bincount(cols.C.ravel(), Ar.ravel(), minlength=D + 1)
         # rows of the gauge points: their point columns are camera-side too
@@ -204,12 +241,24 @@ class NormalEquations:
             Ax = np.concatenate([A[xr], Jx], axis=2)
             Cx = np.concatenate([cols.C[xr], cols.extra_col[cache.obs_point[xr]][:, None] + np.arange(3)], axis=1)
             Hx = np.einsum("mri,mrj->mij", Ax, Ax)
-            np.add.at(Hcc, (Cx[:, :, None], Cx[:, None, :]), Hx)
+            if sparse_S:
+                ent_r = np.r_[ent_r, np.broadcast_to(Cx[:, :, None], Hx.shape).ravel()]
+                ent_c = np.r_[ent_c, np.broadcast_to(Cx[:, None, :], Hx.shape).ravel()]
+                ent_v = np.r_[ent_v, Hx.ravel()]
+            else:
+                np.add.at(Hcc, (Cx[:, :, None], Cx[:, None, :]), Hx)
             gc += np.bincount(Cx[:, wc:].ravel(), np.einsum("mri,mr->mi", Jx, rw[xr]).ravel(), minlength=D + 1)
-        self.diag_c = np.clip(np.diag(Hcc)[:D], 1e-6, 1e32)
         H_o, eta_o, f_o = other
         self.H_o, self.eta_o, self.f_o = H_o, eta_o, f_o
-        self.Hcc = Hcc[:D, :D] + H_o
+        if sparse_S:
+            keep = (ent_r < D) & (ent_c < D)
+            Hs = sp.csr_matrix((ent_v[keep], (ent_r[keep], ent_c[keep])), shape=(D, D))
+            self.diag_c = np.clip(Hs.diagonal(), 1e-6, 1e32)
+            self.Hcc_sparse = (Hs + sp.csr_matrix(H_o)).tocsr()
+            self._Hcc_dense = None
+        else:
+            self.diag_c = np.clip(np.diag(Hcc)[:D], 1e-6, 1e32)
+            self._Hcc_dense = Hcc[:D, :D] + H_o
         self.gc = gc[:D] - eta_o
         # eliminated points (the cache is sorted by point: their rows are contiguous segments)
         er = cols.elim_rows
@@ -235,6 +284,13 @@ class NormalEquations:
             keep = cols.W_keep
             self.W = sp.csr_matrix((G.ravel()[keep], (cols.W_rows, cols.W_cols)), shape=(3 * Pe, D))
         self.L0 = 0.5 * float(np.sum(rw * rw)) + 0.5 * f_o
+
+    @property
+    def Hcc(self) -> np.ndarray:
+        """The camera-side block H_cc (D, D), dense (assembled from the sparse one on demand)."""
+        if self._Hcc_dense is None:
+            self._Hcc_dense = self.Hcc_sparse.toarray()
+        return self._Hcc_dense
 
     def _block_diag(self, B: np.ndarray):
         Pe = len(B)
@@ -266,14 +322,36 @@ class NormalEquations:
             rhs -= self.W.T @ u.ravel()
         return 0.5 * (S + S.T), rhs, Hinv, V, u
 
+    def reduce_sparse(self, lam: float, diag_c=None, diag_x=None):
+        """`reduce` with S as a scipy.sparse CSC matrix (the sparse path: no D x D array)."""
+        D, Pe = self.cols.D, self.Pe
+        Hd = self.Hxx
+        S = self.Hcc_sparse
+        if lam:
+            S = S + sp.diags(lam * (self.diag_c if diag_c is None else diag_c))
+            Hd = Hd.copy()
+            Hd[:, np.arange(3), np.arange(3)] += lam * (self.diag_x if diag_x is None else diag_x)
+        Hinv = np.linalg.inv(Hd) if Pe else Hd
+        u = np.einsum("pij,pj->pi", Hinv, self.gx)
+        W = sp.csr_matrix(self.W) if not sp.issparse(self.W) else self.W
+        V = (self._block_diag(Hinv) @ W).tocsr()
+        S = (S - W.T @ V).tocsc()
+        S = 0.5 * (S + S.T)
+        rhs = self.gc - W.T @ u.ravel()
+        return S.tocsc(), rhs, Hinv, V, u
+
     def solve(self, lam: float, diag_c=None, diag_x=None):
         """The damped Gauss-Newton step (d_c (D,), d_x (Pe, 3)); raises LinAlgError when the
-        reduced system is not positive definite."""
-        S, rhs, Hinv, V, u = self.reduce(lam, diag_c, diag_x)
-        if self.cols.D:
-            dc = -scipy.linalg.cho_solve(scipy.linalg.cho_factor(S, check_finite=True), rhs)
-        else:
+        reduced system is not positive definite (dense Cholesky, CHOLMOD) or singular (SuperLU)."""
+        if not self.cols.D:
+            S, rhs, Hinv, V, u = self.reduce(lam, diag_c, diag_x)
             dc = np.zeros(0)
+        elif self.cols.sparse_reduced:
+            S, rhs, Hinv, V, u = self.reduce_sparse(lam, diag_c, diag_x)
+            dc = -_sparse_spd_solve(S, rhs)
+        else:
+            S, rhs, Hinv, V, u = self.reduce(lam, diag_c, diag_x)
+            dc = -scipy.linalg.cho_solve(scipy.linalg.cho_factor(S, check_finite=True), rhs)
         dx = -(u + (V @ dc).reshape(self.Pe, 3))
         return dc, dx
 
@@ -290,6 +368,36 @@ class NormalEquations:
             r[xr] += np.einsum("mri,mi->mr", self._Jx_extra, dce[cache_pts])
         quad = 0.5 * dc @ self.H_o @ dc - self.eta_o @ dc if cols.D else 0.0
         return 0.5 * float(np.sum(r * r)) + float(quad) + 0.5 * self.f_o
+
+
+def _sparse_spd_solve(S: sp.csc_matrix, b: np.ndarray) -> np.ndarray:
+    """Solve S x = b for a sparse symmetric positive definite S (module docstring: CHOLMOD,
+    SuperLU, or block-Jacobi PCG above PCG_LIMIT columns)."""
+    import scipy.sparse.linalg as spla
+
+    if not np.all(np.isfinite(S.data)) or not np.all(np.isfinite(b)):
+        raise np.linalg.LinAlgError("non-finite reduced system")
+    n = S.shape[0]
+    if n > PCG_LIMIT:
+        blocks = []
+        for o in range(0, n, 6):
+            k = min(6, n - o)
+            blocks.append(np.linalg.pinv(S[o:o + k, o:o + k].toarray()))
+        Minv = sp.block_diag(blocks, format="csr")
+        x, info = spla.cg(S, b, M=Minv, rtol=1e-10, maxiter=2000)
+        if info < 0:
+            raise np.linalg.LinAlgError(f"conjugate gradients failed ({info})")
+        return x
+    if _cholmod is not None:
+        try:
+            return _cholmod(S)(b)
+        except Exception as exc:  # CholmodNotPositiveDefiniteError and friends
+            raise np.linalg.LinAlgError(str(exc)) from None
+    try:
+        return spla.splu(S, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                         options={"SymmetricMode": True}).solve(b)
+    except RuntimeError as exc:  # "Factor is exactly singular"
+        raise np.linalg.LinAlgError(str(exc)) from None
 
 
 def normal_equations(cache: SphereObservationCache, cols: Columns, other: tuple,

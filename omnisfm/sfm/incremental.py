@@ -58,6 +58,7 @@ from calib.camera.rays import lift_pixels, ray_covariances
 from calib.camera.sphere import SphereCamera
 from calib.optim.robust import Loss
 from omnisfm.bundle import adjust as BA
+from omnisfm.bundle.covariance import reconstruction_sigma0
 from omnisfm.bundle.problem import BundleOptions, BundleProblem, ScaleGauge
 from omnisfm.geometry.absolute_pose import AbsolutePoseOptions, estimate_absolute_pose
 from omnisfm.geometry.ransac import RansacOptions
@@ -91,7 +92,11 @@ class ReconstructOptions:
         by this factor since the last one.
     ba_loss, ba_loss_scale_px: robust loss of the adjustments.
     complete_tracks, merge_tracks: track completion and merging after each adjustment.
+    final_global_ba: the global adjustment at the end (off only to study drift).
     sigma_px: pixel noise (thresholds, ray and point covariances).
+    sigma_known: sigma_px is the true noise; otherwise the point covariances are scaled by
+        (sigma0 / sigma_px)^2, sigma0 the a-posteriori noise of the final reprojection residuals
+        (omnisfm.bundle.covariance.reconstruction_sigma0), reported in the summary.
     """
 
     max_angular_error_deg: float | None = None
@@ -109,7 +114,9 @@ class ReconstructOptions:
     ba_loss_scale_px: float = 2.0
     complete_tracks: bool = True
     merge_tracks: bool = True
+    final_global_ba: bool = True
     sigma_px: float = 1.0
+    sigma_known: bool = False
     seed: int = 0
 
 
@@ -847,9 +854,14 @@ def run(options: ReconstructOptions, camera: SphereCamera | dict, tracks: Tracks
     for k in np.flatnonzero(~m.reg):
         unregistered.setdefault(names[k], "not registered")
     # 8. final global adjustment
-    mp.global_adjustment()
+    if options.final_global_ba:
+        mp.global_adjustment()
     report()
     recon, cov = _assemble(m, cams, cam_ids, mp)
+    sigma0_px, redundancy = reconstruction_sigma0(recon)  # a-posteriori noise; scales the point covariances
+    if not options.sigma_known and np.isfinite(sigma0_px):
+        cov = cov * (sigma0_px / options.sigma_px) ** 2
+    recon.summary.update({"sigma0_px": sigma0_px, "redundancy": redundancy, "sigma_known": options.sigma_known})
     mp.stats["time_s"] = time.perf_counter() - t_start
     recon.summary.update({"registration_order": order, "unregistered": unregistered,
                           "n_invalid_observations": n_invalid,
