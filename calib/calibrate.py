@@ -37,6 +37,7 @@ from calib.errors import InputError
 from calib.camera import so3
 from calib.optim.blas import single_threaded_blas
 from calib.camera.sphere import INTRINSIC_NAMES, N_INTRINSICS, SphereCamera, pose_jacobian, project_in_cam
+from calib.io.calibration import IntrinsicsCovariance
 from calib.io.correspondences import Correspondences
 from calib.optim.lm import levenberg_marquardt
 from calib.optim.robust import INVALID_RESIDUAL_PX, Loss  # Loss re-exported: calib.calibrate.Loss
@@ -137,6 +138,12 @@ class CalibrationResult:
     sigma_known: bool = False  # the covariances use options.sigma_px instead of sigma0
     fixed: dict[str, float] = field(default_factory=dict)  # held at these values
     suggestions: list[FixSuggestion] = field(default_factory=list)
+
+    def intrinsics_covariance(self) -> IntrinsicsCovariance:
+        """The Gaussian of the estimated intrinsics (calib.yaml's covariance block), e.g. the
+        prior of a refinement (omnisfm.sfm.pipeline.PipelineInputs.camera_covariance)."""
+        return IntrinsicsCovariance(tuple(self.estimated), np.array([getattr(self.camera, n) for n in self.estimated]),
+                                    np.asarray(self.covariance, float))
 
 
 @dataclass(frozen=True)
@@ -374,7 +381,8 @@ def suggest_fixes(options: CalibrationOptions, correspondences: Correspondences,
     FIXABLE in the group, in FIXABLE's order (distortion first, xi last), until the group's largest
     remaining correlation involving a fixable parameter is below CORRELATION_WARNING (predicted
     from the marginal information Lambda = Cov^-1 of the intrinsics), then pruned to a minimal set;
-    the calibration is re-run with them fixed (distortion, tilt and skew at 0, xi at its estimate)
+    the calibration is re-run with them fixed (distortion, tilt and skew at 0, xi at its estimate;
+    starting from the result)
     and its RMS reported. Returns the result with `suggestions` and one warning per suggestion."""
     names = list(result.estimated)
     if not len(names) or not np.isfinite(result.covariance).all():
@@ -406,7 +414,8 @@ def suggest_fixes(options: CalibrationOptions, correspondences: Correspondences,
         group = tuple(names[k] for k in g)
         flags = " ".join(f"--fix {k}={v:.6g}" for k, v in fix.items())
         try:
-            again = run(replace(options, fixed={**dict(options.fixed), **fix}, suggest_fixes=False), correspondences)
+            again = run(replace(options, fixed={**dict(options.fixed), **fix}, suggest_fixes=False), correspondences,
+                        start=result)
             rms, msg = again.rms_px, ""
             still = [w for w in again.warnings if "correlated" in w]
             text = (f"to decorrelate {', '.join(group)}, fix {', '.join(fix)} ({flags}): re-run with them fixed, "
@@ -429,19 +438,29 @@ def _views(corr: Correspondences) -> list[_View]:
 
 @single_threaded_blas
 def run(options: CalibrationOptions, correspondences: Correspondences,
-        progress: Callable[[int, float], None] | None = None) -> CalibrationResult:
+        progress: Callable[[int, float], None] | None = None, *,
+        start: CalibrationResult | None = None) -> CalibrationResult:
     """Calibrate one camera from the correspondences of one or more images.
 
     Every image needs >= 20 points; images of a 3D target need points not on one quadric (three
     planes or more); images of a single plane are accepted when there are at least
     MIN_PLANAR_VIEWS of them (see _initialise). progress(iteration,
     cost) is called during the refinement. Raises ValueError / DegenerateTargetError naming the
-    image for unusable input.
+    image for unusable input. `start`: a previous result on the same correspondences to start from
+    (its intrinsics with options.fixed applied, and its poses) instead of the linear
+    initialisation. Without it, a fixed xi moves the initial focal lengths along the xi-f valley,
+    f -> f (1 + xi_fixed) / (1 + xi_init), which keeps the image scale at the centre.
     """
     views = _views(correspondences)
-    cam0, poses = _initialise(views, options.width, options.height)
+    if start is not None:
+        cam0 = start.camera
+        poses = [(start.images[v.image].R_cam_from_world, start.images[v.image].t_cam_from_world) for v in views]
+    else:
+        cam0, poses = _initialise(views, options.width, options.height)
     if options.fixed:
         p0 = cam0.params.copy()
+        if "xi" in options.fixed and start is None:
+            p0[1:3] *= (1.0 + float(options.fixed["xi"])) / (1.0 + cam0.xi)
         for n, v in options.fixed.items():
             p0[INTRINSIC_NAMES.index(n)] = float(v)
         cam0 = cam0.with_params(p0)

@@ -86,6 +86,16 @@ def sigma_options(func):
                              "the estimated sigma0 unless --sigma-known).")(func)
 
 
+def intrinsics_options(func):
+    """--intrinsics prior|fixed|free and --refine-intrinsics (the names freed by `free`)."""
+    func = click.option("--refine-intrinsics", default="xi,fx,fy,cx,cy", show_default=True,
+                        help="With --intrinsics free: the intrinsics the refinement may move (comma separated).")(func)
+    return click.option("--intrinsics", type=click.Choice(["prior", "fixed", "free"]), default=None,
+                        help="Refinement of the intrinsics: prior (free, with the calibration's covariance as a "
+                             "prior; the default when calib.yaml has a covariance), fixed (held at the "
+                             "calibration), free (--refine-intrinsics free, no prior; the default otherwise).")(func)
+
+
 def _iteration_progress(label: str):
     """A progress callback printing the cost per iteration on stderr when it is a terminal."""
     if not sys.stderr.isatty():
@@ -382,7 +392,7 @@ def _stage_progress(label: str):
 @click.option("--tracks", "tracks_path", type=click.Path(dir_okay=False), help="CSV image,track,u,v[,plane].")
 @click.option("--images", "images_dir", type=click.Path(file_okay=False), help="Folder of images (SIFT matching).")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Reconstruction folder.")
-@click.option("--sigma-px", default=1.0, show_default=True, type=float, help="Pixel noise: sets the thresholds and weights every ray by its pixel noise.")
+@sigma_options
 @click.option("--threshold-deg", type=float, help="Angular inlier threshold (default: from --sigma-px).")
 @click.option("--min-angle-deg", default=1.0, show_default=True, type=float, help="Minimum triangulation angle.")
 @click.option("--mask", "mask_spec", default="auto", show_default=True,
@@ -396,12 +406,11 @@ def _stage_progress(label: str):
 @click.option("--workspace", "workspace_dir", type=click.Path(file_okay=False),
               help="COLMAP engines: folder of the COLMAP database, reused by a second run (default: OUT.colmap).")
 @click.option("--no-refine", is_flag=True, help="Skip the joint refinement at the end.")
-@click.option("--refine-intrinsics", default="xi,fx,fy,cx,cy", show_default=True,
-              help="Intrinsics the refinement may move (comma separated; empty: none).")
+@intrinsics_options
 @rerun_options
 @click.option("--seed", default=0, show_default=True, type=int)
-def reconstruct(calib_path, tracks_path, images_dir, out_dir, sigma_px, threshold_deg, min_angle_deg, mask_spec,
-                guided, engine, workspace_dir, no_refine, refine_intrinsics, rrd_path, seed):
+def reconstruct(calib_path, tracks_path, images_dir, out_dir, sigma_px, sigma_known, threshold_deg, min_angle_deg,
+                mask_spec, guided, engine, workspace_dir, no_refine, intrinsics, refine_intrinsics, rrd_path, seed):
     """Reconstruct cameras and points from 2D tracks or from images."""
     from calib.io.calibration import read_calibration
     from omnisfm.io import reconstruction as recon_io
@@ -413,7 +422,11 @@ def reconstruct(calib_path, tracks_path, images_dir, out_dir, sigma_px, threshol
         _fail("give exactly one of --tracks and --images")
     if sigma_px <= 0 or (threshold_deg is not None and threshold_deg <= 0) or min_angle_deg < 0:
         _fail("--sigma-px and --threshold-deg must be positive, --min-angle-deg not negative")
-    camera, _ = read_calibration(calib_path)
+    camera, calib_doc = read_calibration(calib_path)
+    camera_cov = calib_doc.get("covariance")
+    if intrinsics == "prior" and camera_cov is None:
+        _fail(f"--intrinsics prior needs the calibration's covariance, which {calib_path} lacks (re-run omnisfm "
+              "calibrate, or use --intrinsics fixed or free)")
     tracks = images = mask = None
     if tracks_path:
         from omnisfm.sfm.tracks import read_tracks_csv
@@ -434,10 +447,12 @@ def reconstruct(calib_path, tracks_path, images_dir, out_dir, sigma_px, threshol
         matching=MatchingOptions(seed=seed, guided=guided), mask=mode, engine=engine,
         colmap=CE.ColmapOptions(sigma_px=sigma_px, max_angular_error_deg=threshold_deg, seed=seed),
         reconstruct=RC.ReconstructOptions(max_angular_error_deg=threshold_deg, min_triangulation_angle_deg=min_angle_deg,
-                                          sigma_px=sigma_px, seed=seed),
-        refine=None if no_refine else _refine_options(refine_intrinsics, None, 2.0, 4.0, sigma_px))
+                                          sigma_px=sigma_px, sigma_known=sigma_known, seed=seed),
+        refine=None if no_refine else _refine_options(intrinsics, refine_intrinsics, None, 2.0, 4.0, sigma_px,
+                                                      sigma_known))
     progress = _stage_progress("reconstruct")
-    result = P.run(options, P.PipelineInputs(camera=camera, images=images, tracks=tracks, mask=mask, workspace=workspace),
+    result = P.run(options, P.PipelineInputs(camera=camera, camera_covariance=camera_cov, images=images, tracks=tracks,
+                                             mask=mask, workspace=workspace),
                    progress=progress)
     _end_progress(progress)
     if result.mask_description and images is not None:
@@ -461,13 +476,15 @@ def reconstruct(calib_path, tracks_path, images_dir, out_dir, sigma_px, threshol
     click.echo(f"wrote {out_dir}" + (f" and {rrd_path}" if rrd_path else ""))
 
 
-def _refine_options(free: str, robust: str | None, robust_scale: float, outlier_px: float | None, sigma_px: float):
+def _refine_options(mode: str | None, free: str, robust: str | None, robust_scale: float, outlier_px: float | None,
+                    sigma_px: float, sigma_known: bool):
     from omnisfm.bundle import adjust as B
     from omnisfm.sfm import refine as RF
 
     names = tuple(n.strip() for n in free.split(",") if n.strip())
-    return RF.RefineOptions(free_intrinsics=names, loss=B.Loss(robust) if robust else B.Loss.LINEAR,
-                            loss_scale_px=robust_scale, outlier_threshold_px=outlier_px, pixel_sigma=sigma_px)
+    return RF.RefineOptions(intrinsics=None if mode is None else RF.IntrinsicsMode(mode), free_intrinsics=names,
+                            loss=B.Loss(robust) if robust else B.Loss.LINEAR, loss_scale_px=robust_scale,
+                            outlier_threshold_px=outlier_px, pixel_sigma=sigma_px, sigma_known=sigma_known)
 
 
 def _refine(rec, options):
@@ -490,27 +507,34 @@ def _print_refinement(res) -> None:
         std = rec.camera_std.get(cid, {})
         if std:
             click.echo(f"  camera {cid}: " + ", ".join(f"{n} {getattr(cam, n):.6g} +- {s:.2g}" for n, s in std.items()))
+        ag = res.agreement.get(cid)
+        if ag:
+            click.echo(f"  camera {cid} against the calibration (moved, in calibration sigmas): "
+                       + ", ".join(f"{n} {v:+.2f}" for n, v in ag["moved_sigmas"].items())
+                       + f"; Mahalanobis^2 {ag['mahalanobis2']:.2f} (99 % quantile {ag['quantile']:.2f}, "
+                         f"{ag['dof']} dof): {'agrees' if ag['agree'] else 'DISAGREES'}")
 
 
 @cli.command()
 @click.argument("recon_dir", type=click.Path(file_okay=False))
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Refined reconstruction.")
-@click.option("--refine-intrinsics", default="xi,fx,fy,cx,cy", show_default=True,
-              help="Intrinsics to refine (comma separated names; empty: none).")
+@intrinsics_options
 @click.option("--robust", type=click.Choice(["huber", "cauchy"]), help="Robust loss.")
 @click.option("--robust-scale", default=2.0, show_default=True, type=float, help="Robust loss scale (px).")
 @click.option("--outlier-px", default=4.0, show_default=True, type=float,
               help="Remove observations above this error after convergence and refine again (0: off).")
-@click.option("--sigma-px", default=1.0, show_default=True, type=float, help="Pixel noise sigma for covariances.")
+@sigma_options
 @rerun_options
-def refine(recon_dir, out_dir, refine_intrinsics, robust, robust_scale, outlier_px, sigma_px, rrd_path):
+def refine(recon_dir, out_dir, intrinsics, refine_intrinsics, robust, robust_scale, outlier_px, sigma_px, sigma_known,
+           rrd_path):
     """Jointly refine poses, points and intrinsics (GTSAM factor graph, full field of view)."""
     from omnisfm.io import reconstruction as recon_io
 
     if robust_scale <= 0 or sigma_px <= 0 or outlier_px < 0:
         _fail("--robust-scale and --sigma-px must be positive, --outlier-px not negative")
     rec = recon_io.read(recon_dir)
-    res = _refine(rec, _refine_options(refine_intrinsics, robust, robust_scale, outlier_px or None, sigma_px))
+    res = _refine(rec, _refine_options(intrinsics, refine_intrinsics, robust, robust_scale, outlier_px or None,
+                                       sigma_px, sigma_known))
     if rrd_path:
         from omnisfm.viz import log as viz
 
@@ -526,7 +550,8 @@ def _print_reconstruction(rec, message: str) -> None:
     click.echo(message)
     click.echo(f"  images registered {len(rec.images)}, points {len(rec.track_ids)}, "
                f"mean track length {n_obs.mean() if len(n_obs) else 0:.2f}, "
-               f"RMS angular error {np.sqrt(np.mean(rec.error_deg ** 2)) if len(n_obs) else 0:.4f} deg")
+               f"RMS angular error {np.sqrt(np.mean(rec.error_deg ** 2)) if len(n_obs) else 0:.4f} deg"
+               + (f", mapper's sigma0 {rec.summary['sigma0_px']:.3f} px" if "sigma0_px" in rec.summary else ""))
 
 
 @cli.command("export-colmap")

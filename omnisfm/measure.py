@@ -51,6 +51,8 @@ class Plane:
     rms: float  # planarity residual (mm with a target, recon units otherwise)
     normal_cov: np.ndarray  # (3, 3)
     track_ids: np.ndarray
+    chi2: float = float("nan")  # sum_i r_i^2 / (n^T C_i n) with point covariances C_i
+    dof: int = 0  # n_points - 3
 
 
 @dataclass(frozen=True)
@@ -77,6 +79,7 @@ class Measurements:
     point_errors_mm: np.ndarray | None = None  # per matched point after alignment
     distances: list[Distance] = field(default_factory=list)
     alignment: dict | None = None
+    sigma0: float = float("nan")  # planarity variance factor sqrt(sum chi2 / sum dof) with point covariances
 
     def as_dict(self) -> dict:
         d = {"scale": self.scale,
@@ -99,22 +102,37 @@ class Measurements:
         return d
 
 
-def fit_plane(points: np.ndarray, covs: np.ndarray | None = None):
-    """TLS plane: (normal, offset, rms, normal covariance) of (N, 3) points."""
+def fit_plane(points: np.ndarray, covs: np.ndarray | None = None, iterations: int = 4):
+    """Plane n . x = d of (N, 3) points: (normal, offset, rms, normal covariance, chi2).
+
+    Without covariances: total least squares (the normal is the smallest principal axis), one
+    noise s^2 from the residuals, chi2 NaN. With per-point covariances C_i (N, 3, 3): weighted
+    total least squares, w_i = 1 / s_i^2 with s_i^2 = n^T C_i n the point's variance along the
+    normal (the maximum-likelihood plane for independent Gaussian point errors, iterated from the
+    TLS normal), and chi2 = sum_i r_i^2 / s_i^2 over the residuals r_i = n . p_i - d."""
+    w = np.ones(len(points))
     c = points.mean(axis=0)
     A = points - c
     _, _, Vt = np.linalg.svd(A, full_matrices=False)
     n = Vt[2]
+    for _ in range(iterations if covs is not None else 0):
+        w = 1.0 / np.maximum(np.einsum("i,nij,j->n", n, covs, n), 1e-300)
+        c = (w[:, None] * points).sum(axis=0) / w.sum()
+        A = points - c
+        _, vec = np.linalg.eigh(np.einsum("ni,nj->ij", A * w[:, None], A))
+        n = vec[:, 0] if vec[:, 0] @ n >= 0 else -vec[:, 0]
     r = A @ n
     rms = float(np.sqrt(np.mean(r**2)))
+    chi2 = float("nan")
     if covs is not None:
         s2 = np.einsum("i,nij,j->n", n, covs, n)
+        chi2 = float(np.sum(r**2 / s2))
     else:
         s2 = np.full(len(points), max(np.sum(r**2) / max(len(points) - 3, 1), 1e-300))
     M = np.einsum("ni,nj->ij", A / s2[:, None], A)
-    T = Vt[:2].T  # tangent basis
+    T = np.linalg.svd(np.eye(3) - np.outer(n, n))[0][:, :2]  # tangent basis
     cov = T @ np.linalg.inv(T.T @ M @ T) @ T.T
-    return n, float(n @ c), rms, cov
+    return n, float(n @ c), rms, cov, chi2
 
 
 def _ransac_planes(X: np.ndarray, options: MeasureOptions) -> list[np.ndarray]:
@@ -143,7 +161,7 @@ def _ransac_planes(X: np.ndarray, options: MeasureOptions) -> list[np.ndarray]:
         if not found.success or best.sum() < max(options.min_points, 0.05 * len(X)):
             break
         # refit and take the inliers of the refined plane
-        n, d, _, _ = fit_plane(P[best])
+        n, d, _, _, _ = fit_plane(P[best])
         best = np.abs(P @ n - d) < thr
         out.append(remaining[best])
         remaining = remaining[~best]
@@ -216,16 +234,16 @@ def run(options: MeasureOptions, recon: Reconstruction, target_points: dict[int,
     for lab, idx in groups.items():
         if len(idx) < options.min_points:
             raise InputError(f"plane {lab} has only {len(idx)} reconstructed points (need {options.min_points})")
-        n, d, rms, ncov = fit_plane(X[idx], None if covs is None else covs[idx])
+        n, d, rms, ncov, chi2 = fit_plane(X[idx], None if covs is None else covs[idx])
         if centre is not None:
             if n @ centre - d < 0:  # orient towards the cameras
                 n, d = -n, -d
         elif target_points:
             # orient along the target's own plane normal (fit to the target points of this face)
-            Tn, _, _, _ = fit_plane(np.array([target_points[int(ids[i])] for i in idx if int(ids[i]) in target_points]))
+            Tn, *_ = fit_plane(np.array([target_points[int(ids[i])] for i in idx if int(ids[i]) in target_points]))
             if n @ Tn < 0:
                 n, d = -n, -d
-        planes.append(Plane(str(lab), n, d, len(idx), rms * to_mm, ncov, ids[idx]))
+        planes.append(Plane(str(lab), n, d, len(idx), rms * to_mm, ncov, ids[idx], chi2, len(idx) - 3))
     angles = []
     for i in range(len(planes)):
         for j in range(i + 1, len(planes)):

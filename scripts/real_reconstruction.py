@@ -126,34 +126,26 @@ def rot_angle_deg(R: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
 
 
-FLIP = np.diag([-1.0, -1.0, 1.0])  # a 180-degree turn of the board about its normal (z)
-
-
-def board_rotation_check(recon, calib_images: dict, board_centre: np.ndarray):
-    """Compare the SfM rotations with the calibration's board rotations (see module docstring).
-    Returns (n images, n flipped, median, max relative-rotation difference in deg) or None."""
+def board_rotation_check(recon, calib_images: dict, turn):
+    """Compare the SfM rotations with the calibration's board rotations (see module docstring); the
+    board labellings turned by 180 degrees are found by the library (calib.image_calibration.
+    consistent_turns on world_from_board = R_sfm^T R_board, as labelled or turned).
+    Returns (n images, n turned, median, max relative-rotation difference in deg) or None."""
     names = [n for n in recon.images if n in calib_images]
     if len(names) < 2:
         return None
     Rs = {n: recon.images[n].R_cam_from_world for n in names}
     Rb = {n: calib_images[n].R_cam_from_world for n in names}
-    ref = names[0]
-    # world_from_board from the reference image; each other image takes the board labelling
-    # (as detected or turned by 180 degrees) whose world_from_board agrees with it
-    W = Rs[ref].T @ Rb[ref]
-    flipped = 0
-    for n in names[1:]:
-        a = rot_angle_deg(W.T @ Rs[n].T @ Rb[n])
-        b = rot_angle_deg(W.T @ Rs[n].T @ Rb[n] @ FLIP)
-        if b < a:
-            Rb[n] = Rb[n] @ FLIP
-            flipped += 1
+    turned = np.zeros(len(names), bool)
+    if turn is not None:
+        cand = np.array([[Rs[n].T @ Rb[n], Rs[n].T @ Rb[n] @ turn.R] for n in names])
+        turned, _, _ = IC.consistent_turns(cand)
+        Rb = {n: Rb[n] @ turn.R if f else Rb[n] for n, f in zip(names, turned)}
     diffs = []
     for i, a in enumerate(names):
         for b in names[i + 1:]:
             diffs.append(rot_angle_deg((Rs[b] @ Rs[a].T).T @ (Rb[b] @ Rb[a].T)))
-    del board_centre
-    return len(names), flipped, float(np.median(diffs)), float(np.max(diffs))
+    return len(names), int(turned.sum()), float(np.median(diffs)), float(np.max(diffs))
 
 
 # ------------------------------------------------------------------------------------------ (a)
@@ -188,7 +180,8 @@ def run_multi_view(key: str, out: Path, seed: int) -> None:
     t0 = time.time()
     out_p = P.run(P.PipelineOptions(matching=F.MatchingOptions(seed=seed), mask=P.MaskMode.NONE if m is None else P.MaskMode.GIVEN,
                                     reconstruct=RC.ReconstructOptions(seed=seed), refine=RF.RefineOptions()),
-                  P.PipelineInputs(camera=cam, images=images, mask=m))
+                  P.PipelineInputs(camera=cam, camera_covariance=ic.result.intrinsics_covariance(), images=images,
+                                   mask=m))
     tracks, report = out_p.tracks, out_p.matching
     verified = [p.n_verified for p in report.pairs if p.used]
     reasons: dict[str, list[str]] = {}
@@ -218,12 +211,21 @@ def run_multi_view(key: str, out: Path, seed: int) -> None:
         print(recon_row("refined", final, len(names)))
         c = final.cameras[0]
         print(f"\nRefined intrinsics: xi {c.xi:.4f}, fx {c.fx:.2f}, fy {c.fy:.2f}, cx {c.cx:.2f}, cy {c.cy:.2f} "
-              f"(calibration: xi {cam.xi:.4f}, fx {cam.fx:.2f}, fy {cam.fy:.2f}, cx {cam.cx:.2f}, cy {cam.cy:.2f})")
+              f"(calibration: xi {cam.xi:.4f}, fx {cam.fx:.2f}, fy {cam.fy:.2f}, cx {cam.cx:.2f}, cy {cam.cy:.2f}); "
+              f"{ref.message}")
+        ag = ref.agreement.get(0)
+        if ag:
+            print(f"- moved from the calibration, in calibration sigmas: "
+                  + ", ".join(f"{n} {v:+.2f}" for n, v in ag["moved_sigmas"].items())
+                  + f"; Mahalanobis^2 {ag['mahalanobis2']:.2f} against the chi^2 99 % quantile {ag['quantile']:.2f} "
+                    f"({ag['dof']} dof): {'agrees' if ag['agree'] else 'disagrees (the refinement warns)'}")
+        for w in ref.warnings:
+            print(f"- warning: {w}")
     else:
         final = rec
         print(f"\nrefinement failed: {ref.message}")
     for label, r in (("incremental", rec), ("refined", final)):
-        chk = board_rotation_check(r, ic.result.images, target.points.mean(axis=0))
+        chk = board_rotation_check(r, ic.result.images, IC.board_turn(target))
         if chk:
             n, fl, med, mx = chk
             print(f"- rotations against the board poses ({label}): {n} images, {n * (n - 1) // 2} pairs, "

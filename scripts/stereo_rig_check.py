@@ -8,8 +8,9 @@ two-view pipeline. Prints markdown.
    (track id = corner id; the board is nothing more than a source of matches here). The 8x6 board
    has an even number of inner corners in total, so the detector cannot tell a 180-degree turn of
    the board: where the left and right labellings disagree, the right one is turned (id k ->
-   47 - k), choosing the labelling whose rig (from the two calibrations' board poses) has the
-   smaller rotation; the two candidates are ~180 degrees apart.
+   47 - k) by the library (calib.image_calibration.stereo_turns: the labelling whose rig rotation
+   from the two calibrations' board poses agrees with the consensus of all pairs; turn_views
+   relabels the right calibration).
 3. Two-view reconstruction of each pair: rays (each camera's own calibration), essential matrix
    (omnisfm.relative_pose, RANSAC on rays, 3 px inlier threshold expressed as an angle, no
    zero-baseline test: see two_view),
@@ -59,7 +60,6 @@ DATASETS = data_root()
 JY_DIR = DATASETS / "opencv_fisheye_stereo_JY"
 JY_TARGET = "checkerboard:8x6:0.0244"
 SQUARE_MM = 24.4
-FLIP = np.diag([-1.0, -1.0, 1.0])
 
 
 def pixel_angle_deg(camera: SphereCamera, px: float) -> float:
@@ -85,7 +85,7 @@ class Rig:
     rows: int
     square: float  # metres
     pairs: list  # image names with the board in both images
-    flip_offset: np.ndarray  # g of the board's 180-degree turn X -> FLIP X + g (first + last corner)
+    turned: dict  # image name -> the right labelling was turned to the left's (IC.stereo_turns)
 
     @property
     def left(self) -> SphereCamera:
@@ -103,34 +103,22 @@ class Rig:
     def board_pixels(self, side: str, name: str) -> np.ndarray:
         return self.corners(side, name)[1]
 
-    def board_rig(self, name: str, flipped: bool | None = None):
-        """(R_right_from_left, t_right_from_left (m)) from the calibrations' board poses, with the
-        right board labelling turned by 180 degrees when `flipped` (None: the labelling giving the
-        smaller rotation). None if the board is not in both."""
+    def board_rig(self, name: str):
+        """(R_right_from_left, t_right_from_left (m), turned) from the calibrations' board poses
+        (the right calibration in the left's labelling). None if the board is not in both."""
         li = self.calibrations["left"].result.images.get(name)
         ri = self.calibrations["right"].result.images.get(name)
         if li is None or ri is None:
             return None
-        out = []
-        for f in (False, True):
-            Rr, tr = ri.R_cam_from_world, ri.t_cam_from_world
-            if f:  # right's model point of id 47 - k = FLIP X_k + g is the physical corner k of the left
-                Rr, tr = Rr @ FLIP, Rr @ self.flip_offset + tr
-            R = Rr @ li.R_cam_from_world.T
-            out.append((R, tr - R @ li.t_cam_from_world, f))
-        if flipped is None:
-            return min(out, key=lambda o: rot_angle_deg(o[0]))
-        return out[int(flipped)]
+        R = ri.R_cam_from_world @ li.R_cam_from_world.T
+        return R, ri.t_cam_from_world - R @ li.t_cam_from_world, self.turned.get(name, False)
 
     def matched_corners(self, name: str):
-        """(ids in the left labelling, left pixels, right pixels, flipped) of the corners in both."""
-        _, _, flipped = self.board_rig(name)
+        """(ids in the left labelling, left pixels, right pixels, turned) of the corners in both."""
         il, pl = self.corners("left", name)
         ir, pr = self.corners("right", name)
-        if flipped:
-            ir = self.cols * self.rows - 1 - ir
         common, a, b = np.intersect1d(il, ir, return_indices=True)
-        return common, pl[a], pr[b], flipped
+        return common, pl[a], pr[b], self.turned.get(name, False)
 
 
 def calibrate_rig(folder: Path = JY_DIR, spec: str = JY_TARGET, names: list[str] | None = None) -> Rig:
@@ -143,7 +131,10 @@ def calibrate_rig(folder: Path = JY_DIR, spec: str = JY_TARGET, names: list[str]
         paths = sorted((folder / side).glob("*.jpg")) if names is None else [folder / side / n for n in names]
         cals[side] = IC.run(IC.ImageCalibrationOptions(distortion=C.Distortion.RADTAN), paths, target)
     pairs = sorted(set(cals["left"].result.images) & set(cals["right"].result.images))
-    return Rig(cals, cols, rows, square, pairs, target.points[0] + target.points[-1])
+    turn = IC.board_turn(target)
+    turned = IC.stereo_turns(cals["left"], cals["right"], turn) if turn is not None else {}
+    cals["right"] = IC.turn_views(cals["right"], [n for n, f in turned.items() if f], turn) if turned else cals["right"]
+    return Rig(cals, cols, rows, square, pairs, turned)
 
 
 # ------------------------------------------------------------------------------------------ geometry

@@ -11,6 +11,16 @@ and W_j its coupling to the camera variables (equal to gtsam.Marginals, tested):
 - poses: (6, 6) per image in GTSAM's tangent of world_from_cam, xi = (omega [rad], v [m]) with
   T_wc = T_wc_hat Exp(xi) (right perturbation, rotation first); zero for the fixed image;
 - points: (3, 3) per point in world coordinates (m^2); zero for points that are not variables.
+
+These are the covariances for the noise pixel_sigma. The a-posteriori variance factor (Foerstner
+and Wrobel 2016, Sect. 4.2.3) estimates the actual noise from the observations' residuals:
+
+    sigma0^2 = 2 F_obs / r,   r = n_rows - tr(H_obs Cov) = n_rows - n_par + tr(H_other Cov_c)
+
+with F_obs the observations' cost (whitened by pixel_sigma), n_rows = 2 x the valid observations,
+n_par the number of free variables (cameras and points) and H_other the information of the gauge
+and prior factors, so that a prior (or the stiff scale gauge) takes up the share of the
+redundancy it determines (`variance_factor`).
 """
 from __future__ import annotations
 
@@ -23,18 +33,19 @@ from omnisfm.bundle.graph import Round
 from omnisfm.bundle.problem import BundleOptions
 from omnisfm.bundle.schur import normal_equations, other_hessian
 
-__all__ = ["covariances"]
+__all__ = ["covariances", "variance_factor", "reconstruction_sigma0"]
 
 
 def covariances(rnd: Round, values, options: BundleOptions, n_cams: int, n_img: int, P: int):
     """(intrinsics [(12, 12)] * n_cams, poses (n_img, 6, 6), points (P, 3, 3) or None without
     options.point_covariances) at `values`: Cov_c = S^-1, Cov(X_j) = H_jj^-1 + V_j Cov_c V_j^T
-    with V_j = H_jj^-1 W_j (module docstring). Raises LinAlgError when S is not positive
-    definite."""
+    with V_j = H_jj^-1 W_j (module docstring), and tr(H_other Cov_c) (for variance_factor).
+    Raises LinAlgError when S is not positive definite."""
     setup = rnd.setup
     cache, cols, layout = setup.cache, setup.cols, setup.layout
     cache.sync(values, with_jacobians=True)
-    ne = normal_equations(cache, cols, other_hessian(rnd.other, values, cols))
+    H_other = other_hessian(rnd.other, values, cols)
+    ne = normal_equations(cache, cols, H_other)
     S, _, Hinv, V, _ = ne.reduce(0.0)
     D = cols.D
     if D:
@@ -73,4 +84,45 @@ def covariances(rnd: Round, values, options: BundleOptions, n_cams: int, n_img: 
                 U = (Vb.reshape(-1, D) @ cov_c).reshape(b - a, 3, D)
                 out[a:b] += np.einsum("pid,pjd->pij", U, Vb)
             cov_pt[cols.elim_points] = out
-    return cov_int, cov_pose, cov_pt
+    tr_other = float(np.sum(H_other[0] * cov_c)) if D else 0.0
+    return cov_int, cov_pose, cov_pt, tr_other
+
+
+def variance_factor(rnd: Round, values, tr_other: float | None) -> tuple[float, float]:
+    """(sigma0, r) at `values` (module docstring). Without covariances (tr_other None) every row of
+    the gauge and prior factors is counted as determining one parameter."""
+    setup = rnd.setup
+    cache, cols = setup.cache, setup.cols
+    cache.sync(values, with_jacobians=False)
+    n_rows = 2 * int(np.count_nonzero(cache.valid))
+    n_par = cols.D + 3 * len(cols.elim_points)
+    if tr_other is None:
+        tr_other = float(sum(rnd.other.at(k).dim() for k in range(rnd.other.size())))
+    r = n_rows - n_par + tr_other
+    if not r > 0.5:
+        return float("nan"), float(r)
+    return float(np.sqrt(2.0 * cache.cost() / r)), float(r)
+
+
+def reconstruction_sigma0(recon) -> tuple[float, float]:
+    """(sigma0 in pixels per coordinate, redundancy r) from the reprojection residuals of a
+    reconstruction (omnisfm.io.reconstruction.Reconstruction), intrinsics known:
+    sigma0^2 = sum |r_k|^2 / r with r = 2 M - 3 P - (6 n_images - 7) (M valid observations, P
+    points, the poses up to a similarity). NaN when r < 1."""
+    index = recon.point_index()
+    sq, m = 0.0, 0
+    for name, im in recon.images.items():
+        sel = np.flatnonzero(recon.obs_image == name)
+        idx = [index.get(int(t), -1) for t in recon.obs_track[sel]]
+        ok = np.array(idx) >= 0 if len(idx) else np.zeros(0, bool)
+        if not ok.any():
+            continue
+        px, valid = recon.cameras[im.camera].project_world(recon.points_in_world[np.array(idx)[ok]],
+                                                            im.R_cam_from_world, im.t_cam_from_world)
+        d = px[valid] - recon.obs_pixels[sel[ok]][valid]
+        sq += float(np.sum(d * d))
+        m += int(valid.sum())
+    r = 2 * m - 3 * len(recon.track_ids) - max(6 * len(recon.images) - 7, 0)
+    if r < 1:
+        return float("nan"), float(r)
+    return float(np.sqrt(sq / r)), float(r)

@@ -10,6 +10,14 @@ held constant (not a variable) and the scale by a distance prior of relative sig
 (omnisfm.bundle.factor.distance_factor): either between the camera centres of `fixed_image` and
 `scale_image` or between two points, kept at its initial value unless `scale_distance` is given.
 With `fixed_points` (a calibration target) the points are constants and every pose is free.
+
+Intrinsics priors (BundleOptions.intrinsics_priors, camera index -> calib.io.calibration.
+IntrinsicsCovariance N(mu, Sigma), typically the calibration): a Gaussian factor on the camera's
+free intrinsics, e = U (theta_s - mu_s) with U^T U = Lambda_ss, Lambda = Sigma^-1 and s the prior's
+parameters that are free in the round. Parameters of the prior that the round holds are held at
+mu, so Lambda_ss (the conditional information) is the right weight; free parameters outside the
+prior are not constrained by it. The factor's cost 1/2 |e|^2 is the Mahalanobis distance of the
+intrinsics from the prior (no pixel_sigma: the prior carries its own units).
 """
 from __future__ import annotations
 
@@ -28,7 +36,8 @@ from omnisfm.bundle.schur import Columns
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["Setup", "Round", "robust_loss", "make_setup", "scale_gauge", "other_factors", "build_round"]
+__all__ = ["Setup", "Round", "robust_loss", "make_setup", "scale_gauge", "intrinsics_prior_factor", "other_factors",
+           "build_round"]
 
 
 def robust_loss(options: BundleOptions) -> RobustLoss:
@@ -53,8 +62,32 @@ class Setup:
         return self._cols
 
 
+def intrinsics_prior_factor(c: int, free_index: np.ndarray, prior) -> gtsam.CustomFactor | None:
+    """The Gaussian prior (module docstring) on camera c's intrinsics variable, whose entries are
+    the parameters free_index (indices into INTRINSIC_NAMES); None when none of them is in the
+    prior."""
+    names = [INTRINSIC_NAMES[q] for q in free_index]
+    s = [k for k, n in enumerate(prior.names) if n in names]
+    if not s:
+        return None
+    pos = np.array([names.index(prior.names[k]) for k in s])
+    Lam = np.linalg.inv(np.asarray(prior.matrix, float))[np.ix_(s, s)]
+    U = np.linalg.cholesky(0.5 * (Lam + Lam.T)).T  # U^T U = Lambda_ss
+    mu = np.asarray(prior.values, float)[s]
+    A = np.zeros((len(s), len(names)))
+    A[np.arange(len(s)), pos] = 1.0
+    UA = U @ A
+
+    def err(this, v, H):
+        if H is not None:
+            H[0] = UA
+        return U @ (np.asarray(v.atVector(intrinsics_key(c)), float)[pos] - mu)
+
+    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(len(s)), [intrinsics_key(c)], err)
+
+
 def other_factors(setup: Setup, options: BundleOptions, initial_params: np.ndarray):
-    """The gauge and intrinsics-prior factors (initial_params (n_cameras, 12) centre the priors)."""
+    """The gauge and intrinsics-prior factors (the priors are centred on their own values)."""
     cache, layout = setup.cache, setup.layout
     out = gtsam.NonlinearFactorGraph()
     if setup.gauge is not None:
@@ -65,13 +98,12 @@ def other_factors(setup: Setup, options: BundleOptions, initial_params: np.ndarr
         else:
             out.add(distance_factor(point_key(a), point_key(b), "point", d, sigma))
     for c, idx in enumerate(layout.free_index):
-        if not len(idx) or not options.intrinsics_prior_sigmas:
+        prior = options.intrinsics_priors.get(c)
+        if not len(idx) or prior is None:
             continue
-        sig = np.array([options.intrinsics_prior_sigmas.get(INTRINSIC_NAMES[q], 1e12) for q in idx], float)
-        if np.all(sig >= 1e12):
-            continue
-        out.add(gtsam.PriorFactorVector(intrinsics_key(c), initial_params[c, idx].copy(),
-                                        gtsam.noiseModel.Diagonal.Sigmas(sig)))
+        f = intrinsics_prior_factor(c, idx, prior)
+        if f is not None:
+            out.add(f)
     return out
 
 

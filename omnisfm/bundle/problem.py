@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from calib.camera.sphere import INTRINSIC_NAMES, SphereCamera
+from calib.io.calibration import IntrinsicsCovariance
 from calib.optim.robust import Loss  # one robust-loss enum for calibration and refinement
 
 __all__ = [
@@ -62,10 +63,17 @@ class BundleOptions:
     """Options of `run`.
 
     free_intrinsics: names from INTRINSIC_NAMES refined for every camera; the others are held.
-    intrinsics_prior_sigmas: {name: sigma} Gaussian priors centred on the initial values of free
-        intrinsics (units of the parameter).
-    pixel_sigma: observation noise (pixels); loss, loss_scale_px: robust loss and its scale,
-        applied per observation (IRLS weights inside the point factors).
+    intrinsics_priors: {camera index: calib.io.calibration.IntrinsicsCovariance} a Gaussian prior
+        N(values, matrix) on the camera's free intrinsics, full covariance (omnisfm.bundle.graph),
+        e.g. the calibration's; parameters of the prior that are held stay at their initial values.
+    pixel_sigma: observation noise (pixels) assumed a priori; loss, loss_scale_px: robust loss
+        and its scale, applied per observation (IRLS weights inside the point factors).
+    sigma_known: pixel_sigma is the true noise: the covariances are those of pixel_sigma.
+        Otherwise (default) the a-posteriori variance factor sigma0^2 = 2 F_obs / r (F_obs the
+        observations' cost in units of pixel_sigma, r their redundancy, omnisfm.bundle.covariance)
+        scales the covariances, and with intrinsics priors `run` refines again with pixel_sigma
+        sigma0 (at most sigma_rounds times, until sigma0 is within sigma_tolerance of 1) so that
+        the data and the prior are weighted as the estimated noise says.
     optimizer, linear_solver: see omnisfm.bundle.optimise.
     max_iterations, relative_tolerance: stop when (F_prev - F) / F_prev < relative_tolerance.
     outlier_threshold_px: after convergence drop observations with |r_k| above it and refine again
@@ -87,8 +95,11 @@ class BundleOptions:
     scale_points: tuple[int, int] | None = None
     scale_distance: float | None = None  # None: the initial distance
     scale_sigma: float = 1e-6  # relative to the distance
-    intrinsics_prior_sigmas: Mapping[str, float] = field(default_factory=dict)
+    intrinsics_priors: Mapping[int, IntrinsicsCovariance] = field(default_factory=dict)
     pixel_sigma: float = 1.0
+    sigma_known: bool = False
+    sigma_rounds: int = 2
+    sigma_tolerance: float = 0.05
     loss: Loss = Loss.LINEAR
     loss_scale_px: float = 1.0
     optimizer: Optimizer = Optimizer.LM
@@ -198,6 +209,12 @@ class BundleResult:
     fixed_intrinsics: tuple
     iterations: int
     time_s: float
+    #: a-posteriori variance factor sqrt(2 F_obs / r) (pixel_sigma units; sigma0 * pixel_sigma is
+    #: the estimated pixel noise) and the observations' redundancy r (omnisfm.bundle.covariance)
+    sigma0: float = float("nan")
+    redundancy: float = float("nan")
+    pixel_sigma: float = float("nan")  # the pixel_sigma of the final refinement
+    covariance_scale: float = 1.0  # the factor applied to the covariances (sigma0^2, or 1 when known)
 
 
 def check_options(options: BundleOptions, problem: BundleProblem) -> None:
@@ -205,9 +222,14 @@ def check_options(options: BundleOptions, problem: BundleProblem) -> None:
     bad = [n for n in options.free_intrinsics if n not in INTRINSIC_NAMES]
     if bad:
         raise ValueError(f"unknown intrinsic names {bad}; choose from {INTRINSIC_NAMES}")
-    bad = [n for n in options.intrinsics_prior_sigmas if n not in INTRINSIC_NAMES]
-    if bad:
-        raise ValueError(f"unknown intrinsic names in intrinsics_prior_sigmas {bad}")
+    for c, prior in options.intrinsics_priors.items():
+        if not 0 <= int(c) < len(problem.cameras):
+            raise ValueError(f"intrinsics_priors: camera {c} out of range for {len(problem.cameras)} cameras")
+        names = tuple(getattr(prior, "names", ()))
+        mat = np.asarray(getattr(prior, "matrix", np.zeros(0)), float)
+        if any(n not in INTRINSIC_NAMES for n in names) or mat.shape != (len(names),) * 2 or \
+                np.shape(getattr(prior, "values", None)) != (len(names),):
+            raise ValueError(f"intrinsics_priors[{c}] must be an IntrinsicsCovariance over intrinsic names")
     if not 0 <= options.fixed_image < problem.n_images:
         raise ValueError(f"fixed_image {options.fixed_image} out of range for {problem.n_images} images")
     if options.pixel_sigma <= 0 or options.loss_scale_px <= 0 or options.scale_sigma <= 0:

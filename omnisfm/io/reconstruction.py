@@ -3,7 +3,10 @@
 Folder layout (all text; every file written atomically; the folder is replaced as a whole):
 
     cameras.yaml       {cameras: {<id>: <calibration mapping as in calib.yaml>}}; optional
-                       `std` per camera (1-sigma of refined intrinsics)
+                       `std` per camera (1-sigma of refined intrinsics) and `prior`: the
+                       calibration's Gaussian on the intrinsics {parameters: [names],
+                       values: [the calibrated values], matrix: n x n covariance}, the prior
+                       of every refinement (calib.io.calibration.IntrinsicsCovariance)
     images.csv         image,qw,qx,qy,qz,tx,ty,tz,camera
                        cam_from_world as a Hamilton unit quaternion (qw >= 0) and translation in
                        metres, as in COLMAP's images.txt; registered images only
@@ -45,7 +48,7 @@ from scipy.spatial.transform import Rotation
 from calib.camera.sphere import SphereCamera
 from calib.errors import InputError
 from calib.io.atomic import atomic_folder
-from calib.io.calibration import camera_from_dict, camera_to_dict
+from calib.io.calibration import IntrinsicsCovariance, camera_from_dict, camera_to_dict
 
 IMAGES_HEADER = ("image", "qw", "qx", "qy", "qz", "tx", "ty", "tz", "camera")
 FRAME_COLUMN = "frame"  # tenth column of images.csv when the reconstruction has frames
@@ -123,6 +126,7 @@ class Reconstruction:
     point_covariances: np.ndarray | None = None  # (P, 3, 3) when known
     rigs: dict[int, Rig] = field(default_factory=dict)  # rig id -> Rig
     frames: dict[str, Frame] = field(default_factory=dict)  # frame id -> Frame
+    camera_prior: dict[int, IntrinsicsCovariance] = field(default_factory=dict)  # the calibrations' Gaussians
 
     def __post_init__(self):
         P, M = len(self.track_ids), len(self.obs_track)
@@ -206,6 +210,8 @@ def write(path, recon: Reconstruction) -> None:
             cams[int(cid)] = camera_to_dict(cam)
             if cid in recon.camera_std:
                 cams[int(cid)]["std"] = {k: float(v) for k, v in recon.camera_std[cid].items()}
+            if cid in recon.camera_prior:
+                cams[int(cid)]["prior"] = recon.camera_prior[cid].as_dict(with_values=True)
         (tmp / "cameras.yaml").write_text(yaml.safe_dump({"cameras": cams}, sort_keys=False))
         rows = []
         with_frames = bool(recon.frames)
@@ -312,11 +318,14 @@ def read(path) -> Reconstruction:
         raise InputError(f"reconstruction folder {path} does not exist")
     try:
         cams_doc = yaml.safe_load((path / "cameras.yaml").read_text())
-        cameras, stds = {}, {}
+        cameras, stds, priors = {}, {}, {}
         for cid, d in (cams_doc or {}).get("cameras", {}).items():
             cameras[int(cid)] = camera_from_dict(d, f"{path / 'cameras.yaml'} camera {cid}")
             if "std" in d:
                 stds[int(cid)] = dict(d["std"])
+            if d.get("prior") is not None:
+                priors[int(cid)] = IntrinsicsCovariance.from_dict(d["prior"], cameras[int(cid)],
+                                                                  f"{path / 'cameras.yaml'} camera {cid}")
     except (OSError, yaml.YAMLError, AttributeError, ValueError) as e:
         raise InputError(f"cannot read {path / 'cameras.yaml'}: {e}") from None
     if not cameras:
@@ -369,4 +378,4 @@ def read(path) -> Reconstruction:
             if im.frame is not None and im.frame in frames:
                 frames[im.frame].images[im.camera] = name
     return Reconstruction(cameras, images, track_ids, pts, colors, err, plane, obs_image, obs_track, obs_px,
-                          summary, stds, cov, rigs, frames)
+                          summary, stds, cov, rigs, frames, priors)

@@ -20,6 +20,7 @@ import numpy as np
 
 from calib.camera.sphere import SphereCamera
 from calib.errors import InputError
+from calib.io.calibration import IntrinsicsCovariance
 from omnisfm import measure as M
 from omnisfm.io.reconstruction import Reconstruction
 from omnisfm.sfm import colmap_engine as CE
@@ -86,8 +87,12 @@ class PipelineOptions:
 class PipelineInputs:
     """One calibrated camera and either its images (name -> (H, W[, 3]) uint8, in the order they
     were taken) or 2D tracks. `mask` (H, W) bool with MaskMode.GIVEN; `target_points` (track id ->
-    (3,) metres) and `target_labels` (track id -> face) for measuring against a known target."""
+    (3,) metres) and `target_labels` (track id -> face) for measuring against a known target.
+    `camera_covariance`: the calibration's Gaussian on the intrinsics (calib.yaml's covariance);
+    the reconstruction carries it (Reconstruction.camera_prior) and the refinement takes it as its
+    prior (omnisfm.sfm.refine.IntrinsicsMode)."""
     camera: SphereCamera
+    camera_covariance: IntrinsicsCovariance | None = None
     images: dict[str, np.ndarray] | None = None
     tracks: Tracks | None = None
     mask: np.ndarray | None = None
@@ -193,6 +198,10 @@ def _run_colmap(options: PipelineOptions, inputs: PipelineInputs, mask, mapper: 
 def _finish(options: PipelineOptions, inputs: PipelineInputs, rec: RC.ReconstructResult, partial: dict,
             progress) -> PipelineResult:
     """Refinement and measurement after a successful reconstruction stage."""
+    if inputs.camera_covariance is not None:
+        recon = replace(rec.reconstruction, camera_prior={c: inputs.camera_covariance for c in rec.reconstruction.cameras})
+        rec = replace(rec, reconstruction=recon)
+        partial = {**partial, "reconstruction": rec}
     refined = None
     if options.refine is not None:
         it_progress = None

@@ -7,9 +7,32 @@ CAMERA_DISTANCE gauge). Observations above `outlier_threshold_px` are removed af
 and the problem refined again. The refined reconstruction carries the intrinsics' 1-sigma
 (`camera_std`), the points' angular errors recomputed from the refined state, and in its summary
 the cost per iteration, the number of removed observations, and the pose 1-sigma.
+
+The intrinsics (`RefineOptions.intrinsics`, IntrinsicsMode):
+- PRIOR: the intrinsics the calibration estimated are free, with the calibration's Gaussian
+  (Reconstruction.camera_prior, from calib.yaml's covariance) as a prior factor
+  (omnisfm.bundle.graph);
+- FIXED: held at the calibration;
+- FREE: `free_intrinsics` are free without a prior (the data alone decide).
+The default (None) is PRIOR when the reconstruction carries the calibration's covariance and FREE
+otherwise (an old calib.yaml without one, or a camera given without it).
+
+Agreement with the calibration: for every camera with a prior, the summary reports how far each
+intrinsic moved in the calibration's sigmas, d_i / sigma_i with d = theta_refined - theta_cal,
+and a Mahalanobis test at 99 %. With the prior, d is the update of a Gaussian prior by the
+refinement's data, of covariance Sigma_cal - Sigma_post when the two agree; in the prior's
+whitened coordinates z = L^-1 d (Sigma_cal = L L^T) that is I - A, A = L^-1 Sigma_post L^-T, and
+m^2 = sum_k (v_k^T z)^2 / (1 - a_k) over the eigenpairs (a_k, v_k) of A with 1 - a_k > 1e-3 (the
+directions the data inform) follows chi^2 with that many degrees of freedom. Without the prior
+(FREE) the two estimates are independent: m^2 = d^T (Sigma_cal + Sigma_post)^-1 d, chi^2(n).
+m^2 above the 99 % quantile warns that the scene disagrees with the calibration.
+
+Noise: pixel_sigma starts the weights; unless sigma_known the covariances are scaled by the
+estimated sigma0 (omnisfm.bundle.covariance), reported in the summary beside the RMS.
 """
 from __future__ import annotations
 
+import enum
 import logging
 from dataclasses import dataclass, field, replace
 from typing import Callable
@@ -26,15 +49,24 @@ from omnisfm.io.reconstruction import ImagePose, Reconstruction
 log = logging.getLogger(__name__)
 
 DEFAULT_FREE = ("xi", "fx", "fy", "cx", "cy")
+AGREEMENT_LEVEL = 0.99  # of the Mahalanobis test against the calibration
+
+
+class IntrinsicsMode(enum.Enum):
+    PRIOR = "prior"  # free, with the calibration's covariance as a prior
+    FIXED = "fixed"  # held at the calibration
+    FREE = "free"  # free_intrinsics free, no prior
 
 
 @dataclass(frozen=True, kw_only=True)
 class RefineOptions:
-    free_intrinsics: tuple[str, ...] = DEFAULT_FREE
+    intrinsics: IntrinsicsMode | None = None  # None: PRIOR with a calibration covariance, else FREE
+    free_intrinsics: tuple[str, ...] = DEFAULT_FREE  # with FREE
     loss: B.Loss = B.Loss.LINEAR
     loss_scale_px: float = 2.0
     outlier_threshold_px: float | None = 4.0
     pixel_sigma: float = 1.0
+    sigma_known: bool = False  # pixel_sigma is the true noise (else covariances follow sigma0)
     max_iterations: int = 100
 
     def __post_init__(self):
@@ -53,6 +85,7 @@ class RefineResult:
     bundle: B.BundleResult
     point_covariances: np.ndarray | None = None  # (P, 3, 3) of the refined reconstruction's points
     warnings: list[str] = field(default_factory=list)
+    agreement: dict = field(default_factory=dict)  # camera id -> calibration_agreement(...)
 
 
 def to_problem(recon: Reconstruction) -> tuple[B.BundleProblem, list[str], list[int]]:
@@ -73,12 +106,60 @@ def to_problem(recon: Reconstruction) -> tuple[B.BundleProblem, list[str], list[
     return problem, names, cam_ids
 
 
+def intrinsics_mode(options: RefineOptions, recon: Reconstruction) -> IntrinsicsMode:
+    """The mode a refinement of `recon` uses (module docstring)."""
+    if options.intrinsics is not None:
+        return options.intrinsics
+    return IntrinsicsMode.PRIOR if recon.camera_prior else IntrinsicsMode.FREE
+
+
+def calibration_agreement(prior, refined_values: np.ndarray, refined_cov: np.ndarray, with_prior: bool) -> dict:
+    """How far the refinement moved the intrinsics from the calibration (module docstring).
+
+    prior: IntrinsicsCovariance of the calibration; refined_values (12,) and refined_cov (12, 12)
+    in INTRINSIC_NAMES order (zero rows for held parameters). Returns {moved_sigmas: {name: d /
+    sigma}, mahalanobis2, dof, quantile (chi^2 99 %), agree}."""
+    from scipy.stats import chi2
+
+    idx = [INTRINSIC_NAMES.index(n) for n in prior.names]
+    S = np.asarray(prior.matrix, float)
+    d = np.asarray(refined_values, float)[idx] - np.asarray(prior.values, float)
+    Sp = np.asarray(refined_cov, float)[np.ix_(idx, idx)]
+    moved = {n: float(v / np.sqrt(S[k, k])) for k, (n, v) in enumerate(zip(prior.names, d))}
+    L = np.linalg.cholesky(S)
+    if with_prior:
+        z = np.linalg.solve(L, d)
+        A = np.linalg.solve(L, np.linalg.solve(L, Sp).T)
+        a, V = np.linalg.eigh(0.5 * (A + A.T))
+        keep = (1.0 - a) > 1e-3
+        m2 = float(np.sum((V[:, keep].T @ z) ** 2 / (1.0 - a[keep])))
+        dof = int(keep.sum())
+    else:
+        m2 = float(d @ np.linalg.solve(S + Sp, d))
+        dof = len(d)
+    q = float(chi2.ppf(AGREEMENT_LEVEL, dof)) if dof else 0.0
+    return {"moved_sigmas": moved, "mahalanobis2": m2, "dof": dof, "quantile": q, "agree": bool(m2 <= q)}
+
+
 def run(options: RefineOptions, recon: Reconstruction,
         progress: Callable[[int, float], None] | None = None) -> RefineResult:
     problem, names, cam_ids = to_problem(recon)
-    bopts = B.BundleOptions(free_intrinsics=tuple(options.free_intrinsics), loss=options.loss,
+    mode = intrinsics_mode(options, recon)
+    priors = {}
+    if mode is IntrinsicsMode.PRIOR:
+        priors = {k: recon.camera_prior[c] for k, c in enumerate(cam_ids) if c in recon.camera_prior}
+        if not priors:
+            raise InputError("--intrinsics prior needs the calibration's covariance (calib.yaml without a "
+                             "covariance block: re-run omnisfm calibrate, or use --intrinsics fixed or free)")
+        free = tuple(n for n in INTRINSIC_NAMES if any(n in p.names for p in priors.values()))
+    elif mode is IntrinsicsMode.FIXED:
+        free = ()
+    else:
+        free = tuple(options.free_intrinsics)
+    bopts = B.BundleOptions(free_intrinsics=free, loss=options.loss, intrinsics_priors=priors,
                             loss_scale_px=options.loss_scale_px, outlier_threshold_px=options.outlier_threshold_px,
-                            pixel_sigma=options.pixel_sigma, max_iterations=options.max_iterations)
+                            pixel_sigma=options.pixel_sigma, sigma_known=options.sigma_known,
+                            max_iterations=options.max_iterations)
     res = B.run(bopts, problem, progress=progress)
     if not res.success:
         return RefineResult(False, res.message, None, res, warnings=list(res.warnings))
@@ -99,14 +180,35 @@ def run(options: RefineOptions, recon: Reconstruction,
     std = {}
     for cid, cov in zip(cam_ids, res.intrinsics_covariances or []):
         sd = np.sqrt(np.clip(np.diag(np.asarray(cov)), 0, None))
-        std[cid] = {n: float(s) for n, s, free in zip(INTRINSIC_NAMES, sd, [n in options.free_intrinsics for n in
-                                                                              INTRINSIC_NAMES]) if free and s > 0}
+        std[cid] = {n: float(s) for n, s, is_free in zip(INTRINSIC_NAMES, sd, [n in free for n in INTRINSIC_NAMES])
+                    if is_free and s > 0}
+    warnings = list(res.warnings)
+    agreement = {}
+    for k, cid in enumerate(cam_ids):
+        prior = recon.camera_prior.get(cid)
+        if prior is None or not free or res.intrinsics_covariances is None:
+            continue
+        ag = calibration_agreement(prior, res.cameras[k].params, res.intrinsics_covariances[k],
+                                   mode is IntrinsicsMode.PRIOR)
+        agreement[cid] = ag
+        if not ag["agree"]:
+            worst = max(ag["moved_sigmas"].items(), key=lambda kv: abs(kv[1]))
+            msg = (f"camera {cid}: the refined intrinsics disagree with the calibration (Mahalanobis^2 "
+                   f"{ag['mahalanobis2']:.1f} > {ag['quantile']:.1f}, chi^2 99 % with {ag['dof']} degrees of freedom; "
+                   f"{worst[0]} moved {worst[1]:+.1f} calibration sigmas): the scene, the matches or the "
+                   f"calibration is off")
+            log.warning(msg)
+            warnings.append(msg)
     summary = dict(recon.summary)
     summary["refinement"] = {
         "initial_rms_px": float(res.initial_rms_px), "final_rms_px": float(res.final_rms_px),
         "cost_history": [float(c) for rnd in res.cost_history for c in rnd],
         "outliers_removed": int(res.n_outliers_removed), "iterations": int(res.iterations),
-        "fixed_intrinsics": [list(f) for f in res.fixed_intrinsics], "warnings": list(res.warnings)}
+        "fixed_intrinsics": [list(f) for f in res.fixed_intrinsics], "warnings": warnings,
+        "intrinsics": mode.value, "sigma0": float(res.sigma0), "sigma0_px": float(res.sigma0 * res.pixel_sigma),
+        "redundancy": float(res.redundancy), "sigma_known": bool(options.sigma_known)}
+    if agreement:
+        summary["refinement"]["calibration_agreement"] = {int(c): a for c, a in agreement.items()}
     if res.pose_covariances is not None:
         summary["refinement"]["pose_sigma"] = {
             n: {"rot_deg": float(np.degrees(np.sqrt(np.trace(c[:3, :3]) / 3))),
@@ -117,9 +219,10 @@ def run(options: RefineOptions, recon: Reconstruction,
                       obs_pixels=recon.obs_pixels[keep_obs], summary=summary, camera_std=std)
     pcov = None if res.point_covariances is None else np.asarray(res.point_covariances)[keep_pts]
     refined = replace(refined, point_covariances=pcov)
-    msg = (f"refined: RMS {res.initial_rms_px:.3f} -> {res.final_rms_px:.3f} px in {res.iterations} iterations, "
-           f"{res.n_outliers_removed} observations removed as outliers")
-    return RefineResult(True, msg, refined, res, pcov, list(res.warnings))
+    msg = (f"refined: RMS {res.initial_rms_px:.3f} -> {res.final_rms_px:.3f} px, sigma0 "
+           f"{res.sigma0 * res.pixel_sigma:.3f} px, in {res.iterations} iterations, "
+           f"{res.n_outliers_removed} observations removed as outliers; intrinsics {mode.value}")
+    return RefineResult(True, msg, refined, res, pcov, warnings, agreement)
 
 
 def angular_rms_deg(cameras, images, tids, X, obs_image, obs_track, obs_pixels) -> np.ndarray:

@@ -20,24 +20,28 @@ def puig_sfm_camera() -> SphereCamera:
     return SphereCamera(width=1024, height=768, xi=0.96, fx=279.84, fy=279.84, cx=531.83, cy=407.98)
 
 
-def _normals() -> dict[str, np.ndarray]:
+def _normals(angles_deg: dict | None = None) -> dict[str, np.ndarray]:
+    angles_deg = ANGLES_DEG if angles_deg is None else angles_deg
     na = np.array([1.0, 0.0, 0.0])
-    ab = np.radians(ANGLES_DEG[("a", "b")])
+    ab = np.radians(angles_deg[("a", "b")])
     nb = np.array([np.cos(ab), np.sin(ab), 0.0])
-    ca, cb = np.cos(np.radians(ANGLES_DEG[("a", "c")])), np.cos(np.radians(ANGLES_DEG[("b", "c")]))
+    ca, cb = np.cos(np.radians(angles_deg[("a", "c")])), np.cos(np.radians(angles_deg[("b", "c")]))
     x = ca
     y = (cb - nb[0] * x) / nb[1]
     nc = np.array([x, y, np.sqrt(1 - x * x - y * y)])
     return {"a": na, "b": nb, "c": nc}
 
 
-def puig_sfm_target() -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+def puig_sfm_target(angles_deg: dict | None = None) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
     """Points (144, 3) in metres, face labels (144,) and the unit normals of the faces.
+
+    angles_deg: the angles between the normals {("a", "b"): .., ("a", "c"): .., ("b", "c"): ..}
+    (default ANGLES_DEG, Puig et al.'s); other values give targets with non-perpendicular faces.
 
     Face k lies in the plane through the origin with normal n_k; its grid spans 210 mm along one
     in-plane axis and 294 mm along the other, starting 20 mm from the corner. The in-plane axes
     are those of the perpendicular corner (faces x = 0, y = 0, z = 0) projected onto each plane."""
-    normals = _normals()
+    normals = _normals(angles_deg)
     axes = {"a": (np.array([0.0, 1, 0]), np.array([0.0, 0, 1])), "b": (np.array([0.0, 0, 1]), np.array([1.0, 0, 0])),
             "c": (np.array([1.0, 0, 0]), np.array([0.0, 1, 0]))}
     pts, labels = [], []

@@ -101,8 +101,10 @@ def test_correlation_warning():
     # the group gets a suggestion, and its RMS is that of the calibration re-run with it fixed
     (sug,) = res.suggestions
     assert sug.fix and set(sug.fix) <= set(sug.group) and sug.max_correlation <= C.CORRELATION_WARNING
-    again = _run(sim, distortion=C.Distortion.RADIAL, fixed=sug.fix, suggest_fixes=False)
+    again = C.run(C.CalibrationOptions(width=sim.camera.width, height=sim.camera.height, distortion=C.Distortion.RADIAL,
+                                       fixed=sug.fix, suggest_fixes=False), sim.correspondences, start=res)
     assert sug.rms_px == pytest.approx(again.rms_px, rel=1e-12)
+    assert sug.rms_px >= res.rms_px * (1 - 1e-9)  # fewer parameters cannot fit better
     assert any("--fix" in w and "RMS becomes" in w for w in res.warnings)
 
 

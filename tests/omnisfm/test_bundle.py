@@ -15,6 +15,7 @@ from scipy.optimize import least_squares
 
 from calib.camera import so3
 from calib.camera.sphere import SphereCamera, project_in_cam
+from calib.io.calibration import IntrinsicsCovariance
 from omnisfm.bundle import adjust as bundle
 from omnisfm.sim.scenes import observed_scene
 from omnisfm.bundle import graph, schur
@@ -429,7 +430,8 @@ def test_vectorised_cost_equals_the_graph_error():
     # seed 5, Cauchy loss, a Values away from the optimum
     prob = _small()
     opts = bundle.BundleOptions(loss=bundle.Loss.CAUCHY, loss_scale_px=2.0, pixel_sigma=0.7,
-                                intrinsics_prior_sigmas={"xi": 0.1, "fx": 5.0})
+                                intrinsics_priors={0: IntrinsicsCovariance(("xi", "fx"), prob.cameras[0].params[:2],
+                                                                           np.diag([0.1, 5.0]) ** 2)})
     setup, rnd = _round_at(prob, opts, prob)
     for scale in (0.0, 0.03):
         vals = gtsam.Values(rnd.values)
@@ -479,7 +481,7 @@ def test_schur_covariances_equal_the_inverse_information_and_gtsam_marginals(gau
     from omnisfm.bundle.factor import intrinsics_key, point_key, pose_key
 
     prob = _small()
-    kw = dict(loss=bundle.Loss.HUBER, loss_scale_px=1.5, relative_tolerance=1e-13)
+    kw = dict(loss=bundle.Loss.HUBER, loss_scale_px=1.5, relative_tolerance=1e-13, sigma_known=True)
     if gauge == "points":
         kw.update(scale_gauge=bundle.ScaleGauge.POINT_DISTANCE, scale_points=(0, 1))
     opts = bundle.BundleOptions(**kw)
@@ -534,3 +536,58 @@ def test_one_robust_loss_and_one_sentinel_for_calibration_and_refinement():
     np.testing.assert_allclose(huber.rho(e), np.where(e <= 2.5, 0.5 * e**2, 2.5 * e - 0.5 * 2.5**2), rtol=1e-12)
     with pytest.raises(ValueError, match="unknown robust loss"):
         factor.RobustLoss("tukey", 1.0)
+
+
+def _narrow_problem(seed, noise=0.5, n_points=80):
+    """Three views of points within ~12 degrees of the optical axis: there xi and f trade off
+    almost perfectly (u ~ f / (1 + xi) x / z), so the scene does not constrain them."""
+    cam = SphereCamera(width=1000, height=1000, xi=XI, fx=F, fy=F, cx=500.0, cy=500.0)
+    rng = np.random.default_rng(seed)
+    X = np.column_stack([rng.uniform(-0.8, 0.8, (n_points, 2)), rng.uniform(4.0, 6.0, n_points)])
+    poses = [(np.eye(3), np.zeros(3))] + [(so3.exp(rng.normal(0, 0.02, 3)), np.array([0.4 * k, 0.05, 0.0]))
+                                          for k in (1, 2)]
+    oi, op, uv = [], [], []
+    for i, (R, t) in enumerate(poses):
+        px = project_in_cam(cam.params, X @ R.T + t).pixels
+        oi += [i] * n_points
+        op += list(range(n_points))
+        uv.append(px + rng.normal(0, noise, px.shape))
+    prob = bundle.BundleProblem(cameras=[cam], poses=poses, image_camera=np.zeros(3, int), points_in_world=X,
+                                obs_image=np.array(oi), obs_point=np.array(op), obs_pixels=np.vstack(uv))
+    return prob, cam
+
+
+def test_prior_pulls_a_free_intrinsic_back_to_the_calibration():
+    # seed 12: the calibration (the prior, sigma 0.01 on xi with the xi-f correlation of the valley)
+    # is the truth; the refinement starts 0.2 along the valley. Free with the prior, the intrinsics
+    # come back within 3 prior sigmas; without it they do not.
+    prob, cam = _narrow_problem(12)
+    start = cam.replace(xi=XI + 0.2, fx=F * (1 + XI + 0.2) / (1 + XI), fy=F * (1 + XI + 0.2) / (1 + XI))
+    prob = bundle.BundleProblem(cameras=[start], poses=prob.poses, image_camera=prob.image_camera,
+                                points_in_world=prob.points_in_world, obs_image=prob.obs_image,
+                                obs_point=prob.obs_point, obs_pixels=prob.obs_pixels)
+    names = ("xi", "fx", "fy", "cx", "cy")
+    sd = np.array([0.01, 0.01 * F / (1 + XI), 0.01 * F / (1 + XI), 0.5, 0.5])
+    corr = np.eye(5)
+    corr[0, 1:3] = corr[1:3, 0] = 0.95
+    corr[1, 2] = corr[2, 1] = 0.95
+    prior = IntrinsicsCovariance(names, cam.params[:5], corr * np.outer(sd, sd))
+    opts = dict(free_intrinsics=names, pixel_sigma=0.5, sigma_known=True, detect_undetermined=False)
+    with_prior = bundle.run(bundle.BundleOptions(intrinsics_priors={0: prior}, **opts), prob)
+    without = bundle.run(bundle.BundleOptions(**opts), prob)
+    assert with_prior.success and without.success
+    for q, name in enumerate(names):
+        assert abs(getattr(with_prior.cameras[0], name) - cam.params[q]) < 3 * sd[q], name
+    # without the prior fx and fy wander (x and y scale of a narrow view trade with the scene's shape)
+    assert max(abs(without.cameras[0].fx - F), abs(without.cameras[0].fy - F)) > 5 * sd[1]
+
+
+def test_sigma0_recovers_the_noise_level():
+    # seed 7, 0.6 px per coordinate, pixel_sigma 1 assumed: sigma0 * pixel_sigma within 10 % of
+    # 0.6 and the covariances scaled by sigma0^2 (sigma_known keeps them at pixel_sigma's)
+    prob, *_ = noisy_problem(7, n_images=4, n_points=150, noise=0.6)
+    est = bundle.run(bundle.BundleOptions(), prob)
+    known = bundle.run(bundle.BundleOptions(sigma_known=True), prob)
+    assert abs(est.sigma0 * est.pixel_sigma / 0.6 - 1) < 0.1
+    assert est.covariance_scale == pytest.approx(est.sigma0 ** 2) and known.covariance_scale == 1.0
+    np.testing.assert_allclose(est.point_covariances, est.sigma0 ** 2 * known.point_covariances, rtol=1e-6)
