@@ -17,7 +17,8 @@ omnisfm.sfm.incremental.ReconstructResult`, so that the pipeline chains the proj
    not used), their own geometric verification skipped.
 4. Geometric verification on rays: the project's relative pose (omnisfm.geometry.relative_pose,
    RANSAC with an angular inlier test, weighted by the pixel noise), written as CALIBRATED
-   two-view geometries of the virtual cameras.
+   two-view geometries of the virtual cameras; or (Verification.COLMAP) COLMAP's own on the
+   virtual camera, the same angle as its pixel threshold.
 5. Mapping: COLMAP's incremental, global (GLOMAP) or hierarchical mapper with the camera fixed
    (the equirectangular camera has no free parameter, and focal / extra refinement is off). The
    largest model becomes the project's Reconstruction: cam_from_world = R_eq_from_cam^T
@@ -52,7 +53,7 @@ from omnisfm.sfm.incremental import ReconstructResult
 from omnisfm.sfm.refine import angular_rms_deg
 from omnisfm.sfm.tracks import Tracks
 
-__all__ = ["Mapper", "Matcher", "ColmapOptions", "run"]
+__all__ = ["Mapper", "Matcher", "Verification", "ColmapOptions", "run"]
 
 log = logging.getLogger(__name__)
 
@@ -63,6 +64,13 @@ class Mapper(enum.Enum):
     INCREMENTAL = "incremental"
     GLOBAL = "global"
     HIERARCHICAL = "hierarchical"
+
+
+class Verification(enum.Enum):
+    """Geometric verification of the matches: the project's relative pose on the rays (RAYS), or
+    COLMAP's own on the virtual equirectangular camera (COLMAP, faster; threshold in its pixels)."""
+    RAYS = "rays"
+    COLMAP = "colmap"
 
 
 class Matcher(enum.Enum):
@@ -77,13 +85,15 @@ class Matcher(enum.Enum):
 class ColmapOptions:
     mapper: Mapper = Mapper.INCREMENTAL
     matcher: Matcher = Matcher.AUTO
-    exhaustive_max_images: int = 60  # AUTO: exhaustive up to this many images, else sequential
+    verification: Verification = Verification.RAYS
+    exhaustive_max_images: int = 30  # AUTO: exhaustive up to this many images, else sequential
     sequential_overlap: int = 10
     features: FeatureOptions = FeatureOptions()
     sigma_px: float = 1.0  # pixel noise; the verification threshold is 3 sigma on the sphere
     max_angular_error_deg: float | None = None  # verification threshold (None: from sigma_px)
     min_matches: int = 15  # verified matches a pair needs
     max_reprojection_px: float = 4.0  # COLMAP's filter threshold, in virtual equirectangular pixels
+    init_min_tri_angle_deg: float = 8.0  # COLMAP's initial pair (its default 16 suits perspective sets)
     num_threads: int = 2
     seed: int = 0
 
@@ -197,7 +207,10 @@ def run(options: ColmapOptions, camera: SphereCamera, workspace, *, tracks: Trac
 
     # 4. verification on rays
     t0 = time.perf_counter()
-    n_verified = _verify(db_path, camera, eq, names, ids, rays, options, progress)
+    if options.verification is Verification.COLMAP:
+        n_verified = _verify_colmap(db_path, ws, camera, eq, options)
+    else:
+        n_verified = _verify(db_path, camera, eq, names, ids, rays, options, progress)
     timings["verification_s"] = time.perf_counter() - t0
     if n_verified == 0:
         return ReconstructResult(False, "no image pair has enough verified matches", None)
@@ -303,6 +316,32 @@ def _verify(db_path, camera, eq: EquirectMap, names, ids, rays, options: ColmapO
     return n_ok
 
 
+def _verify_colmap(db_path, ws: Path, camera, eq: EquirectMap, options: ColmapOptions) -> int:
+    """COLMAP's verification (calibrated, on the virtual camera) of the matched pairs without a
+    two-view geometry; the angular threshold becomes equirectangular pixels."""
+    import pycolmap
+
+    with DB.open_database(db_path) as db:
+        names = {im.image_id: im.name for im in db.read_all_images()}
+        pair_ids, _ = db.read_num_matches()
+        done = set(int(p) for p in db.read_two_view_geometry_num_inliers()[0])
+    todo = [pycolmap.pair_id_to_image_pair(p) for p in pair_ids if int(p) not in done]
+    if todo:
+        pairs = ws / "pairs_to_verify.txt"
+        pairs.write_text("".join(f"{names[a]} {names[b]}\n" for a, b in todo))
+        thr = options.max_angular_error_deg
+        if thr is None:
+            thr = float(np.degrees(3 * _sigma_rad(camera, options.sigma_px)))
+        vo = pycolmap.TwoViewGeometryOptions()
+        vo.ransac.max_error = float(np.radians(thr) / eq.radians_per_pixel())
+        vo.ransac.random_seed = options.seed
+        vo.min_num_inliers = options.min_matches
+        vo.compute_relative_pose = True
+        pycolmap.verify_matches(str(db_path), str(pairs), vo)
+    with DB.open_database(db_path) as db:
+        return sum(1 for n in db.read_two_view_geometry_num_inliers()[1] if n > 0)
+
+
 def _map(db_path, ws: Path, model_dir: Path, options: ColmapOptions, n_images: int, progress):
     """The chosen COLMAP mapper with the camera fixed; the largest model (pycolmap.Reconstruction),
     read back from model_dir when a previous run wrote it."""
@@ -322,6 +361,7 @@ def _map(db_path, ws: Path, model_dir: Path, options: ColmapOptions, n_images: i
     inc.mapper.filter_max_reproj_error = options.max_reprojection_px
     # "forward motion" (along the virtual camera's e_z) is no degeneracy for rays on the sphere
     inc.mapper.init_max_forward_motion = 1.0
+    inc.mapper.init_min_tri_angle = options.init_min_tri_angle_deg
     inc.min_num_matches = options.min_matches
     inc.num_threads = options.num_threads
     inc.random_seed = options.seed

@@ -5,7 +5,6 @@ from calib.lazy import lazy_exports
 __all__, __getattr__, __dir__ = lazy_exports(__name__, {
     "scenes": "omnisfm.sim.scenes",
     "target_views": "omnisfm.sim.target_views",
-    "trajectory": "omnisfm.sim.trajectory",
     "Scene": "omnisfm.sim.scenes",
     "random_scene": "omnisfm.sim.scenes",
 })

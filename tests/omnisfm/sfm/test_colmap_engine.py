@@ -1,5 +1,5 @@
 """The COLMAP engine: its database written and read back, and COLMAP's incremental mapper on the
-rays of a moving catadioptric camera (synthetic corridor tracks, seed 0) against the truth."""
+rays of a moving catadioptric camera (omnisfm.sim.sequences.corridor_loop, seed 1) against the truth."""
 import numpy as np
 import pytest
 
@@ -9,8 +9,7 @@ from omnisfm.geometry.equirect import EquirectMap, pole_rotation  # noqa: E402
 from omnisfm.geometry.similarity import similarity_align  # noqa: E402
 from omnisfm.sfm import colmap_db as DB  # noqa: E402
 from omnisfm.sfm import colmap_engine as CE  # noqa: E402
-from omnisfm.sim.scenes import default_camera  # noqa: E402
-from omnisfm.sim.trajectory import corridor_scene  # noqa: E402
+from omnisfm.sim.sequences import corridor_loop  # noqa: E402
 
 
 def test_database_written_and_read_back(tmp_path):
@@ -49,10 +48,10 @@ def test_database_written_and_read_back(tmp_path):
         assert len(frames) == 3 and all(f.rig_id == db.read_all_rigs()[0].rig_id for f in frames)
 
 
-def test_incremental_on_corridor_tracks(tmp_path):
-    cam = default_camera()
-    scene = corridor_scene(cam, 12, seed=0)
-    tracks = scene.tracks(0.05, np.random.default_rng(1))
+def test_incremental_on_corridor_loop_tracks(tmp_path):
+    scene = corridor_loop(16, seed=1)
+    cam = scene.camera
+    tracks = scene.tracks(0.05, np.random.default_rng(1))  # 5 % outlier observations
     opts = CE.ColmapOptions(mapper=CE.Mapper.INCREMENTAL)
     res = CE.run(opts, cam, tmp_path, tracks=tracks)
     assert res.success, res.message
@@ -63,7 +62,7 @@ def test_incremental_on_corridor_tracks(tmp_path):
     true = np.array([-R.T @ t for R, t in (scene.poses[n] for n in names)])
     s, R, t = similarity_align(est, true)
     rms = np.sqrt(np.mean(np.sum((s * est @ R.T + t - true) ** 2, axis=1)))
-    assert 0 < rms < 0.02  # metres, on a 2.2 m path at 1 px noise
+    assert 0 < rms < 0.01  # metres, on a 12 m loop at 0.5 px noise
     # observations are the ORIGINAL pixels of the input tracks, and COLMAP dropped the outliers
     truth_px = {(i, int(p)): uv for i, p, uv in zip(scene.obs_image, scene.obs_point, scene.obs_pixels)}
     d = np.array([np.linalg.norm(truth_px[(i, int(t))] - uv) for i, t, uv in
