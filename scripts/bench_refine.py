@@ -18,6 +18,17 @@ shared), `python scripts/bench_refine.py [REPEATS]`, default 5.
 
 Part 2 adds observations with z < 0 (points behind the image planes, within the field of view),
 which pycolmap's EUCM cannot project (img_from_cam is NaN for z < 0).
+
+Part 3 (`python scripts/bench_refine.py [REPEATS] --sizes 10 100 400`): sequences of 10, 100 and
+400 images of the catadioptric camera xi 0.93, f 285 driven around a corridor loop
+(omnisfm.sim.sequences.corridor_loop, seed 2; each image sees the points within 5 m, so the
+reduced camera system is block-sparse), a fifth of part 1's perturbation of poses and points (the
+points are 1-5 m away), fx, fy, cx, cy free on both sides.
+"without z < 0": only the observations in front of the image planes (points seen twice or more
+kept): the same problem for both, and both reach the same optimum (the relative cost difference
+is printed). "with z < 0": all observations (about 40 % behind the image planes); pycolmap gets
+the same problem but its EUCM cannot project z < 0 (it reports those residuals as failures), so
+its optimum is not ours: the line reports both costs.
 """
 from __future__ import annotations
 
@@ -68,12 +79,13 @@ def make_scene(rng, n_images=10, n_points=2000, target_obs=15000, behind=0):
     return cam, poses, X, oi, op, uv, zc
 
 
-def perturb(rng, cam, poses, X):
+def perturb(rng, cam, poses, X, scale: float = 1.0):
+    """Initial values: poses 1 cm / 0.5 deg, points 5 cm, fx, fy +-1 %, c +-3 px (times scale)."""
     cam0 = cam.replace(fx=cam.fx * (1 + rng.uniform(-0.01, 0.01)), fy=cam.fy * (1 + rng.uniform(-0.01, 0.01)),
                        cx=cam.cx + rng.uniform(-3, 3), cy=cam.cy + rng.uniform(-3, 3))
-    poses0 = [poses[0]] + [(so3.exp(rng.normal(0, np.radians(0.5), 3)) @ R, t + rng.normal(0, 0.01, 3))
+    poses0 = [poses[0]] + [(so3.exp(rng.normal(0, np.radians(0.5) * scale, 3)) @ R, t + rng.normal(0, 0.01 * scale, 3))
                            for R, t in poses[1:]]
-    return cam0, poses0, X + rng.normal(0, 0.05, X.shape)
+    return cam0, poses0, X + rng.normal(0, 0.05 * scale, X.shape)
 
 
 def score(cam, poses, X, oi, op, uv):
@@ -211,5 +223,57 @@ def main(repeats: int = 5):
         print(f"  pycolmap BA on the same data failed: {type(exc).__name__}: {exc}")
 
 
+def corridor_problem(n_images: int, behind: bool, seed: int = 2):
+    """A corridor-loop sequence (module docstring, part 3): (camera, poses, X, oi, op, uv, z)."""
+    from omnisfm.sim.sequences import corridor_loop
+
+    sc = corridor_loop(n_images, seed=seed, noise_px=1.0)
+    names = list(sc.poses)
+    index = {n: i for i, n in enumerate(names)}
+    poses = [sc.poses[n] for n in names]
+    oi = np.array([index[n] for n in sc.obs_image], int)
+    op = sc.obs_point.copy()
+    R = np.array([p[0] for p in poses])
+    t = np.array([p[1] for p in poses])
+    z = (np.einsum("mij,mj->mi", R[oi], sc.points_in_world[op]) + t[oi])[:, 2]
+    keep = np.ones(len(oi), bool) if behind else z > 0
+    cnt = np.bincount(op[keep], minlength=len(sc.points_in_world))
+    keep &= cnt[op] >= 2
+    remap = -np.ones(len(sc.points_in_world), int)
+    used = np.unique(op[keep])
+    remap[used] = np.arange(len(used))
+    return sc.camera, poses, sc.points_in_world[used], oi[keep], remap[op[keep]], sc.obs_pixels[keep], z[keep]
+
+
+def sizes_part(sizes, repeats: int):
+    print(f"part 3: corridor sequences, fx, fy, cx, cy free, medians of {repeats} runs")
+    for n in sizes:
+        for behind in (False, True):
+            rng = np.random.default_rng(SEED + n)
+            cam, poses, X, oi, op, uv, zc = corridor_problem(n, behind)
+            cam0, poses0, X0 = perturb(rng, cam, poses, X, scale=0.2)  # the corridor's points are 1-5 m away
+            walls_ours, walls_pc = [], []
+            for _ in range(repeats):
+                res, w = run_ours(cam0, poses0, X0, oi, op, uv)
+                walls_ours.append(w)
+                pcam, pposes, pX, w_pc, t_build, summary = run_pycolmap(cam0, poses0, X0, oi, op, uv)
+                walls_pc.append(w_pc)
+            c_ours, _ = score(res.cameras[0], res.poses, res.points_in_world, oi, op, uv)
+            c_pc, _ = score(pcam, pposes, pX, oi, op, uv)
+            wo, wp = statistics.median(walls_ours), statistics.median(walls_pc)
+            label = "with z < 0" if behind else "without z < 0"
+            print(f"  {n} images {label}: {len(X)} points, {len(oi)} observations ({100 * np.mean(zc < 0):.0f} % z < 0); "
+                  f"ours {wo:.3f} s ({res.iterations} iterations, cost {c_ours:.10g}), pycolmap {wp:.3f} s "
+                  f"(cost {c_pc:.10g}, {summary.termination_type}); relative cost difference "
+                  f"{(c_ours - c_pc) / c_pc:+.2e}")
+            print(f"  {n} images {label}: wall-time ratio ours / pycolmap (medians): {wo / wp:.2f}", flush=True)
+
+
 if __name__ == "__main__":
-    main(int(sys.argv[1]) if len(sys.argv) > 1 else 5)
+    args = sys.argv[1:]
+    if "--sizes" in args:
+        k = args.index("--sizes")
+        sizes = [int(a) for a in args[k + 1:]]
+        sizes_part(sizes, int(args[0]) if k > 0 else 3)
+    else:
+        main(int(args[0]) if args else 5)

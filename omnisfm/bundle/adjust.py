@@ -141,7 +141,7 @@ def _hold_undetermined_intrinsics(setup: Setup, options: BundleOptions, state: t
 
 
 def _refine(problem: BundleProblem, options: BundleOptions, setup: Setup, state: tuple, params0: np.ndarray,
-            rnd0: Round | None, new_setup, progress, warn) -> _Refinement:
+            rnd0: Round | None, new_setup, progress, warn, constraints=None) -> _Refinement:
     """The refinement rounds: minimise, then (with outlier_threshold_px) drop the observations
     above it and minimise again. new_setup(used, state) -> (Setup | None, error)."""
     histories, n_removed, iterations = [], 0, 0
@@ -149,6 +149,8 @@ def _refine(problem: BundleProblem, options: BundleOptions, setup: Setup, state:
     rnd = values = None
     for rnd_i in range(1 + max(int(options.outlier_rounds), 0)):
         rnd = rnd0 if rnd_i == 0 and rnd0 is not None else build_round(setup, options, params0)
+        if constraints is not None:
+            rnd.other.push_back(constraints(setup.layout.free_image))
         if rnd_i == 0:
             setup.cache.ensure(*state, with_jacobians=False)
             initial_rms = float(np.sqrt(np.mean(np.sum(setup.cache.res[setup.cache.valid] ** 2, axis=1))))
@@ -176,18 +178,24 @@ def _refine(problem: BundleProblem, options: BundleOptions, setup: Setup, state:
 
 @single_threaded_blas
 def run(options: BundleOptions, problem: BundleProblem,
-        progress: Callable[[int, float], None] | None = None) -> BundleResult:
+        progress: Callable[[int, float], None] | None = None, *, constraints=None,
+        constraints_fix_scale: bool = False) -> BundleResult:
     """Refine cameras (free intrinsics), poses and points (module docstring).
 
     progress(iteration, cost) is called with the initial cost and after every LM iteration
     (iterations counted across outlier rounds).
+
+    constraints: optional callable free_image (n_images,) bool -> gtsam.NonlinearFactorGraph of
+    extra factors on the pose keys (omnisfm.bundle.factor.pose_key, world_from_cam Pose3; held
+    images are not variables), e.g. the rig constraints of omnisfm.bundle.rig;
+    constraints_fix_scale: they fix the scale (a metric rig), so no scale-gauge factor is added.
 
     With intrinsics priors and the noise not known (BundleOptions.sigma_known False), the problem
     is refined again from the result with pixel_sigma multiplied by the estimated sigma0 until
     sigma0 is within sigma_tolerance of 1 (sigma_rounds at most), so that the prior is weighed
     against the observations at their estimated noise; the result's cost history, iteration
     count and warnings cover every round, its initial cost and RMS are those of the first."""
-    res = _run(options, problem, progress, None)
+    res = _run(options, problem, progress, None, constraints, constraints_fix_scale)
     rounds = 0
     while (options.intrinsics_priors and not options.sigma_known and res.success and np.isfinite(res.sigma0)
            and abs(res.sigma0 - 1.0) > options.sigma_tolerance and rounds < options.sigma_rounds):
@@ -195,7 +203,8 @@ def run(options: BundleOptions, problem: BundleProblem,
         options = replace(options, pixel_sigma=res.pixel_sigma * res.sigma0)
         logger.info("sigma0 %.3f: refining again with pixel_sigma %.4g px", res.sigma0, options.pixel_sigma)
         again = _run(options, replace(problem, cameras=res.cameras, poses=res.poses,
-                                      points_in_world=res.points_in_world), progress, None)
+                                      points_in_world=res.points_in_world), progress, None, constraints,
+                     constraints_fix_scale)
         if not again.success:
             break
         res = replace(again, cost_history=res.cost_history + again.cost_history, initial_cost=res.initial_cost,
@@ -206,7 +215,8 @@ def run(options: BundleOptions, problem: BundleProblem,
 
 @single_threaded_blas
 def run_local(options: BundleOptions, problem: BundleProblem, free_image: np.ndarray,
-              progress: Callable[[int, float], None] | None = None) -> BundleResult:
+              progress: Callable[[int, float], None] | None = None, *, constraints=None,
+              constraints_fix_scale: bool = False) -> BundleResult:
     """Local bundle adjustment: only the images with free_image (n_images,) bool move (with the
     free intrinsics and the points); the others are held at their poses.
 
@@ -214,14 +224,15 @@ def run_local(options: BundleOptions, problem: BundleProblem, free_image: np.nda
     scale factor is added (the local window may then move relative to them, as it should after
     drift); otherwise `options.fixed_image` (which must be held) and the scale gauge of
     BundleOptions apply, as in `run`. Used by the incremental mapper after each registration
-    (omnisfm.sfm.incremental)."""
+    (omnisfm.sfm.incremental). constraints, constraints_fix_scale: as in `run`."""
     free_image = np.asarray(free_image, dtype=bool)
     if free_image.shape != (problem.n_images,):
         raise ValueError(f"free_image must have shape ({problem.n_images},), got {free_image.shape}")
-    return _run(options, problem, progress, free_image)
+    return _run(options, problem, progress, free_image, constraints, constraints_fix_scale)
 
 
-def _run(options: BundleOptions, problem: BundleProblem, progress, free_image) -> BundleResult:
+def _run(options: BundleOptions, problem: BundleProblem, progress, free_image, constraints=None,
+         constraints_fix_scale: bool = False) -> BundleResult:
     t0 = time.perf_counter()
     if not isinstance(options, BundleOptions) or not isinstance(problem, BundleProblem):
         raise TypeError("run(options: BundleOptions, problem: BundleProblem, progress=None)")
@@ -249,6 +260,8 @@ def _run(options: BundleOptions, problem: BundleProblem, progress, free_image) -
             held_seen = np.unique(problem.obs_image[setup.used])
             if np.count_nonzero(~free_image[held_seen]) >= 2:
                 setup.gauge = None  # the held images fix the gauge
+        if constraints_fix_scale and setup is not None:
+            setup.gauge = None  # a metric rig fixes the scale
         return setup, err
 
     # Observations that cannot be projected at the initial state cannot be linearised: leave out.
@@ -263,7 +276,7 @@ def _run(options: BundleOptions, problem: BundleProblem, progress, free_image) -
     if options.detect_undetermined and len(free_idx):
         setup, fixed_names, rnd0 = _hold_undetermined_intrinsics(setup, options, state, params0, warn)
     try:
-        ref = _refine(problem, options, setup, state, params0, rnd0, new_setup, progress, warn)
+        ref = _refine(problem, options, setup, state, params0, rnd0, new_setup, progress, warn, constraints)
     except RuntimeError as exc:  # gtsam's IndeterminantLinearSystemException and friends
         return _failure(problem, f"optimisation failed: {exc}", warnings, t0)
 

@@ -447,6 +447,145 @@ def triangulate_candidates(m: _Map, obs: np.ndarray, seg: np.ndarray, n_sets: in
 
 
 # ----------------------------------------------------------------------------------------------
+# rigs and frames
+# ----------------------------------------------------------------------------------------------
+
+class _Rigs:
+    """Frames (images taken at one instant by the cameras of a rig) and the rigs' cam_from_rig.
+
+    Per image its frame (-1: none); per camera index its rig's reference camera index (-1: in no
+    rig), cam_from_rig (R, t), whether it has a value (`known`: from the rig file, or estimated)
+    and whether it may be refined (estimated by the mapper)."""
+
+    def __init__(self, m: _Map, rigs: dict, image_frame: dict | None, cam_ids: list):
+        n_cams = len(cam_ids)
+        self.rig_ids = list(rigs or {})
+        self.rig_of_cam = -np.ones(n_cams, int)
+        self.ref = -np.ones(n_cams, int)
+        self.R = np.tile(np.eye(3), (n_cams, 1, 1))
+        self.t = np.zeros((n_cams, 3))
+        self.known = np.zeros(n_cams, bool)
+        self.refine = np.zeros(n_cams, bool)
+        for r, (rid, rig) in enumerate((rigs or {}).items()):
+            for cid, rc in rig.cameras.items():
+                if cid not in cam_ids:
+                    continue
+                c = cam_ids.index(cid)
+                if self.rig_of_cam[c] >= 0:
+                    raise ValueError(f"camera {cid} is in two rigs")
+                self.rig_of_cam[c] = r
+                self.ref[c] = cam_ids.index(rig.ref_camera)
+                self.R[c], self.t[c] = rc.R_cam_from_rig, rc.t_cam_from_rig
+                self.refine[c] = bool(rc.refine) and cid != rig.ref_camera
+                self.known[c] = not self.refine[c]
+        self.frame_of = -np.ones(m.N, int)
+        self.frame_names: list[str] = []
+        self.frames: list[np.ndarray] = []
+        groups: dict[str, list[int]] = {}
+        for i, name in enumerate(m.names):
+            f = (image_frame or {}).get(name)
+            if f is not None and self.rig_of_cam[m.image_camera[i]] >= 0:
+                groups.setdefault(str(f), []).append(i)
+        for f, members in groups.items():
+            cams = m.image_camera[members]
+            if len(set(self.rig_of_cam[cams].tolist())) != 1 or len(set(cams.tolist())) != len(cams):
+                raise ValueError(f"frame {f}: its images must be of distinct cameras of one rig")
+            self.frame_of[members] = len(self.frames)
+            self.frame_names.append(f)
+            self.frames.append(np.array(members, int))
+
+    @property
+    def active(self) -> bool:
+        return bool(self.frames)
+
+    def metric(self) -> bool:
+        """Whether every rig camera's cam_from_rig is known with a non-zero baseline (the rig then
+        fixes the scale)."""
+        rc = self.rig_of_cam >= 0
+        nonref = rc & (self.ref != np.arange(len(rc)))
+        return bool(self.active and nonref.any() and np.all(self.known[nonref])
+                    and np.all(np.linalg.norm(self.t[nonref], axis=1) > 0))
+
+    def propagate(self, m: _Map, i: int) -> list[int]:
+        """Register the unregistered images of image i's frame whose cam_from_rig is known:
+        cam_from_world = cam_from_rig o (cam_i_from_rig)^-1 o cam_i_from_world."""
+        f = self.frame_of[i]
+        ci = m.image_camera[i]
+        if f < 0 or not self.known[ci]:
+            return []
+        R_rw = self.R[ci].T @ m.R[i]
+        t_rw = self.R[ci].T @ (m.t[i] - self.t[ci])
+        new = []
+        for j in self.frames[f]:
+            cj = m.image_camera[j]
+            if not m.reg[j] and self.known[cj]:
+                m.set_pose(int(j), self.R[cj] @ R_rw, self.R[cj] @ t_rw + self.t[cj])
+                new.append(int(j))
+        return new
+
+    def constraints(self, m: _Map, imgs: np.ndarray, sigma_rad: float, sigma_m: float):
+        """The rig factors (omnisfm.bundle.rig) over the problem images imgs (registered image
+        indices), or None when no frame has two of them."""
+        from omnisfm.bundle.rig import rig_constraints
+
+        if not self.active:
+            return None
+        pos = {int(i): k for k, i in enumerate(imgs)}
+        frames = []
+        for f in np.unique(self.frame_of[imgs]):
+            if f < 0:
+                continue
+            members = [(pos[int(j)], (self.R[m.image_camera[j]], self.t[m.image_camera[j]]))
+                       for j in self.frames[f] if int(j) in pos and self.known[m.image_camera[j]]]
+            if len(members) >= 2:
+                frames.append(members)
+        if not frames:
+            return None
+        return rig_constraints(frames, [(m.R[i], m.t[i]) for i in imgs], sigma_rad, sigma_m)
+
+    def estimate(self, m: _Map) -> None:
+        """cam_from_rig of the cameras to be refined: the mean over the frames with the reference
+        image and the camera's image registered of cam_from_world o (ref_from_world)^-1 (rotation:
+        the nearest rotation to the mean matrix, translation: the mean)."""
+        for c in np.flatnonzero(self.refine):
+            Rs, ts = [], []
+            for members in self.frames:
+                cams = m.image_camera[members]
+                if c not in cams or self.ref[c] not in cams:
+                    continue
+                j, r = members[cams == c][0], members[cams == self.ref[c]][0]
+                if m.reg[j] and m.reg[r]:
+                    R = m.R[j] @ m.R[r].T
+                    Rs.append(R)
+                    ts.append(m.t[j] - R @ m.t[r])
+            if len(Rs) >= 2:
+                U, _, Vt = np.linalg.svd(np.mean(Rs, axis=0))
+                self.R[c] = U @ np.diag([1, 1, np.linalg.det(U @ Vt)]) @ Vt
+                self.t[c] = np.mean(ts, axis=0)
+                self.known[c] = True
+
+    def make_consistent(self, m: _Map) -> dict:
+        """Per frame with a registered image: rig_from_world from its reference image (else from the
+        first registered member with a known cam_from_rig), and every registered member's pose
+        set to cam_from_rig o rig_from_world. Returns frame index -> (R, t) rig_from_world."""
+        out = {}
+        for f, members in enumerate(self.frames):
+            reg = [j for j in members if m.reg[j] and self.known[m.image_camera[j]]]
+            if not reg:
+                continue
+            refs = [j for j in reg if m.image_camera[j] == self.ref[m.image_camera[j]]]
+            i = refs[0] if refs else reg[0]
+            ci = m.image_camera[i]
+            R_rw = self.R[ci].T @ m.R[i]
+            t_rw = self.R[ci].T @ (m.t[i] - self.t[ci])
+            for j in reg:
+                cj = m.image_camera[j]
+                m.set_pose(int(j), self.R[cj] @ R_rw, self.R[cj] @ t_rw + self.t[cj])
+            out[f] = (R_rw, t_rw)
+        return out
+
+
+# ----------------------------------------------------------------------------------------------
 # the mapper
 # ----------------------------------------------------------------------------------------------
 
@@ -461,6 +600,8 @@ class _Mapper:
                       "completed": 0, "merged": 0, "triangulation_s": 0.0, "registration_s": 0.0}
         self.rms_px = float("nan")
         self.gauge = (0, 1)
+        self.rigs: _Rigs | None = None
+        self.rig_sigmas = (1e-5, 1e-5)  # rad, world units: known rigs (stiff)
 
     # -- triangulation ----------------------------------------------------------------------
     def triangulate_tracks(self, tracks: np.ndarray) -> int:
@@ -618,10 +759,16 @@ class _Mapper:
                                 obs_image=img_index[m.obs_img[obs]], obs_point=own,
                                 obs_pixels=m.tracks.pixels[obs])
         opts = self._bundle_options(iterations, fixed, scale)
+        kw = {}
+        rigs = self.rigs
+        if rigs is not None and rigs.active:
+            cons = rigs.constraints(m, imgs, *self.rig_sigmas)
+            if cons is not None:
+                kw = dict(constraints=cons, constraints_fix_scale=rigs.metric())
         if free_images is None:
-            res = BA.run(opts, problem)
+            res = BA.run(opts, problem, **kw)
         else:
-            res = BA.run_local(opts, problem, free)
+            res = BA.run_local(opts, problem, free, **kw)
         if not np.isfinite(res.final_cost) or not res.poses:
             log.debug("bundle adjustment failed: %s", res.message)
             return pts
@@ -665,11 +812,32 @@ class _Mapper:
         free = (m.obs_pt < 0) & m.reg[m.obs_img]
         self.triangulate_tracks(np.unique(m.obs_trk[free]))
         pts = self.adjust(None, self.options.global_ba_iterations)
+        if self.rigs is not None and self.rigs.refine.any():
+            self.rigs.estimate(self.m)
         self.after_adjustment(pts)
         free = (m.obs_pt < 0) & m.reg[m.obs_img]
         self.triangulate_tracks(np.unique(m.obs_trk[free]))
         self.stats["global_ba"] += 1
         self.stats["global_ba_s"] += time.perf_counter() - t0
+
+    def continue_image(self, j: int) -> int:
+        """Observations of a newly posed image j (posed from its rig) whose track's point agrees
+        with them join the point (one per point)."""
+        m = self.m
+        oj = m.image_obs(j)
+        main = m.trk_main[m.obs_trk[oj]]
+        sel = (main >= 0) & (m.obs_pt[oj] < 0)
+        k, p = oj[sel], main[sel]
+        if not len(k):
+            return 0
+        e, dep = m.errors(k, m.X[p])
+        ok = (dep > 0) & (e < self.thr[k])
+        k, p = k[ok], p[ok]
+        _, first = np.unique(p, return_index=True)
+        k, p = k[first], p[first]
+        m.obs_pt[k] = p
+        np.add.at(m.pt_nobs, p, 1)
+        return len(k)
 
     def local_window(self, i: int) -> np.ndarray:
         """The new image and the registered images sharing most points with it."""
@@ -698,7 +866,8 @@ def _initial_pair(mp: _Mapper, options: ReconstructOptions, rel_opts, images_ord
         common = np.bincount(m.obs_img[obs], minlength=m.N)
         common[a] = 0
         partners = np.argsort(-common, kind="stable")
-        ranks = [r for r in (1, 3, 7, 15) if r < len(partners)]
+        n_partners = int(np.count_nonzero(common))  # the image itself and images sharing nothing are no partners
+        ranks = [r for r in (1, 3, 7, 15) if r < n_partners] or [0]  # two images: the only partner
         for r in ranks:
             b = int(partners[r])
             if common[b] < options.min_pair_points:
@@ -726,14 +895,79 @@ def _initial_pair(mp: _Mapper, options: ReconstructOptions, rel_opts, images_ord
     return best, reasons
 
 
+def _initial_frame_pair(mp: _Mapper, options: ReconstructOptions):
+    """For metric rigs: among the frames with the most observations, the pair (reference image,
+    other image) with its known relative pose b_from_a = cam_b_from_rig o (cam_a_from_rig)^-1
+    that triangulates the most points: (a, b, R_ba, t_ba, n_points) or None."""
+    m, rg = mp.m, mp.rigs
+    n_obs = np.diff(m.img_ptr)
+    frame_obs = [int(n_obs[f].sum()) for f in rg.frames]
+    best = None
+    for f in np.argsort(frame_obs)[::-1][: max(options.initial_pair_candidates, 1) * 2]:
+        members = rg.frames[f]
+        cams = m.image_camera[members]
+        refs = members[cams == rg.ref[cams]]
+        a = int(refs[0]) if len(refs) else int(members[0])
+        for b in members:
+            b = int(b)
+            if b == a or not (rg.known[m.image_camera[a]] and rg.known[m.image_camera[b]]):
+                continue
+            ca, cb = m.image_camera[a], m.image_camera[b]
+            R_ba = rg.R[cb] @ rg.R[ca].T
+            t_ba = rg.t[cb] - R_ba @ rg.t[ca]
+            oa, ob = m.image_obs(a), m.image_obs(b)
+            _, ia, ib = np.intersect1d(m.obs_trk[oa], m.obs_trk[ob], assume_unique=True, return_indices=True)
+            if len(ia) < options.min_pair_points:
+                continue
+            ka, kb = oa[ia], ob[ib]
+            rays = np.stack([m.rays[ka], m.rays[kb]], axis=1)
+            covs = np.stack([m.covs[ka], m.covs[kb]], axis=1)
+            res = triangulate(rays, np.array([np.eye(3), R_ba]), np.array([np.zeros(3), t_ba]), mp.tri_opts,
+                              ray_covariances=covs)
+            if best is None or res.n_success > best[4]:
+                best = (a, b, R_ba, t_ba, res.n_success)
+    return best
+
+
+def _attach_rigs(recon: Reconstruction, m: _Map, rg: _Rigs, cam_ids: list, rigs_in: dict) -> None:
+    """The rigs (cam_from_rig as known or estimated) and the frames with a registered image into
+    the Reconstruction; the frames' images get cam_from_world = cam_from_rig o rig_from_world."""
+    from omnisfm.io.reconstruction import Frame, Rig, RigCamera
+
+    poses = rg.make_consistent(m)
+    out_rigs = {}
+    for r, rid in enumerate(rg.rig_ids):
+        cams = {}
+        for c in np.flatnonzero(rg.rig_of_cam == r):
+            cams[cam_ids[c]] = RigCamera(rg.R[c].copy(), rg.t[c].copy(), bool(rg.refine[c]))
+        out_rigs[rid] = Rig(rigs_in[rid].ref_camera, cams)
+    frames = {}
+    for f, (R, t) in poses.items():
+        members = [int(j) for j in rg.frames[f] if m.reg[j] and rg.known[m.image_camera[j]]]
+        fid = rg.frame_names[f]
+        frames[fid] = Frame(rg.rig_ids[rg.rig_of_cam[m.image_camera[members[0]]]], R.copy(), t.copy(),
+                            {cam_ids[m.image_camera[j]]: m.names[j] for j in members})
+        for j in members:
+            recon.images[m.names[j]] = ImagePose(cam_ids[m.image_camera[j]], m.R[j].copy(), m.t[j].copy(), fid)
+    recon.rigs.update(out_rigs)
+    recon.frames.update(frames)
+
+
 def run(options: ReconstructOptions, camera: SphereCamera | dict, tracks: Tracks, masks: dict | None = None,
         progress: Callable[[str, int, int], None] | None = None, *,
-        image_camera: dict[str, int] | None = None) -> ReconstructResult:
+        image_camera: dict[str, int] | None = None, rigs: dict | None = None,
+        image_frame: dict[str, str] | None = None) -> ReconstructResult:
     """Incremental reconstruction from 2D tracks (module docstring).
 
     camera: one SphereCamera for every image, or {camera id: SphereCamera} with image_camera
-    {image: camera id}. progress(stage, done, total) with stage "register | P points | RMS x px"
-    after every registration (done = registered images)."""
+    {image: camera id}. rigs: {rig id: omnisfm.io.reconstruction.Rig} over those camera ids and
+    image_frame {image: frame id}: the images of one frame keep the rig's relative poses in every
+    adjustment (omnisfm.bundle.rig); with every cam_from_rig known the initial pair is a frame's
+    pair with its known (metric) relative pose and the scale stays metric; a camera whose
+    cam_from_rig is to be refined is registered alone until it is estimated from the frames
+    (after a global adjustment, re-estimated after each). When an image of a frame registers,
+    the frame's images of known cam_from_rig register with it. progress(stage, done, total) with
+    stage "register | P points | RMS x px" after every registration (done = registered images)."""
     t_start = time.perf_counter()
     cams = camera if isinstance(camera, dict) else {0: camera}
     cam_ids = list(cams)
@@ -778,9 +1012,17 @@ def run(options: ReconstructOptions, camera: SphereCamera | dict, tracks: Tracks
                                    min_inliers=options.min_registration_points)
     m = _Map(cams, img_cam, names, tracks, rays, covs, None)
     mp = _Mapper(m, options, np.radians(thr_abs), tri_opts, rng, cam_list)
+    if rigs:
+        mp.rigs = _Rigs(m, rigs, image_frame, cam_ids)
+        if mp.rigs.refine.any():
+            mp.rig_sigmas = (2e-3, 2e-3)  # estimated rigs: loose, re-estimated between adjustments
 
-    # 2. initial pair
-    best, reasons = _initial_pair(mp, options, rel_opts, np.arange(m.N))
+    # 2. initial pair (a frame's pair with its known relative pose for metric rigs)
+    best, reasons = None, []
+    if mp.rigs is not None and mp.rigs.metric():
+        best = _initial_frame_pair(mp, options)
+    if best is None or best[4] < options.min_pair_points:
+        best, reasons = _initial_pair(mp, options, rel_opts, np.arange(m.N))
     if best is None or best[4] < options.min_pair_points:
         why = "; ".join(reasons[:6]) or (f"best pair triangulates {best[4]} points" if best else "no pair")
         return ReconstructResult(False, f"no usable initial pair ({why})", None, n_invalid_observations=n_invalid)
@@ -789,8 +1031,11 @@ def run(options: ReconstructOptions, camera: SphereCamera | dict, tracks: Tracks
     m.set_pose(b, R_ba, t_ba)
     mp.gauge = (a, b)
     oa = m.image_obs(a)
-    mp.triangulate_tracks(m.obs_trk[oa])
     order = [names[a], names[b]]
+    for i0 in (a, b):
+        for j in (mp.rigs.propagate(m, i0) if mp.rigs is not None else []):
+            order.append(names[j])
+    mp.triangulate_tracks(m.obs_trk[np.concatenate([m.image_obs(int(k)) for k in np.flatnonzero(m.reg)])])
     if options.local_ba_images:
         pts = mp.adjust(np.array([b, a]), options.global_ba_iterations)
         mp.after_adjustment(pts)
@@ -833,6 +1078,12 @@ def run(options: ReconstructOptions, camera: SphereCamera | dict, tracks: Tracks
         kin, pin = kin[first], pin[first]
         m.obs_pt[kin] = pin
         np.add.at(m.pt_nobs, pin, 1)
+        window_extra = []
+        for j in (mp.rigs.propagate(m, i) if mp.rigs is not None else []):
+            order.append(names[j])
+            mp.continue_image(j)
+            window_extra.append(j)
+            oi = np.r_[oi, m.image_obs(j)]
         mp.triangulate_tracks(m.obs_trk[oi])
         if failed.any():
             failed[:] = False  # new points: images that failed may register now
@@ -845,7 +1096,9 @@ def run(options: ReconstructOptions, camera: SphereCamera | dict, tracks: Tracks
             last_global = (n_reg, max(len(m.live_points()), 1))
         elif options.local_ba_images:
             t0 = time.perf_counter()
-            pts = mp.adjust(mp.local_window(i), options.local_ba_iterations)
+            win = mp.local_window(i)
+            win = np.r_[win[:1], window_extra, [w for w in win[1:] if w not in window_extra]].astype(int)
+            pts = mp.adjust(win, options.local_ba_iterations)
             mp.after_adjustment(pts)
             mp.stats["local_ba"] += 1
             mp.stats["local_ba_s"] += time.perf_counter() - t0
@@ -858,6 +1111,8 @@ def run(options: ReconstructOptions, camera: SphereCamera | dict, tracks: Tracks
         mp.global_adjustment()
     report()
     recon, cov = _assemble(m, cams, cam_ids, mp)
+    if mp.rigs is not None and mp.rigs.active:
+        _attach_rigs(recon, m, mp.rigs, cam_ids, rigs)
     sigma0_px, redundancy = reconstruction_sigma0(recon)  # a-posteriori noise; scales the point covariances
     if not options.sigma_known and np.isfinite(sigma0_px):
         cov = cov * (sigma0_px / options.sigma_px) ** 2

@@ -15,13 +15,15 @@ the floor and the walls below the camera are seen with z < 0 (behind the image p
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from calib.camera import so3
 from calib.camera.sphere import SphereCamera, project_in_cam
 from omnisfm.sim.scenes import Scene
 
-__all__ = ["catadioptric_camera", "corridor_loop", "loop_length"]
+__all__ = ["RigSequence", "catadioptric_camera", "corridor_loop", "corridor_rig", "loop_length"]
 
 
 def catadioptric_camera() -> SphereCamera:
@@ -109,7 +111,7 @@ def corridor_loop(n_images: int, *, camera: SphereCamera | None = None, step: fl
     X, N = _surface_points(rng, a, b, width, height, density)
     poses = {}
     oi, op, uv = [], [], []
-    cos_inc = np.cos(np.radians(max_incidence_deg))
+    box = (a - width / 2, b - width / 2)
     for i in range(n_images):
         C = np.r_[c2[i], camera_height] + rng.normal(0, jitter, 3)
         ex = np.r_[d2[i], 0.0]
@@ -118,19 +120,30 @@ def corridor_loop(n_images: int, *, camera: SphereCamera | None = None, step: fl
         R, t = R_wc.T, -R_wc.T @ C
         name = f"img{i:04d}"
         poses[name] = (R, t)
-        v = X - C
-        dist = np.linalg.norm(v, axis=1)
-        near = np.flatnonzero(dist < max_distance)
-        facing = -np.einsum("ij,ij->i", v[near], N[near]) / dist[near] > cos_inc
-        near = near[facing]
-        free = ~_crosses_box(np.tile(C[:2], (len(near), 1)), X[near, :2], a - width / 2, b - width / 2)
-        near = near[free]
-        pr = project_in_cam(cam.params, X[near] @ R.T + t)
-        noisy = pr.pixels + rng.normal(0, noise_px, pr.pixels.shape)
-        ok = pr.valid & cam.in_image(pr.pixels) & cam.in_image(noisy)
-        oi += [name] * int(ok.sum())
-        op.append(near[ok])
-        uv.append(noisy[ok])
+        idx, px = _observe(rng, cam, R, t, X, N, box, max_distance, max_incidence_deg, noise_px)
+        oi += [name] * len(idx)
+        op.append(idx)
+        uv.append(px)
+    return _seen_twice(Scene, cam, X, poses, oi, op, uv, noise_px)
+
+
+def _observe(rng, cam, R, t, X, N, box, max_distance, max_incidence_deg, noise_px):
+    """Indices of the points camera (R, t) sees (module docstring) and their noisy pixels."""
+    C = -R.T @ t
+    v = X - C
+    dist = np.linalg.norm(v, axis=1)
+    near = np.flatnonzero(dist < max_distance)
+    facing = -np.einsum("ij,ij->i", v[near], N[near]) / dist[near] > np.cos(np.radians(max_incidence_deg))
+    near = near[facing]
+    near = near[~_crosses_box(np.tile(C[:2], (len(near), 1)), X[near, :2], *box)]
+    pr = project_in_cam(cam.params, X[near] @ R.T + t)
+    noisy = pr.pixels + rng.normal(0, noise_px, pr.pixels.shape)
+    ok = pr.valid & cam.in_image(pr.pixels) & cam.in_image(noisy)
+    return near[ok], noisy[ok]
+
+
+def _seen_twice(make, cam, X, poses, oi, op, uv, noise_px):
+    """The Scene of the points seen at least twice (renumbered)."""
     op = np.concatenate(op)
     uv = np.vstack(uv)
     oi = np.array(oi, dtype=object)
@@ -138,4 +151,61 @@ def corridor_loop(n_images: int, *, camera: SphereCamera | None = None, step: fl
     remap = -np.ones(len(X), int)
     remap[seen] = np.arange(int(seen.sum()))
     keep = seen[op]
-    return Scene(cam, X[seen], poses, oi[keep], remap[op[keep]], uv[keep], noise_px)
+    return make(cam, X[seen], poses, oi[keep], remap[op[keep]], uv[keep], noise_px)
+
+
+@dataclass(frozen=True)
+class RigSequence:
+    """A rig driven around the corridor loop: `scene` holds every image's observations and true
+    cam_from_world (scene.camera is camera 0's); cameras {id: SphereCamera}, image_camera {image:
+    id}, image_frame {image: frame id}, cam_from_rig {id: (R, t)}, rig_from_world {frame id: (R, t)}."""
+
+    scene: Scene
+    cameras: dict
+    image_camera: dict
+    image_frame: dict
+    cam_from_rig: dict
+    rig_from_world: dict
+
+
+def corridor_rig(n_frames: int, cameras: dict, cam_from_rig: dict, *, forward: bool = False, step: float = 0.25,
+                 width: float = 1.6, height: float = 2.5, rig_height: float = 1.2, density: float = 6.0,
+                 max_distance: float = 5.0, max_incidence_deg: float = 75.0, min_perimeter: float = 12.0,
+                 tilt_sigma: float = 0.03, jitter: float = 0.02, noise_px: float = 0.5, seed: int = 0) -> RigSequence:
+    """A rig of cameras {id: SphereCamera} with cam_from_rig {id: (R, t)} driven around the corridor
+    loop (as `corridor_loop`, one frame per position). The rig frame: x along the direction of
+    travel and z up (forward False), or z along the travel and y down (forward True: a camera with
+    cam_from_rig = identity looks ahead)."""
+    rng = np.random.default_rng(seed)
+    a, b = loop_length(n_frames, step, min_perimeter)
+    s = np.arange(n_frames) * (4 * (a + b) / max(n_frames, 1))
+    c2, d2 = _centre_line(s, a, b)
+    X, N = _surface_points(rng, a, b, width, height, density)
+    box = (a - width / 2, b - width / 2)
+    poses, rig_poses, image_camera, image_frame = {}, {}, {}, {}
+    oi, op, uv = [], [], []
+    for f in range(n_frames):
+        C = np.r_[c2[f], rig_height] + rng.normal(0, jitter, 3)
+        ex = np.r_[d2[f], 0.0]
+        ez = np.array([0.0, 0.0, 1.0])
+        if forward:
+            R_wr = np.column_stack([np.cross(-ez, ex), -ez, ex])
+        else:
+            R_wr = np.column_stack([ex, np.cross(ez, ex), ez])
+        R_wr = R_wr @ so3.exp(rng.normal(0, tilt_sigma, 3))
+        R_rw, t_rw = R_wr.T, -R_wr.T @ C
+        fid = f"frame{f:04d}"
+        rig_poses[fid] = (R_rw, t_rw)
+        for cid, cam in cameras.items():
+            Rc, tc = cam_from_rig[cid]
+            R, t = Rc @ R_rw, Rc @ t_rw + tc
+            name = f"cam{cid}/{f:04d}"
+            poses[name] = (R, t)
+            image_camera[name] = cid
+            image_frame[name] = fid
+            idx, px = _observe(rng, cam, R, t, X, N, box, max_distance, max_incidence_deg, noise_px)
+            oi += [name] * len(idx)
+            op.append(idx)
+            uv.append(px)
+    scene = _seen_twice(Scene, cameras[next(iter(cameras))], X, poses, oi, op, uv, noise_px)
+    return RigSequence(scene, dict(cameras), image_camera, image_frame, dict(cam_from_rig), rig_poses)

@@ -1,0 +1,57 @@
+"""Camera rigs in the incremental mapper (simulation): a stereo rig of two catadioptric cameras
+with known cam_from_rig (metric scale) and a dual-fisheye 360 camera (two back-to-back fisheyes of
+about 200 degrees each) whose cam_from_rig is estimated; rig poses and cam_from_rig against the
+truth."""
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from calib.camera.sphere import SphereCamera
+from omnisfm.geometry.similarity import similarity_align
+from omnisfm.io.reconstruction import Rig, RigCamera
+from omnisfm.sfm import incremental as RC
+from omnisfm.sim.sequences import catadioptric_camera, corridor_rig
+
+
+def _run(rs, rig):
+    res = RC.run(RC.ReconstructOptions(sigma_px=0.5), rs.cameras, rs.scene.tracks(), image_camera=rs.image_camera,
+                 rigs=rig, image_frame=rs.image_frame)
+    assert res.success, res.message
+    rec = res.reconstruction
+    assert len(rec.images) == len(rs.scene.poses) and len(rec.frames) == len(rs.rig_from_world)
+    assert max(max(v) for v in rec.rig_residuals().values()) < 1e-9
+    fids = list(rec.frames)
+    Ce = np.array([-rec.frames[f].R_rig_from_world.T @ rec.frames[f].t_rig_from_world for f in fids])
+    Ct = np.array([-rs.rig_from_world[f][0].T @ rs.rig_from_world[f][1] for f in fids])
+    s, R, t = similarity_align(Ce, Ct)
+    traj = float(np.sqrt(np.mean(np.sum((s * Ce @ R.T + t - Ct) ** 2, axis=1))))
+    rot = max(np.degrees(Rotation.from_matrix(rec.frames[f].R_rig_from_world @ R.T @ rs.rig_from_world[f][0].T)
+                         .magnitude()) for f in fids)
+    return rec, s, traj, rot
+
+
+def test_stereo_rig_with_known_cam_from_rig_is_metric():
+    # seed 2: two catadioptric cameras 30 cm apart, 16 frames around the corridor loop
+    cam = catadioptric_camera()
+    truth = {0: (np.eye(3), np.zeros(3)), 1: (np.eye(3), np.array([-0.3, 0.0, 0.0]))}
+    rs = corridor_rig(16, {0: cam, 1: cam}, truth, seed=2)
+    rig = {0: Rig(0, {0: RigCamera(np.eye(3), np.zeros(3)), 1: RigCamera(*truth[1])})}
+    rec, s, traj, rot = _run(rs, rig)
+    assert abs(s - 1) < 0.005  # the scale is the rig's: no similarity needed
+    assert traj < 0.002 and rot < 0.1  # metres, degrees
+    np.testing.assert_allclose(rec.rigs[0].cameras[1].t_cam_from_rig, truth[1][1], atol=1e-12)
+
+
+def test_dual_fisheye_rig_estimates_cam_from_rig():
+    # seed 3: two back-to-back fisheyes (xi 1.1, f 300, 700 x 700: about 200 degrees each), 3 cm
+    # apart, 16 frames; cam_from_rig of the rear one unknown (identity given, refine: true)
+    fish = SphereCamera(width=700, height=700, xi=1.1, fx=300, fy=300, cx=350, cy=350)
+    R_back = Rotation.from_rotvec([0, np.pi, 0]).as_matrix()
+    truth = {0: (np.eye(3), np.zeros(3)), 1: (R_back, np.array([0.0, 0.0, -0.03]))}
+    rs = corridor_rig(16, {0: fish, 1: fish}, truth, forward=True, seed=3)
+    rig = {0: Rig(0, {0: RigCamera(np.eye(3), np.zeros(3)), 1: RigCamera(np.eye(3), np.zeros(3), True)})}
+    rec, s, traj, rot = _run(rs, rig)
+    assert traj < 0.002 and rot < 0.1
+    est = rec.rigs[0].cameras[1]
+    assert est.refine
+    assert np.degrees(Rotation.from_matrix(est.R_cam_from_rig @ R_back.T).magnitude()) < 0.05
+    assert np.linalg.norm(s * est.t_cam_from_rig - truth[1][1]) < 0.002  # metres, of a 3 cm offset
