@@ -388,7 +388,12 @@ def _stage_progress(label: str):
 
 
 @cli.command()
-@click.option("--calib", "calib_path", required=True, type=click.Path(dir_okay=False), help="calib.yaml of the camera.")
+@click.option("--calib", "calib_path", required=True, multiple=True,
+              help="calib.yaml of the camera; several cameras: --calib FOLDER=calib.yaml once per camera, the "
+                   "images named FOLDER/... (camera ids 0, 1, ... in that order).")
+@click.option("--rig", "rig_path", type=click.Path(dir_okay=False),
+              help="rigs.yaml (README, file formats; camera ids as above): images of one file name in the "
+                   "cameras' folders form a frame.")
 @click.option("--tracks", "tracks_path", type=click.Path(dir_okay=False), help="CSV image,track,u,v[,plane].")
 @click.option("--images", "images_dir", type=click.Path(file_okay=False), help="Folder of images (SIFT matching).")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Reconstruction folder.")
@@ -409,8 +414,9 @@ def _stage_progress(label: str):
 @intrinsics_options
 @rerun_options
 @click.option("--seed", default=0, show_default=True, type=int)
-def reconstruct(calib_path, tracks_path, images_dir, out_dir, sigma_px, sigma_known, threshold_deg, min_angle_deg,
-                mask_spec, guided, engine, workspace_dir, no_refine, intrinsics, refine_intrinsics, rrd_path, seed):
+def reconstruct(calib_path, rig_path, tracks_path, images_dir, out_dir, sigma_px, sigma_known, threshold_deg,
+                min_angle_deg, mask_spec, guided, engine, workspace_dir, no_refine, intrinsics, refine_intrinsics,
+                rrd_path, seed):
     """Reconstruct cameras and points from 2D tracks or from images."""
     from calib.io.calibration import read_calibration
     from omnisfm.io import reconstruction as recon_io
@@ -422,6 +428,15 @@ def reconstruct(calib_path, tracks_path, images_dir, out_dir, sigma_px, sigma_kn
         _fail("give exactly one of --tracks and --images")
     if sigma_px <= 0 or (threshold_deg is not None and threshold_deg <= 0) or min_angle_deg < 0:
         _fail("--sigma-px and --threshold-deg must be positive, --min-angle-deg not negative")
+    if len(calib_path) > 1 or rig_path:
+        if tracks_path is None:
+            _fail("several cameras or a rig: give --tracks (image names FOLDER/FILE)")
+        _reconstruct_cameras(calib_path, rig_path, tracks_path, out_dir,
+                             RC.ReconstructOptions(max_angular_error_deg=threshold_deg,
+                                                   min_triangulation_angle_deg=min_angle_deg, sigma_px=sigma_px,
+                                                   sigma_known=sigma_known, seed=seed))
+        return
+    calib_path = calib_path[0]
     camera, calib_doc = read_calibration(calib_path)
     camera_cov = calib_doc.get("covariance")
     if intrinsics == "prior" and camera_cov is None:
@@ -545,6 +560,57 @@ def refine(recon_dir, out_dir, intrinsics, refine_intrinsics, robust, robust_sca
     click.echo(f"wrote {out_dir}" + (f" and {rrd_path}" if rrd_path else ""))
 
 
+def _reconstruct_cameras(calib_specs, rig_path, tracks_path, out_dir, options) -> None:
+    """Several cameras and rigs (omnisfm.sfm.incremental with image_camera, rigs, image_frame): the
+    mapper's final global adjustment (with the rig constraints) is the result; the refinement stage
+    is not run."""
+    import yaml
+
+    from calib.io.calibration import read_calibration
+    from omnisfm.io import reconstruction as recon_io
+    from omnisfm.sfm import incremental as RC
+    from omnisfm.sfm.tracks import read_tracks_csv
+
+    cams, folders = {}, {}
+    for k, spec in enumerate(calib_specs):
+        folder, sep, path = spec.partition("=")
+        if not sep:
+            folder, path = "", spec
+        if len(calib_specs) > 1 and not folder:
+            _fail(f"--calib {spec}: with several cameras give FOLDER=calib.yaml")
+        cams[k], _ = read_calibration(path)
+        folders[folder] = k
+    tracks = read_tracks_csv(tracks_path)
+    image_camera, image_frame = {}, {}
+    for name in tracks.image_names():
+        folder, _, rest = name.rpartition("/")
+        if folder not in folders:
+            _fail(f"image {name}: no --calib for its folder {folder!r}")
+        image_camera[name] = folders[folder]
+        image_frame[name] = rest
+    rigs = None
+    if rig_path:
+        try:
+            doc = yaml.safe_load(Path(rig_path).read_text())
+        except (OSError, yaml.YAMLError) as e:
+            _fail(f"cannot read {rig_path}: {e}")
+        rigs = recon_io.rigs_from_dict(doc, rig_path)
+        unknown = sorted({c for r in rigs.values() for c in r.cameras if c not in cams})
+        if unknown:
+            _fail(f"{rig_path}: camera ids {unknown} are not among the {len(cams)} --calib cameras")
+    progress = _stage_progress("reconstruct")
+    res = RC.run(options, cams, tracks, progress=progress, image_camera=image_camera, rigs=rigs,
+                 image_frame=image_frame if rigs else None)
+    _end_progress(progress)
+    if not res.success:
+        _fail(res.message)
+    recon_io.write(out_dir, res.reconstruction)
+    _print_reconstruction(res.reconstruction, res.message)
+    if res.reconstruction.frames:
+        click.echo(f"  frames {len(res.reconstruction.frames)}, rigs {len(res.reconstruction.rigs)}")
+    click.echo(f"wrote {out_dir}")
+
+
 def _print_reconstruction(rec, message: str) -> None:
     n_obs = rec.n_obs
     click.echo(message)
@@ -578,8 +644,10 @@ def export_colmap(recon_dir, out_dir, text):
 @click.option("--target", "target_spec", help="Known target (name, YAML file or inline spec): track ids = corner ids.")
 @click.option("--out", "out_path", type=click.Path(dir_okay=False), help="measurements.yaml to write.")
 @click.option("--distance", "distances", multiple=True, metavar="TRACK_A,TRACK_B", help="Distance between two tracks.")
+@click.option("--sigma-known", is_flag=True,
+              help="Take the points' covariances as exact (do not scale them by the planarity sigma0).")
 @rerun_options
-def measure_planes(recon_dir, target_spec, out_path, distances, rrd_path):
+def measure_planes(recon_dir, target_spec, out_path, distances, sigma_known, rrd_path):
     """Fit the planes of a reconstructed target or scene and measure the angles between them."""
     import yaml
 
@@ -602,7 +670,14 @@ def measure_planes(recon_dir, target_spec, out_path, distances, rrd_path):
         tg = load_target(target_spec)
         target_points = {int(i): p for i, p in zip(tg.ids, tg.points)}
         target_labels = {int(i): str(lab) for i, lab in zip(tg.ids, tg.labels)}
-    res = M.run(M.MeasureOptions(distances=tuple(pairs)), rec, target_points, target_labels)
+    from omnisfm.sfm import refine as RF
+
+    # the joint covariance of the points at the reconstruction's state (correlations through the
+    # poses and intrinsics), with the intrinsics treated as the refinement treats them by default
+    joint = RF.joint_point_covariance(rec, RF.RefineOptions(sigma_known=sigma_known)) if rec.point_covariances is not None \
+        else None
+    res = M.run(M.MeasureOptions(distances=tuple(pairs), sigma_known=sigma_known), rec, target_points, target_labels,
+                joint=joint)
     if rrd_path:
         from omnisfm.viz import log as viz
 
@@ -612,7 +687,10 @@ def measure_planes(recon_dir, target_spec, out_path, distances, rrd_path):
     if out_path:
         atomic_write_text(out_path, yaml.safe_dump(res.as_dict(), sort_keys=False))
     unit = "mm" if res.alignment else "units"
-    click.echo(f"{len(res.planes)} planes ({res.scale})")
+    click.echo(f"{len(res.planes)} planes ({res.scale})" + (
+        f"; planarity sigma0 {res.sigma0:.3f} (chi^2 / dof with the points' covariances"
+        f"{', not applied: --sigma-known' if sigma_known else ', scales the sigmas'})" if np.isfinite(res.sigma0)
+        else "; no point covariances: each plane's noise from its residuals"))
     for p in res.planes:
         click.echo(f"  {p.label}: {p.n_points} points, planarity RMS {p.rms:.4g} {unit}")
     for a in res.angles:

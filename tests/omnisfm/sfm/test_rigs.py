@@ -55,3 +55,36 @@ def test_dual_fisheye_rig_estimates_cam_from_rig():
     assert est.refine
     assert np.degrees(Rotation.from_matrix(est.R_cam_from_rig @ R_back.T).magnitude()) < 0.05
     assert np.linalg.norm(s * est.t_cam_from_rig - truth[1][1]) < 0.002  # metres, of a 3 cm offset
+
+
+def test_reconstruct_command_with_two_cameras_and_a_rig(tmp_path):
+    # seed 5: the stereo rig of the first test, 10 frames, through `omnisfm reconstruct --calib
+    # cam0=... --calib cam1=... --rig rigs.yaml --tracks`
+    import yaml
+
+    from calib.io.atomic import atomic_write_text
+    from calib.io.calibration import camera_to_dict
+    from omnisfm.cli import main
+    from omnisfm.io import reconstruction as recon_io
+    from omnisfm.sfm.tracks import write_tracks_csv
+
+    cam = catadioptric_camera()
+    truth = {0: (np.eye(3), np.zeros(3)), 1: (np.eye(3), np.array([-0.3, 0.0, 0.0]))}
+    rs = corridor_rig(10, {0: cam, 1: cam}, truth, seed=5)
+    for k in (0, 1):
+        atomic_write_text(tmp_path / f"c{k}.yaml", yaml.safe_dump(camera_to_dict(cam)))
+    rig = {0: Rig(0, {0: RigCamera(np.eye(3), np.zeros(3)), 1: RigCamera(*truth[1])})}
+    atomic_write_text(tmp_path / "rigs.yaml", yaml.safe_dump(recon_io.rigs_to_dict(rig)))
+    write_tracks_csv(tmp_path / "tracks.csv", rs.scene.tracks())
+    code = main(["reconstruct", "--calib", f"cam0={tmp_path / 'c0.yaml'}", "--calib", f"cam1={tmp_path / 'c1.yaml'}",
+                 "--rig", str(tmp_path / "rigs.yaml"), "--tracks", str(tmp_path / "tracks.csv"), "--sigma-px", "0.5",
+                 "--out", str(tmp_path / "r")])
+    assert code == 0
+    rec = recon_io.read(tmp_path / "r")
+    assert len(rec.frames) == 10 and set(rec.frames["0003"].images) == {0, 1}
+    assert rec.images["cam1/0003"].frame == "0003" and rec.images["cam1/0003"].camera == 1
+    assert max(max(v) for v in rec.rig_residuals().values()) < 1e-9
+    C0 = rec.images["cam0/0000"].center_in_world
+    C9 = rec.images["cam0/0009"].center_in_world
+    T0, T9 = (-rs.scene.poses[n][0].T @ rs.scene.poses[n][1] for n in ("cam0/0000", "cam0/0009"))
+    assert abs(np.linalg.norm(C9 - C0) / np.linalg.norm(T9 - T0) - 1) < 0.01  # metric
