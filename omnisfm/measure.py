@@ -5,9 +5,14 @@
 Planes come from the points' face labels (the tracks' `plane` column, or the faces of a known
 target) or, when no labels exist, from sequential RANSAC plane fitting (labels plane0, plane1...).
 Each plane is fitted by total least squares (the normal is the smallest principal axis). With
-per-point covariances C_i (from the refinement) the noise along the normal is s_i^2 = n^T C_i n;
-otherwise one s^2 is estimated from the residuals. The normal's covariance is then
+per-point covariances C_i (from the refinement) the noise along the normal is s_i^2 = n^T C_i n
+and the fit is weighted by 1 / s_i^2 (fit_plane); otherwise one s^2 is estimated from the
+residuals. The normal's covariance is then
     Cov(n) = (sum_i (p_i - c)(p_i - c)^T / s_i^2)^+   (pseudo-inverse on the plane's tangent space)
+With point covariances, the planarity variance factor sigma0^2 = sum chi2 / sum (N_k - 3) over the
+planes (chi2 = sum_i r_i^2 / s_i^2) scales every Cov(n) unless `sigma_known` (the point
+covariances are then taken as exact): a surface that is less flat, or points noisier than their
+covariances say, widen the angles' sigmas.
 and the angle between two planes, theta = acos(n_a . n_b), has to first order
     sigma_theta^2 = (n_b^T Cov(n_a) n_b + n_a^T Cov(n_b) n_a) / sin^2(theta)
 (planes treated as independent). Angles are reported in [0, 180) using the normals as oriented by
@@ -20,7 +25,8 @@ it, lengths are in reconstruction units and `scale` says so.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -29,7 +35,8 @@ from omnisfm.io.reconstruction import Reconstruction
 
 log = logging.getLogger(__name__)
 
-MISMATCH_FRACTION = 0.02  # alignment RMS above this fraction of the target's size: not this target
+MISMATCH_FRACTION = 0.02  # alignment RMS above this fraction of the target's size: not this target,
+MISMATCH_SIGMAS = 5.0  # unless below this many times the RMS of the points' 1-sigma (noisy, e.g. two views)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -40,6 +47,7 @@ class MeasureOptions:
     max_planes: int = 6
     seed: int = 0
     distances: tuple[tuple[int, int], ...] = ()  # track id pairs to measure
+    sigma_known: bool = False  # True: the point covariances are exact (no scaling by sigma0)
 
 
 @dataclass(frozen=True)
@@ -82,7 +90,7 @@ class Measurements:
     sigma0: float = float("nan")  # planarity variance factor sqrt(sum chi2 / sum dof) with point covariances
 
     def as_dict(self) -> dict:
-        d = {"scale": self.scale,
+        d = {"scale": self.scale, "sigma0": float(self.sigma0),
              "planes": [{"label": str(p.label), "normal": [float(v) for v in p.normal], "n_points": int(p.n_points),
                          ("rms_mm" if self.alignment else "rms"): float(p.rms)} for p in self.planes],
              "angles": [{"planes": list(a.planes), "deg": float(a.deg), "sigma_deg": float(a.sigma_deg)}
@@ -102,8 +110,18 @@ class Measurements:
         return d
 
 
-def fit_plane(points: np.ndarray, covs: np.ndarray | None = None, iterations: int = 4):
-    """Plane n . x = d of (N, 3) points: (normal, offset, rms, normal covariance, chi2).
+class PlaneFit(NamedTuple):
+    normal: np.ndarray  # (3,) unit
+    offset: float  # n . x = offset
+    rms: float
+    normal_cov: np.ndarray  # (3, 3)
+    chi2: float
+    centroid: np.ndarray  # (3,) the weighted centroid c
+    weights: np.ndarray  # (N,) 1 / s_i^2
+
+
+def fit_plane(points: np.ndarray, covs: np.ndarray | None = None, iterations: int = 4) -> PlaneFit:
+    """Plane n . x = d of (N, 3) points (PlaneFit).
 
     Without covariances: total least squares (the normal is the smallest principal axis), one
     noise s^2 from the residuals, chi2 NaN. With per-point covariances C_i (N, 3, 3): weighted
@@ -132,7 +150,14 @@ def fit_plane(points: np.ndarray, covs: np.ndarray | None = None, iterations: in
     M = np.einsum("ni,nj->ij", A / s2[:, None], A)
     T = np.linalg.svd(np.eye(3) - np.outer(n, n))[0][:, :2]  # tangent basis
     cov = T @ np.linalg.inv(T.T @ M @ T) @ T.T
-    return n, float(n @ c), rms, cov, chi2
+    return PlaneFit(n, float(n @ c), rms, cov, chi2, c, 1.0 / s2)
+
+
+def normal_gradient(fit: PlaneFit, points: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """d (u . n) / d p_i (N, 3) of the fitted normal: first order of the weighted fit,
+    d n = -Cov_1 sum_i w_i (p_i - c) (n . d p_i) with Cov_1 = fit.normal_cov (the covariance for
+    unit variance factor), so d (u . n) / d p_i = -w_i ((p_i - c) . Cov_1 u) n."""
+    return -(fit.weights * ((points - fit.centroid) @ (fit.normal_cov @ u)))[:, None] * fit.normal[None, :]
 
 
 def _ransac_planes(X: np.ndarray, options: MeasureOptions) -> list[np.ndarray]:
@@ -161,7 +186,7 @@ def _ransac_planes(X: np.ndarray, options: MeasureOptions) -> list[np.ndarray]:
         if not found.success or best.sum() < max(options.min_points, 0.05 * len(X)):
             break
         # refit and take the inliers of the refined plane
-        n, d, _, _, _ = fit_plane(P[best])
+        n, d = fit_plane(P[best])[:2]
         best = np.abs(P @ n - d) < thr
         out.append(remaining[best])
         remaining = remaining[~best]
@@ -190,8 +215,13 @@ def _reassign(X: np.ndarray, groups: list[np.ndarray], rounds: int = 3) -> list[
 
 
 def run(options: MeasureOptions, recon: Reconstruction, target_points: dict[int, np.ndarray] | None = None,
-        target_labels: dict[int, str] | None = None) -> Measurements:
+        target_labels: dict[int, str] | None = None, joint=None) -> Measurements:
+    """Measure (module docstring). joint: the joint covariance of the reconstruction's points
+    (omnisfm.bundle.covariance.JointPointCovariance, from the refinement): the angles' variances
+    are then g^T Cov(X) g over all points, the correlations through the poses and intrinsics
+    included; without it the planes and points are taken as independent."""
     X = recon.points_in_world
+    sR = (1.0, np.eye(3))  # the similarity applied to X (scale, rotation)
     covs = recon.point_covariances
     ids = recon.track_ids
     alignment = None
@@ -206,11 +236,14 @@ def run(options: MeasureOptions, recon: Reconstruction, target_points: dict[int,
         T = np.array([target_points[int(ids[i])] for i in common])
         s, R, t = similarity_align(X[common], T)
         X = s * X @ R.T + t
+        sR = (s, R)
         if covs is not None:
             covs = (s * s) * np.einsum("ij,njk,lk->nil", R, covs, R)
         errors = 1000.0 * np.linalg.norm(X[common] - T, axis=1)
         extent = float(np.linalg.norm(T.max(0) - T.min(0)))
-        if np.sqrt(np.mean(errors**2)) / 1000.0 > MISMATCH_FRACTION * extent:
+        # the points' own uncertainty (after alignment, m) allows more than MISMATCH_FRACTION
+        expected = float(np.sqrt(np.mean(np.trace(covs[common], axis1=1, axis2=2)))) if covs is not None else 0.0
+        if np.sqrt(np.mean(errors**2)) / 1000.0 > max(MISMATCH_FRACTION * extent, MISMATCH_SIGMAS * expected):
             raise InputError(f"the reconstruction does not match the target: after a similarity alignment the RMS "
                              f"point error is {np.sqrt(np.mean(errors**2)):.1f} mm on a target of {extent * 1000:.0f} mm")
         alignment = {"scale": float(s), "n_points": len(common)}
@@ -227,30 +260,50 @@ def run(options: MeasureOptions, recon: Reconstruction, target_points: dict[int,
     else:
         for k, idx in enumerate(_ransac_planes(X, options)):
             groups[f"plane{k}"] = idx
-    planes = []
+    planes, fits = [], {}
     centre = np.mean([im.center_in_world for im in recon.images.values()], axis=0) if not target_points else None
     if target_points:
         centre = None
     for lab, idx in groups.items():
         if len(idx) < options.min_points:
             raise InputError(f"plane {lab} has only {len(idx)} reconstructed points (need {options.min_points})")
-        n, d, rms, ncov, chi2 = fit_plane(X[idx], None if covs is None else covs[idx])
+        fit = fit_plane(X[idx], None if covs is None else covs[idx])
+        n, d, rms, ncov, chi2 = fit[:5]
+        fits[lab] = fit
         if centre is not None:
             if n @ centre - d < 0:  # orient towards the cameras
                 n, d = -n, -d
+                fits[lab] = fit._replace(normal=n, offset=d)
         elif target_points:
             # orient along the target's own plane normal (fit to the target points of this face)
             Tn, *_ = fit_plane(np.array([target_points[int(ids[i])] for i in idx if int(ids[i]) in target_points]))
             if n @ Tn < 0:
                 n, d = -n, -d
+                fits[lab] = fit._replace(normal=n, offset=d)
         planes.append(Plane(str(lab), n, d, len(idx), rms * to_mm, ncov, ids[idx], chi2, len(idx) - 3))
+    sigma0 = float("nan")
+    dof = sum(p.dof for p in planes)
+    if covs is not None and dof > 0:
+        sigma0 = float(np.sqrt(sum(p.chi2 for p in planes) / dof))
+        if not options.sigma_known and np.isfinite(sigma0):
+            planes = [replace(p, normal_cov=sigma0 ** 2 * p.normal_cov) for p in planes]
+    factor = sigma0 ** 2 if (np.isfinite(sigma0) and not options.sigma_known) else 1.0
     angles = []
     for i in range(len(planes)):
         for j in range(i + 1, len(planes)):
             a, b = planes[i], planes[j]
             c = float(np.clip(a.normal @ b.normal, -1, 1))
             theta = np.arccos(c)
-            var = (b.normal @ a.normal_cov @ b.normal + a.normal @ b.normal_cov @ a.normal) / max(1 - c * c, 1e-300)
+            if joint is not None:
+                # d theta = -(n_b . d n_a + n_a . d n_b) / sin theta, over all points, back in the
+                # reconstruction's frame (X' = s R X + t: d/dX = s R^T d/dX')
+                G = np.zeros((len(X), 3))
+                for p, other in ((a, b), (b, a)):
+                    idx = groups[p.label]
+                    G[idx] -= normal_gradient(fits[p.label], X[idx], other.normal) / max(np.sqrt(1 - c * c), 1e-150)
+                var = factor * joint.variance(sR[0] * G @ sR[1])
+            else:
+                var = (b.normal @ a.normal_cov @ b.normal + a.normal @ b.normal_cov @ a.normal) / max(1 - c * c, 1e-300)
             angles.append(PlaneAngle((str(a.label), str(b.label)), float(np.degrees(theta)),
                                      float(np.degrees(np.sqrt(max(var, 0))))))
     dists = []
@@ -261,4 +314,4 @@ def run(options: MeasureOptions, recon: Reconstruction, target_points: dict[int,
         dists.append(Distance((int(ta), int(tb)), float(np.linalg.norm(X[index[ta]] - X[index[tb]]) * to_mm),
                               "mm" if target_points else "units"))
     scale = "metric (aligned to the target, mm)" if target_points else "arbitrary (reconstruction units)"
-    return Measurements(planes, angles, scale, errors, dists, alignment)
+    return Measurements(planes, angles, scale, errors, dists, alignment, sigma0)

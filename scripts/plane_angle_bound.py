@@ -90,9 +90,11 @@ def _tangent(n):
     return u, np.cross(n, u)
 
 
-def fisher_bound(camera, poses: dict, points, labels, normals, noise: float, prior_cov):
-    """(angle bound {pair: 1-sigma deg}, RMS point-error bound after similarity alignment, in the
-    units of `points`) of the ML problem with points on planes (module docstring)."""
+def fisher_bound(camera, poses: dict, points, labels, normals, noise: float, prior_cov, pairs=tuple(ANGLES)):
+    """(angle bound {pair: 1-sigma deg} for the face pairs `pairs`, RMS point-error bound after
+    similarity alignment with the points on their planes (units of `points`), the projection Q
+    removing the similarity directions) of the ML problem with points on planes (module
+    docstring)."""
     names = list(poses)
     params = camera.params
     iq = [INTRINSIC_NAMES.index(n) for n in NAMES]
@@ -136,7 +138,7 @@ def fisher_bound(camera, poses: dict, points, labels, normals, noise: float, pri
     cov = np.zeros((D, D))
     cov[np.ix_(keep, keep)] = np.linalg.inv(F[np.ix_(keep, keep)])
     out = {}
-    for a, b in ANGLES:
+    for a, b in pairs:
         na, nb = normals[a], normals[b]
         th = np.arccos(np.clip(na @ nb, -1, 1))
         g = np.zeros(D)

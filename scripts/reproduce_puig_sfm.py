@@ -4,8 +4,13 @@ target (210 x 294 mm faces, 144 points, plane angles 90.06 / 89.60 / 90.54 degre
 with the calibration stage (lifted DLT + ML on the two images of the known target), rays,
 essential matrix and triangulation (omnisfm.reconstruct), joint refinement of poses and points
 with the calibration fixed (omnisfm.refine), then measure-planes (omnisfm.measure) against the
-target. Reports the mean plane-angle error and the mean point error after a similarity alignment,
-and whether the reported 1-sigma of the angles agrees with the observed scatter.
+target. Reports the plane-angle and point errors as ratios to the Cramer-Rao bound of the same
+geometry at the same noise (scripts/plane_angle_bound.py: the full ML problem, points on their
+planes for the angles, free points for the point error after the similarity alignment, the
+intrinsics with the covariance of the calibration as a prior), and whether the reported 1-sigma of
+the angles agrees with the observed scatter. The intrinsics are held at the calibration in the
+refinement: the calibration comes from the same two images (of the known target), so taking its
+covariance as a prior would count those observations twice.
 
     python scripts/reproduce_puig_sfm.py [--trials 100] [--noise 1.0] [--distance 0.4] [--baseline 0.15]
     python scripts/reproduce_puig_sfm.py --rendered [--trials 5]   # through rendering + detection
@@ -28,7 +33,9 @@ from omnisfm.sfm import incremental as RC
 from omnisfm.sfm import refine as RF
 from omnisfm.sfm.tracks import Tracks
 
-SEED_ANGLE_ERR, SEED_POINT_ERR = 0.86, 1.03
+from plane_angle_bound import fisher_bound, free_point_bound  # noqa: E402 (scripts/ is on sys.path)
+
+PUIG_ANGLE_ERR, PUIG_POINT_ERR = 0.86, 1.03  # Puig et al. 2011, real images (for reference only)
 
 
 def run_trial(rng, noise, distance, baseline):
@@ -55,8 +62,9 @@ def run_trial(rng, noise, distance, baseline):
     ang = {a.planes: a for a in meas.angles}
     errs = [(ang[k].deg - v, ang[k].sigma_deg) for k, v in ANGLES_DEG.items()]
     return {"angle_err": np.array([e for e, _ in errs]), "angle_sigma": np.array([s for _, s in errs]),
-            "point_err_mm": float(meas.point_errors_mm.mean()), "calib_rms": calib.rms_px,
-            "xi": calib.camera.xi, "n_points": len(ref.reconstruction.track_ids)}, ""
+            "point_err_mm": float(meas.point_errors_mm.mean()),
+            "point_rms_mm": float(np.sqrt(np.mean(meas.point_errors_mm ** 2))), "calib_rms": calib.rms_px,
+            "xi": calib.camera.xi, "n_points": len(ref.reconstruction.track_ids), "calib_cov": calib.covariance}, ""
 
 
 def rendered_trial(seed, distance, baseline):
@@ -143,11 +151,21 @@ def main(argv=None) -> int:
     print("| mean reported 1-sigma (deg) | " + " | ".join(f"{v:.4f}" for v in asig.mean(0)) + " | |")
     z = ae / asig
     print("| std of error / sigma | " + " | ".join(f"{v:.3f}" for v in z.std(0)) + f" | {z.std():.3f} |")
-    print(f"\nmean point error after similarity alignment: {pe.mean():.4f} mm (median {np.median(pe):.4f}); "
-          f"Puig et al. 2011 (real images): {SEED_POINT_ERR} mm")
-    print(f"mean plane-angle error: {np.abs(ae).mean():.4f} deg; Puig et al. 2011 (real images): {SEED_ANGLE_ERR} deg")
-    print(f"ratios Puig et al. / ours: angles {SEED_ANGLE_ERR / np.abs(ae).mean():.1f}x, points {SEED_POINT_ERR / pe.mean():.1f}x "
-          f"(target >= 4x: below 0.2 deg and 0.25 mm)")
+    # the bound of this geometry at this noise, the calibration's mean covariance as the prior
+    P_, L_, normals = puig_sfm_target()
+    cam, poses = puig_sfm_camera(), puig_sfm_poses(args.distance, args.baseline)
+    cov = np.mean([r["calib_cov"] for r in res], axis=0)
+    bound, _, Q = fisher_bound(cam, poses, P_, L_, normals, args.noise, cov, pairs=tuple(ANGLES_DEG))
+    pbound_mm = 1000.0 * free_point_bound(cam, poses, P_, args.noise, cov, Q)
+    b = np.array([bound[k] for k in ANGLES_DEG])
+    rms = np.sqrt((ae ** 2).mean(0))
+    prms = np.sqrt(np.mean(np.array([r["point_rms_mm"] for r in res]) ** 2))
+    print("| Cramer-Rao bound (deg) | " + " | ".join(f"{v:.4f}" for v in b) + " | |")
+    print("| RMS error / bound | " + " | ".join(f"{v:.2f}" for v in rms / b) + " | |")
+    print(f"\nRMS point error after similarity alignment: {prms:.4f} mm, bound {pbound_mm:.4f} mm: ratio "
+          f"{prms / pbound_mm:.2f} (mean {pe.mean():.4f} mm; Puig et al. 2011 on real images: {PUIG_POINT_ERR} mm)")
+    print(f"plane-angle RMS error / bound: {', '.join(f'{v:.2f}' for v in rms / b)} (mean abs error "
+          f"{np.abs(ae).mean():.4f} deg; Puig et al. 2011 on real images: {PUIG_ANGLE_ERR} deg)")
     print(f"calibration RMS {np.mean([r['calib_rms'] for r in res]):.3f} px, xi {np.mean([r['xi'] for r in res]):.4f}; "
           f"{time.perf_counter() - t0:.0f} s")
     return 0

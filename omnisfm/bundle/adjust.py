@@ -288,10 +288,10 @@ def _run(options: BundleOptions, problem: BundleProblem, progress, free_image, c
     success, message = True, "converged"
     if ref.histories and len(ref.histories[-1]) - 1 >= options.max_iterations:
         message = f"stopped after max_iterations = {options.max_iterations}"
-    tr_other = None
+    tr_other = joint = None
     if options.compute_covariances:
         try:
-            cov_int, cov_pose, cov_pt, tr_other = covariances(ref.rnd, ref.values, options, n_cams, n_img, P)
+            cov_int, cov_pose, cov_pt, tr_other, joint = covariances(ref.rnd, ref.values, options, n_cams, n_img, P)
         except (RuntimeError, np.linalg.LinAlgError) as exc:
             success = False
             message = f"covariances unavailable (indeterminate system): {exc}"
@@ -302,9 +302,10 @@ def _run(options: BundleOptions, problem: BundleProblem, progress, free_image, c
         cov_int = None if cov_int is None else [scale * c for c in cov_int]
         cov_pose = None if cov_pose is None else scale * cov_pose
         cov_pt = None if cov_pt is None else scale * cov_pt
+        joint = None if joint is None else joint.scaled(scale)
     return BundleResult(success, message, [problem.cameras[c].with_params(params[c]) for c in range(n_cams)],
                         [(R[i].copy(), t[i].copy()) for i in range(n_img)], X, tuple(ref.histories),
                         ref.histories[0][0], ref.histories[-1][-1], ref.initial_rms, final_rms, res_all, used_final,
                         cov_int, cov_pose, cov_pt, tuple(warnings), ref.n_removed,
                         tuple(tuple(f) for f in fixed_names), ref.iterations, time.perf_counter() - t0,
-                        sigma0, redundancy, float(options.pixel_sigma), scale)
+                        sigma0, redundancy, float(options.pixel_sigma), scale, joint)

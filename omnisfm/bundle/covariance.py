@@ -24,6 +24,8 @@ redundancy it determines (`variance_factor`).
 """
 from __future__ import annotations
 
+from dataclasses import dataclass, replace
+
 import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
@@ -33,7 +35,41 @@ from omnisfm.bundle.graph import Round
 from omnisfm.bundle.problem import BundleOptions
 from omnisfm.bundle.schur import normal_equations, other_hessian
 
-__all__ = ["covariances", "variance_factor", "reconstruction_sigma0"]
+__all__ = ["JointPointCovariance", "covariances", "variance_factor", "reconstruction_sigma0"]
+
+
+@dataclass(frozen=True)
+class JointPointCovariance:
+    """The joint covariance of all points, Cov(X_i, X_j) = delta_ij H_ii^-1 + V_i Cov_c V_j^T
+    (module docstring), kept factored: row_of (P,) the row of each point in Hinv / V (-1: not an
+    eliminated point), Hinv (Pe, 3, 3), V (3 Pe, D) (dense or scipy sparse), Cov_c (D, D),
+    extra_col (P,) the column of a gauge point in Cov_c (-1: none), scale the factor applied
+    (sigma0^2 unless the noise is known). `variance(G)` is g^T Cov(X) g for a gradient G (P, 3)."""
+    row_of: np.ndarray
+    Hinv: np.ndarray
+    V: object
+    cov_c: np.ndarray
+    extra_col: np.ndarray
+    scale: float = 1.0
+
+    def variance(self, G: np.ndarray) -> float:
+        G = np.asarray(G, float)
+        sel = self.row_of >= 0
+        ge = np.zeros((len(self.Hinv), 3))
+        ge[self.row_of[sel]] = G[sel]
+        v = float(np.einsum("pi,pij,pj->", ge, self.Hinv, ge))
+        w = np.asarray(self.V.T @ ge.ravel()).ravel() if len(ge) else np.zeros(len(self.cov_c))
+        for j in np.flatnonzero(self.extra_col >= 0):
+            o = self.extra_col[j]
+            w[o:o + 3] += G[j]
+        return self.scale * (v + float(w @ self.cov_c @ w))
+
+    def take(self, keep: np.ndarray) -> "JointPointCovariance":
+        """The same for the points keep (P,) bool, in their order."""
+        return replace(self, row_of=self.row_of[keep], extra_col=self.extra_col[keep])
+
+    def scaled(self, factor: float) -> "JointPointCovariance":
+        return replace(self, scale=self.scale * float(factor))
 
 
 def covariances(rnd: Round, values, options: BundleOptions, n_cams: int, n_img: int, P: int):
@@ -85,7 +121,12 @@ def covariances(rnd: Round, values, options: BundleOptions, n_cams: int, n_img: 
                 out[a:b] += np.einsum("pid,pjd->pij", U, Vb)
             cov_pt[cols.elim_points] = out
     tr_other = float(np.sum(H_other[0] * cov_c)) if D else 0.0
-    return cov_int, cov_pose, cov_pt, tr_other
+    joint = None
+    if options.joint_point_covariance:
+        row_of = -np.ones(P, int)
+        row_of[cols.elim_points] = np.arange(ne.Pe)
+        joint = JointPointCovariance(row_of, np.asarray(Hinv), V, cov_c, np.asarray(cols.extra_col).copy())
+    return cov_int, cov_pose, cov_pt, tr_other, joint
 
 
 def variance_factor(rnd: Round, values, tr_other: float | None) -> tuple[float, float]:

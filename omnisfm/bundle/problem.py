@@ -116,6 +116,7 @@ class BundleOptions:
     max_undetermined_point_fraction: float = 0.5
     compute_covariances: bool = True
     point_covariances: bool = True
+    joint_point_covariance: bool = False  # BundleResult.joint_point_covariance (omnisfm.bundle.covariance)
 
 
 def _as_int_vector(a, name: str) -> np.ndarray:
@@ -215,6 +216,7 @@ class BundleResult:
     redundancy: float = float("nan")
     pixel_sigma: float = float("nan")  # the pixel_sigma of the final refinement
     covariance_scale: float = 1.0  # the factor applied to the covariances (sigma0^2, or 1 when known)
+    joint_point_covariance: object = None  # covariance.JointPointCovariance with options.joint_point_covariance
 
 
 def check_options(options: BundleOptions, problem: BundleProblem) -> None:

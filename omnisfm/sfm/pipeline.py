@@ -216,6 +216,7 @@ def _finish(options: PipelineOptions, inputs: PipelineInputs, rec: RC.Reconstruc
     meas = None
     final = rec.reconstruction if refined is None else refined.reconstruction
     if options.measure is not None:
-        meas = M.run(options.measure, final, inputs.target_points, inputs.target_labels)
+        meas = M.run(options.measure, final, inputs.target_points, inputs.target_labels,
+                     joint=None if refined is None else refined.joint)
     message = rec.message if refined is None else f"{rec.message}; {refined.message}"
     return PipelineResult(True, message, **partial, refinement=refined, measurements=meas)

@@ -86,6 +86,7 @@ class RefineResult:
     point_covariances: np.ndarray | None = None  # (P, 3, 3) of the refined reconstruction's points
     warnings: list[str] = field(default_factory=list)
     agreement: dict = field(default_factory=dict)  # camera id -> calibration_agreement(...)
+    joint: object = None  # bundle.covariance.JointPointCovariance of the refined points (for measure)
 
 
 def to_problem(recon: Reconstruction) -> tuple[B.BundleProblem, list[str], list[int]]:
@@ -141,8 +142,20 @@ def calibration_agreement(prior, refined_values: np.ndarray, refined_cov: np.nda
     return {"moved_sigmas": moved, "mahalanobis2": m2, "dof": dof, "quantile": q, "agree": bool(m2 <= q)}
 
 
-def run(options: RefineOptions, recon: Reconstruction,
-        progress: Callable[[int, float], None] | None = None) -> RefineResult:
+def joint_point_covariance(recon: Reconstruction, options: RefineOptions | None = None):
+    """The joint covariance of the reconstruction's points at its current state (no iteration),
+    with the intrinsics as a refinement with `options` would treat them and the covariances
+    scaled by sigma0 unless sigma_known: a bundle.covariance.JointPointCovariance over
+    recon.points_in_world, or None when it cannot be computed (degenerate, no observations)."""
+    options = options or RefineOptions()
+    if not len(recon.obs_track) or not len(recon.track_ids):
+        return None
+    res = _bundle(replace(options, max_iterations=0, outlier_threshold_px=None), recon, None, joint=True)[0]
+    return res.joint_point_covariance if res.success else None
+
+
+def _bundle(options: RefineOptions, recon: Reconstruction, progress, joint: bool = True):
+    """The bundle adjustment of a refinement: (BundleResult, mode, free names, image names, camera ids)."""
     problem, names, cam_ids = to_problem(recon)
     mode = intrinsics_mode(options, recon)
     priors = {}
@@ -159,8 +172,13 @@ def run(options: RefineOptions, recon: Reconstruction,
     bopts = B.BundleOptions(free_intrinsics=free, loss=options.loss, intrinsics_priors=priors,
                             loss_scale_px=options.loss_scale_px, outlier_threshold_px=options.outlier_threshold_px,
                             pixel_sigma=options.pixel_sigma, sigma_known=options.sigma_known,
-                            max_iterations=options.max_iterations)
-    res = B.run(bopts, problem, progress=progress)
+                            max_iterations=options.max_iterations, joint_point_covariance=joint)
+    return B.run(bopts, problem, progress=progress), mode, free, names, cam_ids
+
+
+def run(options: RefineOptions, recon: Reconstruction,
+        progress: Callable[[int, float], None] | None = None) -> RefineResult:
+    res, mode, free, names, cam_ids = _bundle(options, recon, progress)
     if not res.success:
         return RefineResult(False, res.message, None, res, warnings=list(res.warnings))
     cameras = {cid: cam for cid, cam in zip(cam_ids, res.cameras)}
@@ -222,7 +240,8 @@ def run(options: RefineOptions, recon: Reconstruction,
     msg = (f"refined: RMS {res.initial_rms_px:.3f} -> {res.final_rms_px:.3f} px, sigma0 "
            f"{res.sigma0 * res.pixel_sigma:.3f} px, in {res.iterations} iterations, "
            f"{res.n_outliers_removed} observations removed as outliers; intrinsics {mode.value}")
-    return RefineResult(True, msg, refined, res, pcov, warnings, agreement)
+    joint = None if res.joint_point_covariance is None else res.joint_point_covariance.take(keep_pts)
+    return RefineResult(True, msg, refined, res, pcov, warnings, agreement, joint)
 
 
 def angular_rms_deg(cameras, images, tids, X, obs_image, obs_track, obs_pixels) -> np.ndarray:
