@@ -58,6 +58,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from calib.errors import InputError
+from calib.optim.blas import single_threaded_blas
 from calib.generic.axial import AxialOptions, axial_planar_two_view, axial_rank, calibrate_axial
 from calib.generic.central import CentralOptions, calibrate_central_3d, calibrate_central_planar
 from calib.generic.noncentral import (
@@ -289,6 +290,7 @@ def _refine_models(P, linear, ba, up_to: str) -> dict:
     return refined
 
 
+@single_threaded_blas
 def detect_camera_type(points: np.ndarray, options: CameraTypeOptions = CameraTypeOptions()) -> CameraTypeResult:
     """Decide whether correspondences points (n, V >= 3, 3) (metres, each view's object frame;
     planar objects with Z = 0) come from a central, axial or non-central camera (module
@@ -337,6 +339,7 @@ def detect_camera_type(points: np.ndarray, options: CameraTypeOptions = CameraTy
                             n_residuals=m, evidence=tuple(evidence))
 
 
+@single_threaded_blas
 def calibrate_model(points: np.ndarray, model: str,
                     options: CameraTypeOptions = CameraTypeOptions()) -> GenericCalibration:
     """Calibrate ``model`` ("central" | "axial" | "non-central") from points (n, V >= 3, 3)

@@ -28,6 +28,7 @@ import numpy as np
 from scipy.spatial import Delaunay, QhullError
 
 from calib.errors import InputError
+from calib.optim.blas import single_threaded_blas
 from calib.generic.synthetic import (
     RayCamera,
     correspondences,
@@ -164,6 +165,7 @@ def _homographies(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     return np.linalg.inv(Tb) @ Hn @ Ta
 
 
+@single_threaded_blas
 def interpolate_board(corner_pixels: np.ndarray, corner_points: np.ndarray, query: np.ndarray,
                       groups=None, options: DenseOptions = DenseOptions()):
     """Board points seen at the query pixels (m, 2), from one image's detected corners: pixels
@@ -272,6 +274,7 @@ def choose_views(covered: np.ndarray, n_views: int) -> tuple[int, ...]:
     return tuple(chosen)
 
 
+@single_threaded_blas
 def dense_correspondences(views, width: int, height: int, options: DenseOptions = DenseOptions(),
                           names=None) -> DenseCorrespondences:
     """Dense correspondences from the detected corners of N images of one static camera.

@@ -22,10 +22,10 @@ NOISE = 0.1 / 300.0
                                         ("non-central-random", "non-central")])
 def test_verdict_under_noise(name, kind, planar):
     rng = np.random.default_rng(11)
-    P, cam, poses = synthetic_correspondences(name, 60, 3, rng, planar=planar, noise=NOISE)
+    P, cam, poses = synthetic_correspondences(name, 100, 3, rng, planar=planar, noise=NOISE)
     res = detect_camera_type(P)
     assert res.verdict == kind
-    assert res.planar == planar and res.n_samples == 60 and res.n_views == 3
+    assert res.planar == planar and res.n_samples == 100 and res.n_views == 3
     assert 0.5 * NOISE < res.sigma < 1.5 * NOISE
     ev = {e.model: e for e in res.evidence}
     assert ev["central"].rss >= ev["axial"].rss * 0.999 >= ev["non-central"].rss * 0.998
