@@ -8,10 +8,10 @@ omnisfm.sfm.incremental.ReconstructResult`, so that the pipeline chains the proj
    workspace's COLMAP database (omnisfm.sfm.colmap_db) as the pixel of a virtual
    equirectangular camera (omnisfm.geometry.equirect) whose poles lie where the camera sees
    least. The original pixels stay in the sidecar.
-2. Keypoints: with tracks, one keypoint per observation; with images, OpenCV SIFT inside the
-   scene mask of the original omnidirectional image (omnisfm.sfm.features.detect_features),
-   descriptors in COLMAP's RootSIFT uint8 form.
-3. Matches: with tracks, the pairs sharing tracks; with images, COLMAP's matchers on the stored
+2. Keypoints: with tracks, one keypoint per observation; with images, SIFT inside the scene mask
+   of the original omnidirectional image: OpenCV's (omnisfm.sfm.features.detect_features, the
+   default) or COLMAP's (Extractor.COLMAP), descriptors in COLMAP's RootSIFT uint8 form.
+3. Matches: with tracks, the pairs sharing enough tracks; with images, COLMAP's matchers on the stored
    descriptors (exhaustive for small sets, sequential for video; COLMAP's loop detection and
    vocabulary-tree matcher need a vocabulary file, which is not available offline, so they are
    not used), their own geometric verification skipped.
@@ -53,7 +53,7 @@ from omnisfm.sfm.incremental import ReconstructResult
 from omnisfm.sfm.refine import angular_rms_deg
 from omnisfm.sfm.tracks import Tracks
 
-__all__ = ["Mapper", "Matcher", "Verification", "ColmapOptions", "run"]
+__all__ = ["Mapper", "Matcher", "Extractor", "Verification", "ColmapOptions", "run"]
 
 log = logging.getLogger(__name__)
 
@@ -66,6 +66,13 @@ class Mapper(enum.Enum):
     HIERARCHICAL = "hierarchical"
 
 
+class Extractor(enum.Enum):
+    """SIFT in the original images: OpenCV's (omnisfm.sfm.features.detect_features, as the native
+    engine) or COLMAP's (pycolmap.Sift, on the CPU)."""
+    OPENCV = "opencv"
+    COLMAP = "colmap"
+
+
 class Verification(enum.Enum):
     """Geometric verification of the matches: the project's relative pose on the rays (RAYS), or
     COLMAP's own on the virtual equirectangular camera (COLMAP, faster; threshold in its pixels)."""
@@ -75,7 +82,10 @@ class Verification(enum.Enum):
 
 class Matcher(enum.Enum):
     """Which image pairs are matched: all (EXHAUSTIVE), each image with the next
-    `sequential_overlap` ones (SEQUENTIAL), or by the number of images (AUTO)."""
+    `sequential_overlap` ones (SEQUENTIAL), or AUTO: with images, exhaustive up to
+    `exhaustive_max_images` images and sequential above; with tracks, every pair that shares at
+    least `min_matches` tracks (the tracks already say which images see the same points, loop
+    closures included)."""
     AUTO = "auto"
     EXHAUSTIVE = "exhaustive"
     SEQUENTIAL = "sequential"
@@ -86,6 +96,7 @@ class ColmapOptions:
     mapper: Mapper = Mapper.INCREMENTAL
     matcher: Matcher = Matcher.AUTO
     verification: Verification = Verification.RAYS
+    extractor: Extractor = Extractor.OPENCV
     exhaustive_max_images: int = 30  # AUTO: exhaustive up to this many images, else sequential
     sequential_overlap: int = 10
     features: FeatureOptions = FeatureOptions()
@@ -119,11 +130,46 @@ def _keypoints_from_tracks(camera, tracks: Tracks, mask) -> dict[str, tuple[DB.I
     return out
 
 
-def _keypoints_from_image(camera, image, mask, options: FeatureOptions):
+def _keypoints_from_image(camera, image, mask, options: FeatureOptions, extractor: Extractor):
+    if extractor is Extractor.COLMAP:
+        return _colmap_sift(camera, image, mask, options)
     f = detect_features(image, mask, options)
     rays, ok = lift_pixels(camera, f.pixels, mask)
     kp = DB.ImageKeypoints(f.pixels[ok], f.colors[ok], np.full(int(ok.sum()), -1, dtype=int))
     return kp, rays[ok], DB.rootsift_uint8(f.descriptors[ok])
+
+
+def _colmap_sift(camera, image, mask, options: FeatureOptions):
+    """COLMAP's SIFT (pycolmap.Sift, CPU) of the grey image, keypoints inside the mask; COLMAP's
+    pixel origin is the corner of the top-left pixel, the project's its centre (-0.5)."""
+    import cv2
+    import pycolmap
+
+    grey = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    fo = pycolmap.FeatureExtractionOptions()
+    fo.sift.max_num_features = options.max_features
+    fo.num_threads = 1
+    kps, desc = pycolmap.Sift(fo, pycolmap.Device.cpu).extract(np.ascontiguousarray(grey, dtype=np.uint8))
+    px = np.asarray(kps, float)[:, :2] - 0.5
+    rays, ok = lift_pixels(camera, px, mask)
+    iu = np.clip(np.rint(px[ok, 0]).astype(int), 0, grey.shape[1] - 1)
+    iv = np.clip(np.rint(px[ok, 1]).astype(int), 0, grey.shape[0] - 1)
+    col = np.repeat(grey[iv, iu][:, None], 3, axis=1) if image.ndim == 2 else image[iv, iu][:, ::-1]
+    d = np.clip(np.rint(np.asarray(desc, float)[ok] * 512.0), 0, 255).astype(np.uint8)  # L1-root unit vectors
+    return DB.ImageKeypoints(px[ok], col.astype(np.uint8), np.full(int(ok.sum()), -1, dtype=int)), rays[ok], d
+
+
+def _covisible_pairs(names: list[str], tracks: Tracks, min_shared: int) -> list[tuple[str, str]]:
+    """Image pairs sharing at least min_shared tracks (sparse image x track incidence, A A^T)."""
+    from scipy import sparse
+
+    index = {n: i for i, n in enumerate(names)}
+    _, tcol = np.unique(tracks.track, return_inverse=True)
+    rows = np.array([index[str(n)] for n in tracks.image])
+    A = sparse.csr_matrix((np.ones(len(rows)), (rows, tcol)), shape=(len(names), int(tcol.max()) + 1))
+    C = sparse.triu(A @ A.T, k=1).tocoo()
+    keep = C.data >= min_shared
+    return sorted((names[i], names[j]) for i, j in zip(C.row[keep], C.col[keep]))
 
 
 def _pairs(names: list[str], matcher: Matcher, options: ColmapOptions) -> list[tuple[str, str]]:
@@ -159,7 +205,8 @@ def run(options: ColmapOptions, camera: SphereCamera, workspace, *, tracks: Trac
     names = tracks.image_names() if tracks is not None else list(images)
     if len(names) < 2:
         return ReconstructResult(False, f"need at least two images, got {len(names)}", None)
-    matcher = _matcher(options, len(names))
+    matcher = _matcher(options, len(names)) if (images is not None or options.matcher is not Matcher.AUTO) \
+        else Matcher.AUTO
 
     # 1-2. keypoints (only the images the database does not hold yet)
     t0 = time.perf_counter()
@@ -186,7 +233,8 @@ def run(options: ColmapOptions, camera: SphereCamera, workspace, *, tracks: Trac
                 if name in present:
                     raise InputError(f"{db_path} holds image {name} but {side_path} does not; use a fresh workspace")
                 kp, r, desc = (from_tracks[name] if from_tracks is not None
-                               else _keypoints_from_image(camera, images[name], mask, options.features))
+                               else _keypoints_from_image(camera, images[name], mask, options.features,
+                                                          options.extractor))
                 present[name] = DB.write_image(db, name, cid, eq.pixels_from_rays(r) if len(r) else np.zeros((0, 2)),
                                                desc)
                 sidecar[name] = kp
@@ -200,7 +248,9 @@ def run(options: ColmapOptions, camera: SphereCamera, workspace, *, tracks: Trac
     # 3. matches
     t0 = time.perf_counter()
     if tracks is not None:
-        _matches_from_tracks(db_path, names, ids, sidecar, _pairs(names, matcher, options), options, progress)
+        pairs = (_covisible_pairs(names, tracks, options.min_matches) if matcher is Matcher.AUTO
+                 else _pairs(names, matcher, options))
+        _matches_from_tracks(db_path, names, ids, sidecar, pairs, options, progress)
     else:
         _colmap_match(db_path, matcher, options)
     timings["matching_s"] = time.perf_counter() - t0

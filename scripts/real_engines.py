@@ -1,0 +1,111 @@
+#!/usr/bin/env python3
+"""The real image sequences of ../shared/datasets through the native and the COLMAP engines, side
+by side (run by hand, prints markdown).
+
+ocamcalib_miniomni (catadioptric) and urban_fisheye2 (fisheye): the camera is calibrated from the
+images in which the checkerboard is found (as scripts/real_reconstruction.py: sphere model,
+radial-tangential distortion), the scene mask found as there (MiniOmni: omnisfm.sfm.masks.
+scene_mask; Fisheye2: the image circle), then every image goes through each engine (native:
+SIFT matching on rays and the incremental mapper; colmap-*: SIFT (OpenCV, inside the mask) in the
+COLMAP database as equirectangular pixels of the rays, COLMAP's exhaustive matcher, verification
+on rays, COLMAP's mapper) and the GTSAM refinement (intrinsics with the calibration's prior).
+Per engine: images registered, points, mean track length, observations, RMS angular and
+reprojection error after the refinement, the largest relative-rotation difference against the
+board poses of the calibration, and the wall time. For Fisheye2 the virtual equirectangular
+camera's poles are chosen from the calibration's rays (omnisfm.geometry.equirect.
+equirect_for_camera): the share of the visible rays within 30 deg of each camera axis is printed.
+
+    python scripts/real_engines.py [--sets miniomni,fisheye2]
+                                   [--engines native,colmap-incremental,colmap-global,colmap-incremental+colmap]
+
+(ENGINE+colmap: the same engine with COLMAP's SIFT, pycolmap.Sift, instead of OpenCV's.)
+
+Wall times on the shared machine (2 cores) under load.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from real_reconstruction import DATASETS, MULTI_VIEW, board_rotation_check, recon_row  # noqa: E402
+
+from calib import calibrate as C  # noqa: E402
+from calib import image_calibration as IC  # noqa: E402
+from calib.detect import estimate_mirror_mask  # noqa: E402
+from calib.targets.definitions import load_target  # noqa: E402
+from omnisfm.geometry.equirect import equirect_for_camera  # noqa: E402
+from omnisfm.sfm import colmap_engine as CE  # noqa: E402
+from omnisfm.sfm import features as F  # noqa: E402
+from omnisfm.sfm import pipeline as P  # noqa: E402
+from omnisfm.sfm import refine as RF  # noqa: E402
+from omnisfm.sfm.masks import scene_mask  # noqa: E402
+
+
+def run_set(key: str, engines: list[str]) -> None:
+    folder, spec, catadioptric = MULTI_VIEW[key]
+    path = DATASETS / folder
+    images = F.read_image_folder(path)
+    names = list(images)
+    target = load_target(spec)
+    ic = IC.run(IC.ImageCalibrationOptions(distortion=C.Distortion.RADTAN), [path / n for n in names], target)
+    cam = ic.result.camera
+    if catadioptric:
+        mask, desc = scene_mask(images)
+    else:
+        m, circ = estimate_mirror_mask([cv2.cvtColor(im, cv2.COLOR_BGR2GRAY) for im in images.values()])
+        mask, desc = (None, "none") if m is None else (m > 0, f"image circle radius {circ[2]:.1f} px")
+    eq, share = equirect_for_camera(cam, mask)
+    axis = "xyz"[int(np.argmax(np.abs(eq.R_eq_from_cam[1])))]
+    print(f"\n## {folder}: {len(names)} images, {cam.width} x {cam.height}, mask: {desc}\n")
+    print(f"Virtual equirectangular camera {eq.width} x {eq.height}; visible rays within 30 deg of the camera's "
+          f"x / y / z axis: {share[0]:.3f} / {share[1]:.3f} / {share[2]:.3f}; poles on {axis}\n")
+    print("| engine | images registered | points | mean track length | observations | RMS angular error (deg) "
+          "| RMS reprojection error (px) | max rotation difference to the board poses (deg) | wall time (s) |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for label in engines:
+        engine, _, extractor = label.partition("+")
+        opts = P.PipelineOptions(engine=P.Engine(engine), mask=P.MaskMode.GIVEN if mask is not None else P.MaskMode.NONE,
+                                 refine=RF.RefineOptions(),
+                                 colmap=CE.ColmapOptions(extractor=CE.Extractor(extractor or "opencv")))
+        with tempfile.TemporaryDirectory(prefix=f"real-{key}-") as ws:
+            t0 = time.perf_counter()
+            out = P.run(opts, P.PipelineInputs(camera=cam, camera_covariance=ic.result.intrinsics_covariance(),
+                                               images=images, mask=mask,
+                                               workspace=None if engine == "native" else ws))
+            wall = time.perf_counter() - t0
+        if out.final is None:
+            print(f"| {label} | failed: {out.message} | | | | | | | {wall:.0f} |")
+            continue
+        row = recon_row(label, out.final, len(names))
+        chk = board_rotation_check(out.final, ic.result.images, IC.board_turn(target))
+        print(f"{row} {chk[3]:.3f} ({chk[0]} images) | {wall:.0f} |" if chk else f"{row} | {wall:.0f} |", flush=True)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--sets", default="miniomni,fisheye2")
+    ap.add_argument("--engines", default="native,colmap-incremental,colmap-global,colmap-incremental+colmap",
+                    help="comma separated; ENGINE+colmap: COLMAP's SIFT instead of OpenCV's")
+    args = ap.parse_args(argv)
+    import pycolmap
+
+    pycolmap.logging.minloglevel = 2
+    if not Path(DATASETS).is_dir():
+        print(f"{DATASETS} not found")
+        return 1
+    for key in args.sets.split(","):
+        run_set(key, args.engines.split(","))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
