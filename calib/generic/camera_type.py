@@ -67,7 +67,7 @@ from calib.generic.noncentral import (
     calibrate_noncentral_planar,
     noncentral_tensor_fits,
 )
-from calib.generic.raybundle import RayBundleOptions, closest_point_to_rays, refine_rays
+from calib.generic.raybundle import RayBundleOptions, _foot_parameters, closest_point_to_rays, refine_rays
 from calib.generic.result import GenericCalibration, TensorFit, point_ray_distances, points_to_ref
 
 __all__ = ["MODELS", "CameraTypeOptions", "ModelEvidence", "CameraTypeResult", "detect_camera_type",
@@ -218,22 +218,51 @@ def _as_model(cal: GenericCalibration, model: str, P: np.ndarray) -> GenericCali
     return replace(cal, kind=model, axis_point=p, axis_dir=a)
 
 
+def _start_rms(points: np.ndarray, cal: GenericCalibration, model: str) -> float:
+    """RMS point-ray distance of a converted start as the ray bundle adjustment sees it before its
+    first step (rays through the centre, or from their foot points on the axis)."""
+    o, u = cal.origins, cal.directions / np.linalg.norm(cal.directions, axis=1, keepdims=True)
+    if model == "central":
+        o = np.broadcast_to(np.asarray(cal.centre, float), o.shape)
+    elif model == "axial":
+        a = np.asarray(cal.axis_dir, float) / np.linalg.norm(cal.axis_dir)
+        p = np.asarray(cal.axis_point, float)
+        o = p + _foot_parameters(p, a, o, u)[:, None] * a
+    Pr = points_to_ref(points, cal.R_obj_from_ref, cal.t_obj_from_ref)
+    d = point_ray_distances(Pr, o, u)
+    return float(np.sqrt(np.mean(d ** 2))) if np.all(np.isfinite(d)) else float("inf")
+
+
+#: A start is refined only if its initial RMS is below this factor times the best RMS reached.
+START_RATIO = 3.0
+
+
 def fit_model(points: np.ndarray, model: str, inits, options: RayBundleOptions) -> GenericCalibration | None:
-    """Refine ``model`` on points (n, V, 3) from each successful initial calibration of ``inits``
-    (converted with its rays constrained to the model) by the ray bundle adjustment; the result of
-    lowest RMS, or None when no initial calibration is usable."""
-    best = None
+    """Refine ``model`` on points (n, V, 3) from the successful initial calibrations of ``inits``
+    (converted with their rays constrained to the model) by the ray bundle adjustment, in order
+    of their initial RMS, skipping those whose initial RMS exceeds START_RATIO times the best RMS
+    reached so far; the result of lowest RMS, or None when no initial calibration is usable."""
+    starts = []
     for cal in inits:
         if cal is None or not cal.ok:
             continue
         try:
-            res = refine_rays(points, _as_model(cal, model, points), replace(options, kind=model))
+            c = _as_model(cal, model, points)
+            starts.append((_start_rms(points, c, model), len(starts), c))
         except (InputError, np.linalg.LinAlgError, ValueError) as e:  # degenerate start
-            log.info("ray bundle (%s) from a %s start failed: %s", model, cal.kind, e)
+            log.info("ray bundle (%s): a %s start is unusable: %s", model, cal.kind, e)
+    best = None
+    for rms0, _, c in sorted(starts, key=lambda s: (s[0], s[1])):
+        if best is not None and not rms0 < START_RATIO * best.rms_distance:
             continue
-        c = res.calibration
-        if np.isfinite(c.rms_distance) and (best is None or c.rms_distance < best.rms_distance):
-            best = c
+        try:
+            res = refine_rays(points, c, replace(options, kind=model))
+        except (InputError, np.linalg.LinAlgError, ValueError) as e:
+            log.info("ray bundle (%s) from a %s start failed: %s", model, c.kind, e)
+            continue
+        r = res.calibration
+        if np.isfinite(r.rms_distance) and (best is None or r.rms_distance < best.rms_distance):
+            best = r
     return best
 
 

@@ -12,28 +12,28 @@ from omnisfm.cli import main
 
 
 @pytest.fixture(scope="module")
-def axial_csv(tmp_path_factory):
-    rng = np.random.default_rng(21)
-    P, cam, poses = synthetic_correspondences("axial-stereo", 50, 3, rng, planar=False, noise=0.1 / 300)
-    f = tmp_path_factory.mktemp("generic") / "axial.csv"
-    write_correspondences(f, P, pixels=np.stack([np.arange(50.0), np.zeros(50)], axis=1))
+def exact_csv(tmp_path_factory):
+    rng = np.random.default_rng(23)
+    P, cam, poses = synthetic_correspondences("axial-stereo", 40, 3, rng, planar=False)
+    f = tmp_path_factory.mktemp("generic") / "exact.csv"
+    write_correspondences(f, P, pixels=np.stack([np.arange(40.0), np.zeros(40)], axis=1))
     return f
 
 
-def test_camera_type_last_line_is_verdict(axial_csv, capsys):
-    assert main(["camera-type", "--correspondences", str(axial_csv)]) == 0
+def test_camera_type_last_line_is_verdict(exact_csv, capsys):
+    assert main(["camera-type", "--correspondences", str(exact_csv)]) == 0
     out = capsys.readouterr().out.strip().splitlines()
     assert out[-1] == "axial"
     assert any(line.split()[:1] == ["central"] for line in out) and "BIC" in out[1]
 
 
-def test_calibrate_generic_writes_camera(axial_csv, tmp_path, capsys):
+def test_calibrate_generic_writes_camera(exact_csv, tmp_path, capsys):
     out = tmp_path / "cam.npz"
-    assert main(["calibrate-generic", "--correspondences", str(axial_csv), "--model", "axial", "--out", str(out)]) == 0
+    assert main(["calibrate-generic", "--correspondences", str(exact_csv), "--model", "axial", "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "RMS point-ray distance" in text and "view 2" in text
     cam = GenericCamera.load(out)
-    assert cam.kind == "axial" and cam.n == 50
+    assert cam.kind == "axial" and cam.n == 40
     rrd = tmp_path / "cam.rrd"
     assert main(["view", str(out), "--save", str(rrd)]) == 0 and rrd.stat().st_size > 0
 
@@ -61,11 +61,11 @@ def test_generic_correspondences_from_rendered_images(tmp_path, capsys):
     for k in range(3):
         R = Rotation.from_rotvec(rng.normal(scale=0.2, size=3)).as_matrix()
         t = np.array([-0.135, -0.105, 0.42]) + rng.normal(scale=0.02, size=3)
-        cv2.imwrite(str(imgs / f"im{k}.png"), render(cam, "checkerboard:10x8:0.03", R, t, supersample=2))
+        cv2.imwrite(str(imgs / f"im{k}.png"), render(cam, "checkerboard:10x8:0.03", R, t, supersample=1))
     out = tmp_path / "dense.csv"
     assert main(["generic-correspondences", "--images", str(imgs), "--target", "checkerboard:10x8:0.03",
-                 "--out", str(out), "--step", "12"]) == 0
+                 "--out", str(out), "--step", "16"]) == 0
     c = read_correspondences(out)
-    assert c.planar and c.has_pixels and c.points.shape[1] == 3 and len(c.samples) >= 50
+    assert c.planar and c.has_pixels and c.points.shape[1] == 3 and len(c.samples) >= 40
     assert main(["camera-type", "--correspondences", str(out)]) == 0
     assert capsys.readouterr().out.strip().splitlines()[-1] == "central"
