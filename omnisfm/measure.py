@@ -12,7 +12,10 @@ residuals. The normal's covariance is then
 With point covariances, the planarity variance factor sigma0^2 = sum chi2 / sum (N_k - 3) over the
 planes (chi2 = sum_i r_i^2 / s_i^2) scales every Cov(n) unless `sigma_known` (the point
 covariances are then taken as exact): a surface that is less flat, or points noisier than their
-covariances say, widen the angles' sigmas.
+covariances say, widen the angles' sigmas. With the joint covariance of the points (from the
+refinement, `run(..., joint=)`), the angles' variances are g^T Cov(X) g over all points; the
+points' errors are then correlated through the poses and intrinsics, the plane fit absorbs part
+of them and chi2 < dof is expected, so sigma0 only widens the sigmas (factor max(1, sigma0^2)).
 and the angle between two planes, theta = acos(n_a . n_b), has to first order
     sigma_theta^2 = (n_b^T Cov(n_a) n_b + n_a^T Cov(n_b) n_a) / sin^2(theta)
 (planes treated as independent). Angles are reported in [0, 180) using the normals as oriented by
@@ -288,6 +291,8 @@ def run(options: MeasureOptions, recon: Reconstruction, target_points: dict[int,
         if not options.sigma_known and np.isfinite(sigma0):
             planes = [replace(p, normal_cov=sigma0 ** 2 * p.normal_cov) for p in planes]
     factor = sigma0 ** 2 if (np.isfinite(sigma0) and not options.sigma_known) else 1.0
+    if joint is not None:  # correlated points: chi2 < dof is expected (module docstring), only widen
+        factor = max(factor, 1.0)
     angles = []
     for i in range(len(planes)):
         for j in range(i + 1, len(planes)):

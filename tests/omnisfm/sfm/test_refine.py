@@ -94,3 +94,32 @@ def test_refine_command(tmp_path, capsys):
     assert main(["refine", str(tmp_path / "missing"), "--out", str(tmp_path / "x")]) == 2
     assert main(["refine", str(tmp_path / "recon"), "--out", str(tmp_path / "x"), "--refine-intrinsics", "zz"]) == 2
     assert not (tmp_path / "x").exists()
+
+
+def test_the_calibration_prior_is_carried_and_disagreement_warned(tmp_path):
+    # seed 21: the prior (the truth, or xi 10 calibration sigmas off) survives the folder; the
+    # default refinement uses it, reports the moves in calibration sigmas and warns on the wrong one
+    from dataclasses import replace
+
+    from calib.io.calibration import IntrinsicsCovariance
+
+    cam = default_camera()
+    scene = random_scene(cam, n_points=150, n_images=4, seed=21)
+    start = RC.run(RC.ReconstructOptions(), cam, scene.tracks()).reconstruction
+    names = ("xi", "fx", "fy", "cx", "cy")
+    sd = np.array([0.005, 1.0, 1.0, 1.0, 1.0])
+    good = IntrinsicsCovariance(names, cam.params[:5], np.diag(sd ** 2))
+    recon_io.write(tmp_path / "rec", replace(start, camera_prior={0: good}))
+    back = recon_io.read(tmp_path / "rec")
+    assert back.camera_prior[0].names == names
+    np.testing.assert_allclose(back.camera_prior[0].matrix, good.matrix, rtol=1e-12)
+    res = RF.run(RF.RefineOptions(), back)
+    assert res.success and res.reconstruction.summary["refinement"]["intrinsics"] == "prior"
+    ag = res.agreement[0]
+    assert ag["agree"] and set(ag["moved_sigmas"]) == set(names)
+    assert not any("disagree" in w for w in res.warnings)
+    bad = replace(good, values=good.values + np.array([10 * sd[0], 0, 0, 0, 0]))
+    res = RF.run(RF.RefineOptions(), replace(start, camera_prior={0: bad}))
+    assert not res.agreement[0]["agree"] and any("disagree with the calibration" in w for w in res.warnings)
+    fixed = RF.run(RF.RefineOptions(intrinsics=RF.IntrinsicsMode.FIXED), replace(start, camera_prior={0: bad}))
+    assert fixed.reconstruction.cameras[0] == start.cameras[0]
