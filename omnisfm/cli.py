@@ -429,6 +429,8 @@ def reconstruct(calib_path, rig_path, tracks_path, images_dir, out_dir, sigma_px
     if sigma_px <= 0 or (threshold_deg is not None and threshold_deg <= 0) or min_angle_deg < 0:
         _fail("--sigma-px and --threshold-deg must be positive, --min-angle-deg not negative")
     if len(calib_path) > 1 or rig_path:
+        if engine != "native":
+            _fail(f"--engine {engine} takes one camera; several cameras and rigs need --engine native")
         if tracks_path is None:
             _fail("several cameras or a rig: give --tracks (image names FOLDER/FILE)")
         _reconstruct_cameras(calib_path, rig_path, tracks_path, out_dir,
@@ -457,6 +459,9 @@ def reconstruct(calib_path, rig_path, tracks_path, images_dir, out_dir, sigma_px
     engine = P.Engine(engine)
     workspace = None
     if engine is not P.Engine.NATIVE:
+        import pycolmap
+
+        pycolmap.logging.minloglevel = 0 if logging.getLogger().isEnabledFor(logging.DEBUG) else 2  # COLMAP's own log
         workspace = workspace_dir or str(out_dir).rstrip("/\\") + ".colmap"
     options = P.PipelineOptions(
         matching=MatchingOptions(seed=seed, guided=guided), mask=mode, engine=engine,

@@ -19,7 +19,8 @@ time of the reconstruction stage (features, matching, verification, mapping) and
 sizes (least-squares slope of log time against log images).
 
     python3 scripts/bench_engines.py [--sizes 50 400 1000 2000] [--engines ...] [--native-max 400]
-                                     [--rendered 60] [--refine] [--verification rays|colmap]
+                                     [--rendered 60] [--refine] [--refine-max N] [--verification rays|colmap]
+                                     [--verification-check N]
 
 Timings depend on the machine's load (2 shared cores when measured).
 """
@@ -86,6 +87,41 @@ def run_engine(engine: str, camera, poses, *, tracks=None, images=None, mask=Non
     return row
 
 
+def verification_check(n_images: int, workdir: Path) -> None:
+    """Both verifications on the same matches (tracks of corridor_loop, 5 % outliers): inlier
+    matches kept and outlier matches accepted against the truth, and their wall time."""
+    from omnisfm.sfm import colmap_db as DB
+
+    cam = catadioptric_camera()
+    scene = corridor_loop(n_images, camera=cam, seed=1)
+    tracks = scene.tracks(0.05, np.random.default_rng(1))
+    clean = {(i, int(p)) for i, p, a, b in zip(scene.obs_image, scene.obs_point, scene.obs_pixels, tracks.pixels)
+             if np.array_equal(a, b)}
+    print(f"geometric verification on the matches of {n_images} images (corridor loop, 5 % outlier observations):")
+    for v in CE.Verification:
+        ws = workdir / f"verify-{v.value}"
+        shutil.rmtree(ws, ignore_errors=True)
+        res = CE.run(CE.ColmapOptions(verification=v), cam, ws, tracks=tracks)
+        db = DB.read_database(ws / DB.DB_NAME)
+        side = DB.read_sidecar(ws / DB.SIDECAR_NAME)
+        name = {i: n for n, i in db.image_ids.items()}
+        good_kept = good_all = bad_kept = bad_all = 0
+        for (i1, i2), m in db.matches.items():
+            a, b = name[i1], name[i2]
+            good = np.array([(a, int(side[a].track[x])) in clean and (b, int(side[b].track[y])) in clean for x, y in m])
+            tv = db.two_views.get((i1, i2))
+            inl = set(map(tuple, tv.inliers.tolist())) if tv is not None else set()
+            kept = np.array([tuple(r) in inl for r in m.tolist()])
+            good_kept += int((good & kept).sum())
+            good_all += int(good.sum())
+            bad_kept += int((~good & kept).sum())
+            bad_all += int((~good).sum())
+        t = res.reconstruction.summary["timings"]["verification_s"] if res.reconstruction else float("nan")
+        print(f"  {v.value:7s} inlier matches kept {good_kept}/{good_all} ({100 * good_kept / good_all:.2f} %), "
+              f"outlier matches accepted {bad_kept}/{bad_all} ({100 * bad_kept / max(bad_all, 1):.2f} %), "
+              f"{len(db.matches)} pairs in {t:.1f} s", flush=True)
+
+
 def print_rows(rows, n_images):
     native = next((r for r in rows if r["engine"] == "native" and r["ok"]), None)
     for r in rows:
@@ -94,6 +130,8 @@ def print_rows(rows, n_images):
         extra = ""
         if r["refine_s"] is not None:
             extra = f", refinement {r['refine_s']:.1f} s -> RMS {r['rms_refined_m'] * 1e3:.2f} mm"
+            if native is not None and r is not native and native["rms_refined_m"]:
+                extra += f" ({r['rms_refined_m'] / native['rms_refined_m']:.2f}x native refined)"
         print(f"  {r['engine']:20s} registered {r['registered']:5d}/{n_images:<5d} points {r['points']:7d} "
               f"trajectory RMS {r['rms_m'] * 1e3:8.2f} mm {ratio:>14s}  time {r['time_s']:8.1f} s{extra}"
               + ("" if r["ok"] else f"  FAILED: {r['message']}"), flush=True)
@@ -101,12 +139,15 @@ def print_rows(rows, n_images):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--sizes", type=int, nargs="+", default=[50, 400, 1000, 2000])
+    ap.add_argument("--sizes", type=int, nargs="*", default=[50, 400, 1000, 2000])
     ap.add_argument("--engines", nargs="+", default=ENGINES, choices=ENGINES)
     ap.add_argument("--native-max", type=int, default=400, help="largest size the native engine runs on")
     ap.add_argument("--rendered", type=int, default=60, help="frames of the rendered sequence (0: skip)")
     ap.add_argument("--refine", action="store_true", help="also run and time the GTSAM refinement")
+    ap.add_argument("--refine-max", type=int, default=10 ** 9, help="refine only up to this many images")
     ap.add_argument("--verification", choices=[v.value for v in CE.Verification], default="rays")
+    ap.add_argument("--verification-check", type=int, default=0, metavar="N",
+                    help="compare both verifications on N images first (0: skip)")
     args = ap.parse_args(argv)
     import pycolmap
 
@@ -116,6 +157,8 @@ def main(argv=None) -> int:
     times: dict[str, list[tuple[int, float]]] = {}
     with tempfile.TemporaryDirectory(prefix="bench-engines-") as tmp:
         workdir = Path(tmp)
+        if args.verification_check:
+            verification_check(args.verification_check, workdir)
         print(f"synthetic corridor-loop tracks, catadioptric xi 0.93 f 285, 5 % outliers, "
               f"verification {verification.value}")
         for n in args.sizes:
@@ -126,7 +169,7 @@ def main(argv=None) -> int:
             for e in args.engines:
                 if e == "native" and n > args.native_max:
                     continue
-                rows.append(run_engine(e, cam, scene.poses, tracks=tracks, refine=args.refine,
+                rows.append(run_engine(e, cam, scene.poses, tracks=tracks, refine=args.refine and n <= args.refine_max,
                                        verification=verification, workdir=workdir))
                 if rows[-1]["ok"]:
                     times.setdefault(e, []).append((n, rows[-1]["time_s"]))
