@@ -19,7 +19,7 @@ time of the reconstruction stage (features, matching, verification, mapping) and
 sizes (least-squares slope of log time against log images).
 
     python3 scripts/bench_engines.py [--sizes 50 400 1000 2000] [--engines ...] [--native-max 400]
-                                     [--rendered 60] [--refine] [--refine-max N] [--verification rays|colmap]
+                                     [--rendered 60] [--refine] [--refine-max N] [--verification colmap|rays]
                                      [--verification-check N]
 
 Timings depend on the machine's load (2 shared cores when measured).
@@ -145,7 +145,7 @@ def main(argv=None) -> int:
     ap.add_argument("--rendered", type=int, default=60, help="frames of the rendered sequence (0: skip)")
     ap.add_argument("--refine", action="store_true", help="also run and time the GTSAM refinement")
     ap.add_argument("--refine-max", type=int, default=10 ** 9, help="refine only up to this many images")
-    ap.add_argument("--verification", choices=[v.value for v in CE.Verification], default="rays")
+    ap.add_argument("--verification", choices=[v.value for v in CE.Verification], default="colmap")
     ap.add_argument("--verification-check", type=int, default=0, metavar="N",
                     help="compare both verifications on N images first (0: skip)")
     args = ap.parse_args(argv)

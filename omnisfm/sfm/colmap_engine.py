@@ -15,15 +15,19 @@ omnisfm.sfm.incremental.ReconstructResult`, so that the pipeline chains the proj
    descriptors (exhaustive for small sets, sequential for video; COLMAP's loop detection and
    vocabulary-tree matcher need a vocabulary file, which is not available offline, so they are
    not used), their own geometric verification skipped.
-4. Geometric verification on rays: the project's relative pose (omnisfm.geometry.relative_pose,
-   RANSAC with an angular inlier test, weighted by the pixel noise), written as CALIBRATED
-   two-view geometries of the virtual cameras; or (Verification.COLMAP) COLMAP's own on the
-   virtual camera, the same angle as its pixel threshold.
+4. Geometric verification: COLMAP's own on the virtual camera (Verification.COLMAP, the
+   default), its pixel threshold the angle of 3 sigma; or the project's relative pose on the rays
+   (Verification.RAYS: omnisfm.geometry.relative_pose, RANSAC with an angular inlier test,
+   weighted by the pixel noise), written as CALIBRATED two-view geometries of the virtual
+   cameras. (scripts/bench_engines.py --verification-check compares the two: RAYS accepts fewer
+   outlier matches, COLMAP is an order of magnitude faster; the mapper filters what is left.)
 5. Mapping: COLMAP's incremental, global (GLOMAP) or hierarchical mapper with the camera fixed
    (the equirectangular camera has no free parameter, and focal / extra refinement is off). The
    largest model becomes the project's Reconstruction: cam_from_world = R_eq_from_cam^T
    eq_from_world, points and their tracks, observations in the ORIGINAL pixels, one sphere
-   camera.
+   camera. With tracks, a point takes the id of the input track most of its observations belong
+   to and keeps only that track's observations (COLMAP may merge tracks through an accepted
+   outlier match).
 
 Resumable: every step reads the database first and does only what is missing (keypoints of images
 not yet written, pairs not yet matched or verified); the mapped model is kept in
@@ -95,7 +99,7 @@ class Matcher(enum.Enum):
 class ColmapOptions:
     mapper: Mapper = Mapper.INCREMENTAL
     matcher: Matcher = Matcher.AUTO
-    verification: Verification = Verification.RAYS
+    verification: Verification = Verification.COLMAP
     extractor: Extractor = Extractor.OPENCV
     exhaustive_max_images: int = 30  # AUTO: exhaustive up to this many images, else sequential
     sequential_overlap: int = 10
@@ -469,7 +473,8 @@ def _convert(model, camera: SphereCamera, eq: EquirectMap, sidecar: dict[str, DB
     pts, tids, cols, obs_im, obs_tr, obs_px = [], [], [], [], [], []
     used: set[int] = set()
     next_id = 1 + max([int(k.track.max()) for k in sidecar.values() if len(k.track)] + [0])
-    for pid, p in model.points3D.items():
+    # longest first: when COLMAP split an input track, its largest part keeps the input id
+    for pid, p in sorted(model.points3D.items(), key=lambda kv: -kv[1].track.length()):
         elems = [(names_by_id[e.image_id], e.point2D_idx) for e in p.track.elements if e.image_id in names_by_id]
         if len(elems) < 2:
             continue
@@ -478,6 +483,10 @@ def _convert(model, camera: SphereCamera, eq: EquirectMap, sidecar: dict[str, DB
             else (np.zeros(0, int), np.zeros(0, int))
         if len(ids) and int(ids[np.argmax(counts)]) not in used:
             tid = int(ids[np.argmax(counts)])  # the input track most of its observations belong to
+            # observations of other input tracks that COLMAP merged into it are not the same point
+            elems = [e for e, i in zip(elems, inputs) if i == tid]
+            if len(elems) < 2:
+                continue
         else:
             tid, next_id = next_id, next_id + 1
         used.add(tid)

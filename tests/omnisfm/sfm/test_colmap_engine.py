@@ -64,10 +64,12 @@ def test_incremental_on_corridor_loop_tracks(tmp_path):
     rms = np.sqrt(np.mean(np.sum((s * est @ R.T + t - true) ** 2, axis=1)))
     assert 0 < rms < 0.01  # metres, on a 12 m loop at 0.5 px noise
     # observations are the ORIGINAL pixels of the input tracks, and COLMAP dropped the outliers
-    truth_px = {(i, int(p)): uv for i, p, uv in zip(scene.obs_image, scene.obs_point, scene.obs_pixels)}
-    d = np.array([np.linalg.norm(truth_px[(i, int(t))] - uv) for i, t, uv in
-                  zip(rec.obs_image, rec.obs_track, rec.obs_pixels) if (i, int(t)) in truth_px])
-    assert len(d) == len(rec.obs_track) and np.mean(d == 0) > 0.99
+    clean = {(i, tuple(uv)) for i, uv, uv_in in zip(scene.obs_image, scene.obs_pixels, tracks.pixels)
+             if np.array_equal(uv, uv_in)}
+    exact = np.array([(i, tuple(uv)) in clean for i, uv in zip(rec.obs_image, rec.obs_pixels)])
+    assert len(exact) > 0.8 * len(clean) and exact.mean() > 0.998
+    ids = set(rec.track_ids.tolist())
+    assert len(ids & set(tracks.track.tolist())) > 0.98 * len(ids)  # points keep their input track ids
     # a second run reuses the database and the mapped model
     again = CE.run(opts, cam, tmp_path, tracks=tracks)
     assert again.success and again.reconstruction.summary["verified_pairs"] == rec.summary["verified_pairs"]
