@@ -8,7 +8,9 @@ noise, 5 % of the observations replaced by uniformly random pixels (seed 1). Siz
 
 Part 2, a rendered sequence (calib.sim.textured_scene, seed 0): a catadioptric camera (400 x 400,
 xi 0.9, f 125 px, mirror rim and central blind spot masked) moving along a textured 6 x 3 x 2.5 m
-room; features, matching, mapping from the images.
+room; features, matching, mapping from the images. With --rendered-fisheye, the front lens of a
+dual-fisheye 360 camera (400 x 400, 190 deg) moving along the same room (one lens: the COLMAP
+engines take one camera).
 
 Engines: native (omnisfm.sfm.incremental), colmap-incremental, colmap-global,
 colmap-hierarchical (omnisfm.sfm.colmap_engine; sequential pairs, 10 neighbours, above 30
@@ -143,6 +145,8 @@ def main(argv=None) -> int:
     ap.add_argument("--engines", nargs="+", default=ENGINES, choices=ENGINES)
     ap.add_argument("--native-max", type=int, default=400, help="largest size the native engine runs on")
     ap.add_argument("--rendered", type=int, default=60, help="frames of the rendered sequence (0: skip)")
+    ap.add_argument("--rendered-fisheye", type=int, default=0,
+                    help="frames of the rendered dual-fisheye sequence, its front lens alone (0: skip)")
     ap.add_argument("--refine", action="store_true", help="also run and time the GTSAM refinement")
     ap.add_argument("--refine-max", type=int, default=10 ** 9, help="refine only up to this many images")
     ap.add_argument("--verification", choices=[v.value for v in CE.Verification], default="colmap")
@@ -198,6 +202,23 @@ def main(argv=None) -> int:
             rows = [run_engine(e, rcam, poses, images=images, mask=mask, refine=args.refine,
                                verification=verification, workdir=workdir) for e in args.engines]
             print_rows(rows, args.rendered)
+        if args.rendered_fisheye:
+            from calib.sim.textured_scene import dual_fisheye_cameras, dual_fisheye_sequence, make_room
+            from omnisfm.geometry.equirect import equirect_for_camera
+
+            fcam, R_back = dual_fisheye_cameras(size=400, fov_deg=190.0)
+            t0 = time.perf_counter()
+            front, _, poses, _ = dual_fisheye_sequence(fcam, R_back, make_room(length=6.0, width=3.0, height=2.5,
+                                                                               seed=0), args.rendered_fisheye)
+            vv, uu = np.mgrid[0:400, 0:400]
+            circle = np.hypot(uu - 200, vv - 200) <= 0.48 * 400
+            _, share = equirect_for_camera(fcam, circle)
+            print(f"rendered sequence, the front lens of a dual-fisheye 360 camera (400 x 400, 190 deg): "
+                  f"{args.rendered_fisheye} frames (rendered in {time.perf_counter() - t0:.1f} s); visible rays "
+                  f"within 30 deg of x / y / z: {share[0]:.3f} / {share[1]:.3f} / {share[2]:.3f}", flush=True)
+            rows = [run_engine(e, fcam, poses, images=front, mask=circle, refine=args.refine,
+                               verification=verification, workdir=workdir) for e in args.engines]
+            print_rows(rows, args.rendered_fisheye)
     return 0
 
 
