@@ -803,7 +803,7 @@ def camera_type(corr_path):
     from calib.generic.camera_type import detect_camera_type
 
     corr = _read_generic(corr_path)
-    res = detect_camera_type(corr.points)
+    res = detect_camera_type(corr.points, pixels=corr.pixels if corr.has_pixels else None)
     click.echo(f"{res.n_samples} samples, {res.n_views} views, {'planar' if res.planar else '3D'} object; "
                f"noise estimate {1e3 * res.sigma:.4g} mm (non-central model); {res.n_residuals} residuals")
     click.echo(f"  {'model':12s} {'linear':>7s} {'rank r/n':>9s} {'min sv':>9s} {'params':>7s} {'RMS mm':>9s} {'BIC':>12s}")
@@ -827,7 +827,7 @@ def calibrate_generic(corr_path, model, out_path):
     from calib.generic.camera_type import calibrate_model
 
     corr = _read_generic(corr_path)
-    cal = calibrate_model(corr.points, model)
+    cal = calibrate_model(corr.points, model, pixels=corr.pixels if corr.has_pixels else None)
     if not cal.ok:
         _fail(f"the {model} calibration failed: {cal.reason}")
     cam = GenericCamera(pixels=corr.pixels, origins=cal.origins, directions=cal.directions, kind=cal.kind)

@@ -7,7 +7,8 @@ dense correspondences from board images, and the JY stereo rig as one axial came
    field angle, a fraction of a millimetre to a millimetre for small lenses, against boards at
    20-50 cm: at the detection noise it should be detected as central. Dense correspondences:
    calib.generic.dense (homography of the 9 nearest corners, 8 px grid), the three images whose
-   boards overlap most.
+   boards overlap most; the samples' pixels give the pixel-cluster starts
+   (calib.generic.camera_type).
 2. Axial: opencv_fisheye_stereo_JY, the left and right cameras as one camera: each left/right
    pair is one view (the same board pose), its two images side by side as one image (right pixels
    shifted by the image width; the two halves are interpolated separately). The right images'
@@ -59,7 +60,7 @@ def central_set(name: str, step: float):
     corr, rep = detect_images(rs.path(), load_target(rs.board))
     d = dense_from_detections(corr, rs.width, rs.height, DenseOptions(step=step))
     print(f"\n## {name}: {rep.n_usable} of {len(rep.images)} images with the board; views {', '.join(d.names)}")
-    res = detect_camera_type(d.points)
+    res = detect_camera_type(d.points, pixels=d.pixels)
     show(res)
     return res
 
@@ -123,9 +124,9 @@ def jy(step: float):
           f"both cameras calibrated in {time.time() - t0:.0f} s")
     P, px, names, left = jy_dense(rig, rs.width, rs.height, step)
     print(f"  pairs {', '.join(names)}: {int(left.sum())} samples in the left half, {int((~left).sum())} in the right")
-    res = detect_camera_type(P)
+    res = detect_camera_type(P, pixels=px)
     show(res)
-    cal = calibrate_model(P, "axial")
+    cal = calibrate_model(P, "axial", pixels=px)
     if not cal.ok:
         print(f"  axial calibration failed: {cal.reason}")
         return res, None

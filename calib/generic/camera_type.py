@@ -14,7 +14,15 @@ What is computed, per model (``central``, ``axial``, ``non-central``):
    axial ``axial_planar_two_view`` (eq. 9, 9 coefficients; the paper gives no full axial
    calibration from planes, so the axial model is initialised from the other models' results),
    non-central ``calibrate_noncentral_planar`` (Sect. 2.4, 14 coefficients). The linear
-   algorithms use views 0..2 (0..1 for the two-view tensors).
+   algorithms use views 0..2 (0..1 for the two-view tensors); the poses of further views follow
+   from the rays linearly (``view_pose``). With the samples' pixels, central calibrations of
+   pixel clusters (k-means, k = 2 and 4) are further starts: a small region of any camera, or one
+   camera of a rig shown side by side, is nearly central, and gives the motions when the
+   whole-camera linear algorithms are too sensitive to noise (Sect. 2.4's on real images) or
+   have no start to give: planar objects and an axial camera leave the non-central planar tensor
+   rank deficient on exact data (Table 6: 2/14) and give no linear axial calibration, so without
+   pixels (or noise, which makes the tensor unique) the axial model starts from the central one
+   only and may stop in a local minimum.
 2. A ray-point bundle adjustment (Sect. 7, ``raybundle.refine_rays``) of the motions and rays
    under that model's constraint (rays through one centre / meeting one axis / free), started from
    every usable linear result converted to the model (its rays constrained), and from the other
@@ -72,7 +80,7 @@ from calib.generic.result import GenericCalibration, TensorFit, point_ray_distan
 
 __all__ = ["MODELS", "CameraTypeOptions", "ModelEvidence", "CameraTypeResult", "detect_camera_type",
            "check_correspondences", "is_planar", "fit_model", "axis_from_rays", "model_parameters",
-           "calibrate_model"]
+           "calibrate_model", "view_pose"]
 
 log = logging.getLogger(__name__)
 
@@ -301,37 +309,122 @@ def _linear_planar(P3, rel_tol):
             "non-central": (nc, nc_fits)}
 
 
-def _refine_models(P, linear, ba, up_to: str) -> dict:
+def _nearest_rotation(A: np.ndarray) -> np.ndarray:
+    U, _, Vt = np.linalg.svd(A)
+    return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+
+
+def view_pose(points_in_obj: np.ndarray, origins: np.ndarray, directions: np.ndarray, planar: bool):
+    """Pose (R_obj_from_ref (3, 3), t_obj_from_ref (3,)) of one more view from its points (n, 3)
+    (object frame) and known rays (reference frame): x_ref = R' x_obj + t' must lie on ray i,
+    (I - u u^T)(R' x_obj + t' - o) = 0, linear in (R', t') (12 unknowns; planar: Z = 0 leaves R''s
+    first two columns and t', 9 unknowns, the third column their cross product), least squares,
+    then the nearest rotation and t' again by least squares. Returns the inverse, obj_from_ref."""
+    X = np.asarray(points_in_obj, float)
+    n = len(X)
+    Pu = np.eye(3)[None] - np.einsum("ni,nj->nij", directions, directions)
+    cols = 2 if planar else 3
+    # unknowns: R'[:, :cols] column-major (3 cols), then t'
+    A = np.zeros((n, 3, 3 * cols + 3))
+    for j in range(cols):
+        A[:, :, 3 * j:3 * j + 3] = Pu * X[:, j, None, None]
+    A[:, :, 3 * cols:] = Pu
+    b = np.einsum("nij,nj->ni", Pu, origins)
+    x, *_ = np.linalg.lstsq(A.reshape(3 * n, -1), b.ravel(), rcond=None)
+    M = x[:3 * cols].reshape(cols, 3).T
+    if planar:
+        s = np.sqrt(0.5 * (M[:, 0] @ M[:, 0] + M[:, 1] @ M[:, 1]))
+        M = np.column_stack([M[:, 0], M[:, 1], np.cross(M[:, 0], M[:, 1]) / max(s, 1e-300)])
+    R = _nearest_rotation(M)
+    t, *_ = np.linalg.lstsq(Pu.reshape(3 * n, 3), (b - np.einsum("nij,nj->ni", Pu, X @ R.T)).ravel(), rcond=None)
+    return R.T, -R.T @ t
+
+
+def _with_all_views(cal: GenericCalibration, P: np.ndarray, planar: bool) -> GenericCalibration:
+    """A calibration of the first views extended to all views of P (view_pose per further view)."""
+    if cal is None or not cal.ok or len(cal.R_obj_from_ref) >= P.shape[1]:
+        return cal
+    Rs, ts = list(cal.R_obj_from_ref), list(cal.t_obj_from_ref)
+    for v in range(len(Rs), P.shape[1]):
+        R, t = view_pose(P[:, v], cal.origins, cal.directions, planar)
+        Rs.append(R)
+        ts.append(t)
+    return replace(cal, R_obj_from_ref=np.array(Rs), t_obj_from_ref=np.array(ts))
+
+
+def _local_central_starts(P: np.ndarray, pixels, planar: bool, rel_tol: float, ks=(2, 4), min_samples: int = 20):
+    """Starts from central calibrations of pixel clusters (k-means on the pixels, k in ks): a small
+    region of any camera, or one camera of a rig shown side by side, is (nearly) central, and its
+    central calibration gives the motions; the rays of all samples are then the lines through
+    their aligned points. Non-central GenericCalibrations (motions of all views)."""
+    if pixels is None:
+        return []
+    from scipy.cluster.vq import kmeans2
+
+    from calib.generic.result import rays_from_points
+
+    px = np.asarray(pixels, float)
+    if px.shape != (len(P), 2):
+        raise InputError(f"pixels must be ({len(P)}, 2), got {px.shape}")
+    scale = px.std(axis=0)
+    scale[scale == 0] = 1.0
+    out = []
+    for k in ks:
+        if len(P) < k * min_samples:
+            continue
+        _, lab = kmeans2(px / scale, k, seed=np.random.default_rng(k), minit="++")
+        for j in range(k):
+            sel = lab == j
+            if sel.sum() < min_samples:
+                continue
+            f = calibrate_central_planar if planar else calibrate_central_3d
+            c = f(P[sel], CentralOptions(rel_tol=rel_tol))
+            if not c.ok:
+                continue
+            o, u = rays_from_points(points_to_ref(P, c.R_obj_from_ref, c.t_obj_from_ref))
+            if np.all(np.isfinite(u)):
+                out.append(replace(c, kind="non-central", origins=o, directions=u, centre=None))
+    return out
+
+
+def _refine_models(P, linear, ba, up_to: str, extra=()) -> dict:
     """The refined models (module docstring, step 2) needed for ``up_to``: "central" alone,
-    "non-central" (central, non-central) or "axial" (all three, nested)."""
+    "non-central" (central, non-central) or "axial" (all three, nested). extra: further starts
+    (e.g. _local_central_starts), tried for every model."""
+    extra = list(extra)
     refined: dict[str, GenericCalibration | None] = {}
-    refined["central"] = fit_model(P, "central", [linear[k][0] for k in MODELS], ba)
+    refined["central"] = fit_model(P, "central", [linear[k][0] for k in MODELS] + extra, ba)
     if up_to == "central":
         return refined
-    nc = fit_model(P, "non-central", [linear["non-central"][0], refined["central"]], ba)
+    nc = fit_model(P, "non-central", [linear["non-central"][0], refined["central"]] + extra, ba)
     refined["non-central"] = nc
     if up_to == "non-central":
         return refined
     refined["axial"] = fit_model(P, "axial", [linear["axial"][0], refined["central"], nc,
-                                              linear["non-central"][0]], ba)
+                                              linear["non-central"][0]] + extra, ba)
     if refined["axial"] is not None and (nc is None or nc.rms_distance > refined["axial"].rms_distance):
         refined["non-central"] = fit_model(P, "non-central", [nc, refined["axial"]], ba)
     return refined
 
 
 @single_threaded_blas
-def detect_camera_type(points: np.ndarray, options: CameraTypeOptions = CameraTypeOptions()) -> CameraTypeResult:
+def detect_camera_type(points: np.ndarray, options: CameraTypeOptions = CameraTypeOptions(),
+                       pixels: np.ndarray | None = None) -> CameraTypeResult:
     """Decide whether correspondences points (n, V >= 3, 3) (metres, each view's object frame;
     planar objects with Z = 0) come from a central, axial or non-central camera (module
-    docstring: linear algorithms, ray bundle adjustment per model, BIC). InputError on bad input.
+    docstring: linear algorithms, ray bundle adjustment per model, BIC). pixels (n, 2), optional:
+    the samples' pixels, for further starts from central calibrations of pixel clusters
+    (_local_central_starts; e.g. each camera of a rig shown side by side). InputError on bad input.
     """
     P = check_correspondences(points, "detect_camera_type")
     n, V, _ = P.shape
     planar = is_planar(P, options.planar_tol)
     P3 = P[:, :3]
     linear = (_linear_planar if planar else _linear_3d)(P3, options.rel_tol)
+    linear = {k: (_with_all_views(c, P, planar), f) for k, (c, f) in linear.items()}
+    extra = _local_central_starts(P, pixels, planar, options.rel_tol)
     ba = RayBundleOptions(max_nfev=options.max_nfev, dense_max_params=options.dense_max_params)
-    refined = _refine_models(P, linear, ba, "axial")
+    refined = _refine_models(P, linear, ba, "axial", extra)
     m = 2 * n * V
     rss = {}
     for k in MODELS:
@@ -369,13 +462,13 @@ def detect_camera_type(points: np.ndarray, options: CameraTypeOptions = CameraTy
 
 
 @single_threaded_blas
-def calibrate_model(points: np.ndarray, model: str,
-                    options: CameraTypeOptions = CameraTypeOptions()) -> GenericCalibration:
+def calibrate_model(points: np.ndarray, model: str, options: CameraTypeOptions = CameraTypeOptions(),
+                    pixels: np.ndarray | None = None) -> GenericCalibration:
     """Calibrate ``model`` ("central" | "axial" | "non-central") from points (n, V >= 3, 3)
     (metres, each view's object frame; planar objects with Z = 0): the model's linear algorithm
     on views 0..2 and the ray bundle adjustment (Sect. 7) on all views, started as in
     ``detect_camera_type`` (from every linear result and the simpler refined models, the
-    lowest residual kept). Returns the
+    lowest residual kept); pixels (n, 2) optional, as in ``detect_camera_type``. Returns the
     refined GenericCalibration (frame: the first view's object frame), or a failure (ok False) when
     no linear algorithm gave a start."""
     if model not in MODELS:
@@ -383,8 +476,10 @@ def calibrate_model(points: np.ndarray, model: str,
     P = check_correspondences(points, "calibrate_model")
     planar = is_planar(P, options.planar_tol)
     linear = (_linear_planar if planar else _linear_3d)(P[:, :3], options.rel_tol)
+    linear = {k: (_with_all_views(c, P, planar), f) for k, (c, f) in linear.items()}
+    extra = _local_central_starts(P, pixels, planar, options.rel_tol)
     ba = RayBundleOptions(max_nfev=max(options.max_nfev, 100), dense_max_params=options.dense_max_params)
-    cal = _refine_models(P, linear, ba, model)[model]
+    cal = _refine_models(P, linear, ba, model, extra)[model]
     if cal is None:
         reasons = "; ".join(f"{k}: {linear[k][0].reason}" for k in MODELS)
         return GenericCalibration.failure(f"no linear algorithm gave a start ({reasons})", model)

@@ -78,3 +78,31 @@ def test_bad_input():
         detect_camera_type(P)
     with pytest.raises(InputError):
         model_parameters("pinhole", 10, 3)
+
+
+@pytest.mark.parametrize("planar", [False, True])
+def test_five_views_exact(planar):
+    # seed 15: views 3 and 4 get their poses from the rays (view_pose); the truth comes back
+    # exactly. Planar: exact axial data leave the non-central planar tensor rank deficient (Table
+    # 6: 2/14), so the start comes from the pixel clusters (the two cameras' pixels apart)
+    rng = np.random.default_rng(15)
+    P, cam, poses = synthetic_correspondences("axial-stereo", 60, 5, rng, planar=planar)
+    c2 = np.linalg.norm(cam.origins, axis=1) > 1e-9
+    px = rng.uniform(0, 500, (60, 2)) + np.where(c2, 1000.0, 0.0)[:, None] * [1, 0]
+    cal = calibrate_model(P, "axial", pixels=px if planar else None)
+    assert cal.ok and cal.R_obj_from_ref.shape == (5, 3, 3) and cal.rms_distance < 1e-9
+    err = calibration_errors(cal, cam, poses, oriented=False)
+    assert err["rot_deg"] < 1e-6 and err["trans"] < 1e-8
+
+
+def test_pixel_cluster_starts_side_by_side_rig():
+    # seed 16: a stereo pair shown side by side (camera 2's pixels shifted by 1000 px); with the
+    # pixels, the central calibration of each half is a start, and the verdict is axial
+    rng = np.random.default_rng(16)
+    P, cam, poses = synthetic_correspondences("axial-stereo", 100, 3, rng, planar=True, noise=NOISE)
+    c2 = np.linalg.norm(cam.origins, axis=1) > 1e-9
+    px = rng.uniform(0, 500, (100, 2)) + np.where(c2, 1000.0, 0.0)[:, None] * [1, 0]
+    res = detect_camera_type(P, pixels=px)
+    assert res.verdict == "axial"
+    with pytest.raises(InputError):
+        detect_camera_type(P, pixels=px[:10])
