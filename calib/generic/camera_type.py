@@ -242,7 +242,7 @@ def _start_rms(points: np.ndarray, cal: GenericCalibration, model: str) -> float
 
 
 #: A start is refined only if its initial RMS is below this factor times the best RMS reached.
-START_RATIO = 3.0
+START_RATIO = 50.0
 
 
 def fit_model(points: np.ndarray, model: str, inits, options: RayBundleOptions) -> GenericCalibration | None:
