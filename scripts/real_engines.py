@@ -10,8 +10,8 @@ SIFT matching on rays and the incremental mapper; colmap-*: SIFT (OpenCV, inside
 COLMAP database as equirectangular pixels of the rays, COLMAP's exhaustive matcher, verification
 on rays, COLMAP's mapper) and the GTSAM refinement (intrinsics with the calibration's prior).
 Per engine: images registered, points, mean track length, observations, RMS angular and
-reprojection error after the refinement, the largest relative-rotation difference against the
-board poses of the calibration, and the wall time. For Fisheye2 the virtual equirectangular
+reprojection error after the refinement, the median and largest relative-rotation difference
+against the board poses of the calibration over the image pairs, and the wall time. For Fisheye2 the virtual equirectangular
 camera's poles are chosen from the calibration's rays (omnisfm.geometry.equirect.
 equirect_for_camera): the share of the visible rays within 30 deg of each camera axis is printed.
 
@@ -69,7 +69,7 @@ def run_set(key: str, engines: list[str]) -> None:
     print(f"Virtual equirectangular camera {eq.width} x {eq.height}; visible rays within 30 deg of the camera's "
           f"x / y / z axis: {share[0]:.3f} / {share[1]:.3f} / {share[2]:.3f}; poles on {axis}\n")
     print("| engine | images registered | points | mean track length | observations | RMS angular error (deg) "
-          "| RMS reprojection error (px) | max rotation difference to the board poses (deg) | wall time (s) |")
+          "| RMS reprojection error (px) | median / max rotation difference to the board poses (deg) | wall time (s) |")
     print("|---|---|---|---|---|---|---|---|---|")
     for label in engines:
         engine, _, extractor = label.partition("+")
@@ -87,7 +87,8 @@ def run_set(key: str, engines: list[str]) -> None:
             continue
         row = recon_row(label, out.final, len(names))
         chk = board_rotation_check(out.final, ic.result.images, IC.board_turn(target))
-        print(f"{row} {chk[3]:.3f} ({chk[0]} images) | {wall:.0f} |" if chk else f"{row} | {wall:.0f} |", flush=True)
+        print(f"{row} {chk[2]:.3f} / {chk[3]:.3f} ({chk[0]} images) | {wall:.0f} |" if chk else f"{row} | {wall:.0f} |",
+              flush=True)
 
 
 def main(argv=None) -> int:

@@ -31,7 +31,8 @@ omnisfm.sfm.incremental.ReconstructResult`, so that the pipeline chains the proj
 
 Resumable: every step reads the database first and does only what is missing (keypoints of images
 not yet written, pairs not yet matched or verified); the mapped model is kept in
-`<workspace>/sparse_<mapper>` and reused by a second run with the same mapper.
+`<workspace>/sparse_<mapper>` and reused by a second run with the same mapper on the same
+database contents (images and verified pairs).
 """
 from __future__ import annotations
 
@@ -272,7 +273,7 @@ def run(options: ColmapOptions, camera: SphereCamera, workspace, *, tracks: Trac
     # 5. mapping
     t0 = time.perf_counter()
     model_dir = ws / f"sparse_{options.mapper.value}"
-    model = _map(db_path, ws, model_dir, options, len(names), progress)
+    model = _map(db_path, ws, model_dir, options, len(names), progress, f"{len(names)} images, {n_verified} pairs")
     timings["mapping_s"] = time.perf_counter() - t0
     if model is None:
         return ReconstructResult(False, f"COLMAP's {options.mapper.value} mapper reconstructed nothing", None)
@@ -396,12 +397,14 @@ def _verify_colmap(db_path, ws: Path, camera, eq: EquirectMap, options: ColmapOp
         return sum(1 for n in db.read_two_view_geometry_num_inliers()[1] if n > 0)
 
 
-def _map(db_path, ws: Path, model_dir: Path, options: ColmapOptions, n_images: int, progress):
+def _map(db_path, ws: Path, model_dir: Path, options: ColmapOptions, n_images: int, progress, inputs: str):
     """The chosen COLMAP mapper with the camera fixed; the largest model (pycolmap.Reconstruction),
-    read back from model_dir when a previous run wrote it."""
+    read back from model_dir when a previous run wrote it from the same database contents
+    (`inputs`, kept in model_dir/inputs.txt)."""
     import pycolmap
 
-    if (model_dir / "images.bin").exists():
+    stamp = model_dir / "inputs.txt"
+    if (model_dir / "images.bin").exists() and stamp.exists() and stamp.read_text() == inputs:
         log.info("reusing the mapped model in %s", model_dir)
         return pycolmap.Reconstruction(str(model_dir))
     out = ws / f"mapper_{options.mapper.value}"
@@ -457,6 +460,7 @@ def _map(db_path, ws: Path, model_dir: Path, options: ColmapOptions, n_images: i
         log.info("COLMAP made %d models; keeping the largest (%d images)", len(models), best.num_reg_images())
     model_dir.mkdir(exist_ok=True)
     best.write(str(model_dir))
+    stamp.write_text(inputs)
     return best
 
 
