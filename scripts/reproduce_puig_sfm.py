@@ -10,7 +10,9 @@ planes for the angles, free points for the point error after the similarity alig
 intrinsics with the covariance of the calibration as a prior), and whether the reported 1-sigma of
 the angles agrees with the observed scatter. The intrinsics are held at the calibration in the
 refinement: the calibration comes from the same two images (of the known target), so taking its
-covariance as a prior would count those observations twice.
+covariance as a prior would count those observations twice; the reported 1-sigma then leaves out
+the calibration's uncertainty, which the bound includes. The pixel noise is not given to the
+pipeline (sigma0 estimated).
 
     python scripts/reproduce_puig_sfm.py [--trials 100] [--noise 1.0] [--distance 0.4] [--baseline 0.15]
     python scripts/reproduce_puig_sfm.py --rendered [--trials 5]   # through rendering + detection
@@ -49,16 +51,15 @@ def run_trial(rng, noise, distance, baseline):
     index = {tuple(p): i for i, p in enumerate(P)}
     track = np.array([index[tuple(p)] for p in corr.points])
     tracks = Tracks(corr.image.copy(), track, corr.pixels.copy(), corr.plane.copy())
-    rec = RC.run(RC.ReconstructOptions(sigma_px=max(noise, 0.1), seed=int(rng.integers(1 << 30))), calib.camera, tracks)
+    rec = RC.run(RC.ReconstructOptions(seed=int(rng.integers(1 << 30))), calib.camera, tracks)  # noise unknown
     if not rec.success:
         return None, rec.message
-    ref = RF.run(RF.RefineOptions(free_intrinsics=(), pixel_sigma=max(noise, 0.1), outlier_threshold_px=None),
-                 rec.reconstruction)
+    ref = RF.run(RF.RefineOptions(intrinsics=RF.IntrinsicsMode.FIXED, outlier_threshold_px=None), rec.reconstruction)
     if not ref.success:
         return None, ref.message
     target = {i: p for i, p in enumerate(P)}
     labels = {i: str(lab) for i, lab in enumerate(L)}
-    meas = M.run(M.MeasureOptions(), ref.reconstruction, target, labels)
+    meas = M.run(M.MeasureOptions(), ref.reconstruction, target, labels, joint=ref.joint)
     ang = {a.planes: a for a in meas.angles}
     errs = [(ang[k].deg - v, ang[k].sigma_deg) for k, v in ANGLES_DEG.items()]
     return {"angle_err": np.array([e for e, _ in errs]), "angle_sigma": np.array([s for _, s in errs]),
