@@ -31,7 +31,9 @@ What is computed, per model (``central``, ``axial``, ``non-central``):
    through the centre) and the refined non-central one (the line meeting its rays best,
    ``axis_from_rays``): planes give no linear axial calibration and a start from the central
    solution alone can stall far from the axial optimum; non-central again from the refined axial
-   one if that fits better. The residuals are so nested: S_central >= S_axial >= S_non-central
+   one if that fits better. Per model at most MAX_STARTS starts are refined, those of lowest
+   initial RMS, and none whose initial RMS exceeds START_RATIO times the best reached. The
+   residuals are so nested: S_central >= S_axial >= S_non-central
    up to the optimiser's tolerance.
    ``ModelEvidence.rss`` is the sum of squared point-to-ray distances (m^2), ``rms`` its RMS.
 
@@ -245,11 +247,17 @@ def _start_rms(points: np.ndarray, cal: GenericCalibration, model: str) -> float
 START_RATIO = 50.0
 
 
-def fit_model(points: np.ndarray, model: str, inits, options: RayBundleOptions) -> GenericCalibration | None:
+#: At most this many starts are refined per model (those of lowest initial RMS).
+MAX_STARTS = 3
+
+
+def fit_model(points: np.ndarray, model: str, inits, options: RayBundleOptions,
+              max_starts: int = MAX_STARTS) -> GenericCalibration | None:
     """Refine ``model`` on points (n, V, 3) from the successful initial calibrations of ``inits``
     (converted with their rays constrained to the model) by the ray bundle adjustment, in order
-    of their initial RMS, skipping those whose initial RMS exceeds START_RATIO times the best RMS
-    reached so far; the result of lowest RMS, or None when no initial calibration is usable."""
+    of their initial RMS, at most ``max_starts`` of them, skipping those whose initial RMS exceeds
+    START_RATIO times the best RMS reached so far; the result of lowest RMS, or None when no
+    initial calibration is usable."""
     starts = []
     for cal in inits:
         if cal is None or not cal.ok:
@@ -260,7 +268,7 @@ def fit_model(points: np.ndarray, model: str, inits, options: RayBundleOptions) 
         except (InputError, np.linalg.LinAlgError, ValueError) as e:  # degenerate start
             log.info("ray bundle (%s): a %s start is unusable: %s", model, cal.kind, e)
     best = None
-    for rms0, _, c in sorted(starts, key=lambda s: (s[0], s[1])):
+    for rms0, _, c in sorted(starts, key=lambda s: (s[0], s[1]))[:max_starts]:
         if best is not None and not rms0 < START_RATIO * best.rms_distance:
             continue
         try:
@@ -403,7 +411,9 @@ def _refine_models(P, linear, ba, up_to: str, extra=()) -> dict:
     refined["axial"] = fit_model(P, "axial", [linear["axial"][0], refined["central"], nc,
                                               linear["non-central"][0]] + extra, ba)
     if refined["axial"] is not None and (nc is None or nc.rms_distance > refined["axial"].rms_distance):
-        refined["non-central"] = fit_model(P, "non-central", [nc, refined["axial"]], ba)
+        again = fit_model(P, "non-central", [refined["axial"]], ba)
+        if again is not None and (nc is None or again.rms_distance < nc.rms_distance):
+            refined["non-central"] = again
     return refined
 
 
