@@ -32,7 +32,12 @@ observation_manager), on unit rays over the full field of view:
    image and all agree with the merged position become one);
 8. global bundle adjustment when the number of registered images or of points has grown by
    `global_ba_ratio` since the last one, and at the end, with re-triangulation of the tracks that
-   failed before, filtering and completion after it.
+   failed before, filtering and completion after it;
+9. rigs (`run(..., rigs=, image_frame=)`): the images of one frame register together
+   (cam_from_world = cam_from_rig o rig_from_world), every adjustment keeps their relative poses
+   (omnisfm.bundle.rig), a known cam_from_rig fixes the scale (metric initial pair from a frame),
+   one to be refined is estimated from the frames after a global adjustment and re-estimated after
+   each; the Reconstruction then holds rigs and frames (omnisfm.io.reconstruction).
 
 Cost: observations are indexed per image and per track (CSR arrays), candidate lists are handled
 with vectorised numpy; each registration touches only the observations of its image's tracks and
