@@ -6,7 +6,7 @@ ocamcalib_miniomni (catadioptric) and urban_fisheye2 (fisheye): the camera is ca
 images in which the checkerboard is found (as scripts/real_reconstruction.py: sphere model,
 radial-tangential distortion), the scene mask found as there (MiniOmni: omnisfm.sfm.masks.
 scene_mask; Fisheye2: the image circle), then every image goes through each engine (native:
-SIFT matching on rays and the incremental mapper; colmap-*: SIFT (OpenCV, inside the mask) in the
+SIFT matching on rays and the incremental mapper; colmap-*: SIFT (COLMAP's, inside the mask) in the
 COLMAP database as equirectangular pixels of the rays, COLMAP's exhaustive matcher, verification
 on rays, COLMAP's mapper) and the GTSAM refinement (intrinsics with the calibration's prior).
 Per engine: images registered, points, mean track length, observations, RMS angular and
@@ -16,9 +16,9 @@ camera's poles are chosen from the calibration's rays (omnisfm.geometry.equirect
 equirect_for_camera): the share of the visible rays within 30 deg of each camera axis is printed.
 
     python scripts/real_engines.py [--sets miniomni,fisheye2]
-                                   [--engines native,colmap-incremental,colmap-global,colmap-incremental+colmap]
+                                   [--engines native,colmap-incremental,colmap-global,colmap-incremental+opencv]
 
-(ENGINE+colmap: the same engine with COLMAP's SIFT, pycolmap.Sift, instead of OpenCV's.)
+(ENGINE+opencv: the same engine with OpenCV's SIFT instead of COLMAP's, pycolmap.FeatureExtractor.)
 
 Wall times on the shared machine (2 cores) under load.
 """
@@ -75,7 +75,7 @@ def run_set(key: str, engines: list[str]) -> None:
         engine, _, extractor = label.partition("+")
         opts = P.PipelineOptions(engine=P.Engine(engine), mask=P.MaskMode.GIVEN if mask is not None else P.MaskMode.NONE,
                                  refine=RF.RefineOptions(),
-                                 colmap=CE.ColmapOptions(extractor=CE.Extractor(extractor or "opencv")))
+                                 colmap=CE.ColmapOptions(extractor=CE.Extractor(extractor or "colmap")))
         with tempfile.TemporaryDirectory(prefix=f"real-{key}-") as ws:
             t0 = time.perf_counter()
             out = P.run(opts, P.PipelineInputs(camera=cam, camera_covariance=ic.result.intrinsics_covariance(),
@@ -94,8 +94,8 @@ def run_set(key: str, engines: list[str]) -> None:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--sets", default="miniomni,fisheye2")
-    ap.add_argument("--engines", default="native,colmap-incremental,colmap-global,colmap-incremental+colmap",
-                    help="comma separated; ENGINE+colmap: COLMAP's SIFT instead of OpenCV's")
+    ap.add_argument("--engines", default="native,colmap-incremental,colmap-global,colmap-incremental+opencv",
+                    help="comma separated; ENGINE+opencv: OpenCV's SIFT instead of COLMAP's")
     args = ap.parse_args(argv)
     import pycolmap
 

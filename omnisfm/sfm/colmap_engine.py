@@ -9,8 +9,9 @@ omnisfm.sfm.incremental.ReconstructResult`, so that the pipeline chains the proj
    equirectangular camera (omnisfm.geometry.equirect) whose poles lie where the camera sees
    least. The original pixels stay in the sidecar.
 2. Keypoints: with tracks, one keypoint per observation; with images, SIFT inside the scene mask
-   of the original omnidirectional image: OpenCV's (omnisfm.sfm.features.detect_features, the
-   default) or COLMAP's (Extractor.COLMAP), descriptors in COLMAP's RootSIFT uint8 form.
+   of the original omnidirectional image: COLMAP's (pycolmap.FeatureExtractor, the default) or OpenCV's
+   (Extractor.OPENCV: omnisfm.sfm.features.detect_features), descriptors in COLMAP's RootSIFT
+   uint8 form.
 3. Matches: with tracks, the pairs sharing enough tracks; with images, COLMAP's matchers on the stored
    descriptors (exhaustive for small sets, sequential for video; COLMAP's loop detection and
    vocabulary-tree matcher need a vocabulary file, which is not available offline, so they are
@@ -72,8 +73,9 @@ class Mapper(enum.Enum):
 
 
 class Extractor(enum.Enum):
-    """SIFT in the original images: OpenCV's (omnisfm.sfm.features.detect_features, as the native
-    engine) or COLMAP's (pycolmap.Sift, on the CPU)."""
+    """SIFT in the original images: COLMAP's (pycolmap.FeatureExtractor, on the CPU; the default: more points
+    and observations on the real sets, scripts/real_engines.py) or OpenCV's
+    (omnisfm.sfm.features.detect_features, as the native engine)."""
     OPENCV = "opencv"
     COLMAP = "colmap"
 
@@ -101,7 +103,7 @@ class ColmapOptions:
     mapper: Mapper = Mapper.INCREMENTAL
     matcher: Matcher = Matcher.AUTO
     verification: Verification = Verification.COLMAP
-    extractor: Extractor = Extractor.OPENCV
+    extractor: Extractor = Extractor.COLMAP
     exhaustive_max_images: int = 30  # AUTO: exhaustive up to this many images, else sequential
     sequential_overlap: int = 10
     features: FeatureOptions = FeatureOptions()
@@ -145,7 +147,7 @@ def _keypoints_from_image(camera, image, mask, options: FeatureOptions, extracto
 
 
 def _colmap_sift(camera, image, mask, options: FeatureOptions):
-    """COLMAP's SIFT (pycolmap.Sift, CPU) of the grey image, keypoints inside the mask; COLMAP's
+    """COLMAP's SIFT (pycolmap.FeatureExtractor, CPU) of the grey image, keypoints inside the mask; COLMAP's
     pixel origin is the corner of the top-left pixel, the project's its centre (-0.5)."""
     import cv2
     import pycolmap
@@ -154,13 +156,14 @@ def _colmap_sift(camera, image, mask, options: FeatureOptions):
     fo = pycolmap.FeatureExtractionOptions()
     fo.sift.max_num_features = options.max_features
     fo.num_threads = 1
-    kps, desc = pycolmap.Sift(fo, pycolmap.Device.cpu).extract(np.ascontiguousarray(grey, dtype=np.uint8))
-    px = np.asarray(kps, float)[:, :2] - 0.5
+    kps, desc = pycolmap.FeatureExtractor.create(fo, pycolmap.Device.cpu).extract_from_uint8_array(
+        np.ascontiguousarray(grey, dtype=np.uint8))
+    px = np.asarray(pycolmap.keypoints_to_matrix(kps), float).reshape(-1, 4)[:, :2] - 0.5
     rays, ok = lift_pixels(camera, px, mask)
     iu = np.clip(np.rint(px[ok, 0]).astype(int), 0, grey.shape[1] - 1)
     iv = np.clip(np.rint(px[ok, 1]).astype(int), 0, grey.shape[0] - 1)
     col = np.repeat(grey[iv, iu][:, None], 3, axis=1) if image.ndim == 2 else image[iv, iu][:, ::-1]
-    d = np.clip(np.rint(np.asarray(desc, float)[ok] * 512.0), 0, 255).astype(np.uint8)  # L1-root unit vectors
+    d = np.asarray(desc.data, dtype=np.uint8).reshape(-1, 128)[ok]  # COLMAP's own RootSIFT uint8
     return DB.ImageKeypoints(px[ok], col.astype(np.uint8), np.full(int(ok.sum()), -1, dtype=int)), rays[ok], d
 
 
