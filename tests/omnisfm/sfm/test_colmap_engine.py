@@ -117,3 +117,12 @@ def test_rendered_sequence_end_to_end_through_cli(tmp_path):
     assert main(args) == 0  # resumes from the workspace
     again = recon_io.read(tmp_path / "rec")
     assert set(again.images) == set(poses) and len(again.track_ids) == pytest.approx(len(rec.track_ids), rel=0.02)
+
+
+def test_engine_choice_by_number_of_images():
+    from omnisfm.sfm.pipeline import COLMAP_GLOBAL_FROM, Engine, colmap_mapper
+
+    assert colmap_mapper(Engine.NATIVE, 10 ** 6) is None
+    assert colmap_mapper(Engine.COLMAP, COLMAP_GLOBAL_FROM - 1) is CE.Mapper.INCREMENTAL
+    assert colmap_mapper(Engine.COLMAP, COLMAP_GLOBAL_FROM) is CE.Mapper.GLOBAL
+    assert colmap_mapper(Engine.COLMAP_HIERARCHICAL, 5) is CE.Mapper.HIERARCHICAL
