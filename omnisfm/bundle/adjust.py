@@ -190,17 +190,24 @@ def run(options: BundleOptions, problem: BundleProblem,
     images are not variables), e.g. the rig constraints of omnisfm.bundle.rig;
     constraints_fix_scale: they fix the scale (a metric rig), so no scale-gauge factor is added.
 
-    With intrinsics priors and the noise not known (BundleOptions.sigma_known False), the problem
-    is refined again from the result with pixel_sigma multiplied by the estimated sigma0 until
-    sigma0 is within sigma_tolerance of 1 (sigma_rounds at most), so that the prior is weighed
-    against the observations at their estimated noise; the result's cost history, iteration
-    count and warnings cover every round, its initial cost and RMS are those of the first."""
+    With intrinsics priors, or an outlier threshold that follows the noise
+    (BundleOptions.outlier_follows_sigma), and the noise not known (sigma_known False), the problem
+    is refined again from the result with pixel_sigma (and the outlier threshold) multiplied by the
+    estimated sigma0 until sigma0 is within sigma_tolerance of 1 (sigma_rounds at most), so that
+    the prior is weighed against the observations at their estimated noise and the threshold stays
+    at the same number of sigmas (observations removed before come back); the result's cost
+    history, iteration count and warnings cover every round, its initial cost and RMS are those of
+    the first."""
     res = _run(options, problem, progress, None, constraints, constraints_fix_scale)
     rounds = 0
-    while (options.intrinsics_priors and not options.sigma_known and res.success and np.isfinite(res.sigma0)
-           and abs(res.sigma0 - 1.0) > options.sigma_tolerance and rounds < options.sigma_rounds):
+    follow = options.outlier_threshold_px is not None and options.outlier_follows_sigma
+    while ((options.intrinsics_priors or follow) and not options.sigma_known and res.success
+           and np.isfinite(res.sigma0) and abs(res.sigma0 - 1.0) > options.sigma_tolerance
+           and rounds < options.sigma_rounds):
         rounds += 1
-        options = replace(options, pixel_sigma=res.pixel_sigma * res.sigma0)
+        thr = options.outlier_threshold_px
+        options = replace(options, pixel_sigma=res.pixel_sigma * res.sigma0,
+                          outlier_threshold_px=thr * res.sigma0 if follow else thr)
         logger.info("sigma0 %.3f: refining again with pixel_sigma %.4g px", res.sigma0, options.pixel_sigma)
         again = _run(options, replace(problem, cameras=res.cameras, poses=res.poses,
                                       points_in_world=res.points_in_world), progress, None, constraints,

@@ -77,7 +77,9 @@ class BundleOptions:
     optimizer, linear_solver: see omnisfm.bundle.optimise.
     max_iterations, relative_tolerance: stop when (F_prev - F) / F_prev < relative_tolerance.
     outlier_threshold_px: after convergence drop observations with |r_k| above it and refine again
-        (outlier_rounds times at most); None disables.
+        (outlier_rounds times at most); None disables. It is set for the a-priori pixel_sigma and,
+        with outlier_follows_sigma and the noise not known, follows the estimated noise (scaled
+        by sigma0 with pixel_sigma, see adjust.run).
     detect_undetermined: hold intrinsics whose information, after marginalising poses, points and
         the intrinsics kept free, is below undetermined_tolerance times their information with
         everything else known (pivoted Cholesky of the normalised marginal information).
@@ -109,6 +111,7 @@ class BundleOptions:
     diagonal_damping: bool = True
     lambda_initial: float = 1e-5
     outlier_threshold_px: float | None = None
+    outlier_follows_sigma: bool = True
     outlier_rounds: int = 1
     detect_undetermined: bool = True
     undetermined_tolerance: float = 1e-6
