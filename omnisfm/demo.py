@@ -41,6 +41,8 @@ class DemoOptions:
 
 @dataclass(frozen=True)
 class CameraCase:
+    """One camera of the demo: its true model, the distortion model the calibration estimates, and
+    the mirror and blind-spot radii (px) of a catadioptric image, None for a fisheye."""
     name: str
     camera: SphereCamera
     distortion: C.Distortion
