@@ -16,8 +16,9 @@ from calib.detect import (
 from calib.targets.definitions import load_target
 from calib.sim.render import render, trace, visible_markers
 from calib.sim.three_planes import camera_pose, look_at
+from calib.io.manifest import data_root
 
-DATASETS = Path(__file__).resolve().parents[2].parent / "shared" / "datasets"
+DATASETS = data_root()
 CATA = SphereCamera(width=1000, height=1000, xi=0.9, fx=300, fy=300, cx=500, cy=500, k1=-0.05, k2=0.01,
                     p1=0.001, p2=-0.001, tilt_x=0.01)
 MIRROR, BLIND = 480.0, 60.0
