@@ -18,7 +18,8 @@ images). Per engine and size: registered images, points, trajectory RMS after a 
 alignment to the truth (metres, and as a ratio to the native engine's where both ran), wall
 time of the reconstruction stage (features, matching, verification, mapping) and, with
 --refine, of the GTSAM refinement; then the growth exponent of each engine's wall time over the
-sizes (least-squares slope of log time against log images).
+sizes (least-squares slope of log time against log images), also of the process's CPU time
+(all threads), which depends less on the machine's load than the wall time.
 
     python3 scripts/bench_engines.py [--sizes 50 400 1000 2000] [--engines ...] [--native-max 400]
                                      [--rendered 60] [--refine] [--refine-max N] [--verification colmap|rays]
@@ -68,7 +69,7 @@ def run_engine(engine: str, camera, poses, *, tracks=None, images=None, mask=Non
                              colmap=CE.ColmapOptions(verification=verification))
     ws = workdir / engine
     shutil.rmtree(ws, ignore_errors=True)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     stage_s = [None]
 
     def progress(stage, done, total):  # the reconstruction stage ends where the refinement starts
@@ -78,8 +79,9 @@ def run_engine(engine: str, camera, poses, *, tracks=None, images=None, mask=Non
     out = P.run(opts, P.PipelineInputs(camera=camera, tracks=tracks, images=images, mask=mask,
                                        workspace=None if engine == "native" else str(ws)), progress=progress)
     total = time.perf_counter() - t0
+    cpu = time.process_time() - c0  # this process's CPU time, all threads: less sensitive to the machine's load
     rec = out.reconstruction.reconstruction if out.reconstruction is not None else None
-    row = {"engine": engine, "ok": out.success, "message": out.message[:90],
+    row = {"engine": engine, "ok": out.success, "message": out.message[:90], "cpu_s": cpu,
            "time_s": stage_s[0] if (refine and stage_s[0] is not None) else total,
            "refine_s": total - stage_s[0] if (refine and stage_s[0] is not None) else None,
            "registered": len(rec.images) if rec is not None else 0,
@@ -135,7 +137,8 @@ def print_rows(rows, n_images):
             if native is not None and r is not native and native["rms_refined_m"]:
                 extra += f" ({r['rms_refined_m'] / native['rms_refined_m']:.2f}x native refined)"
         print(f"  {r['engine']:20s} registered {r['registered']:5d}/{n_images:<5d} points {r['points']:7d} "
-              f"trajectory RMS {r['rms_m'] * 1e3:8.2f} mm {ratio:>14s}  time {r['time_s']:8.1f} s{extra}"
+              f"trajectory RMS {r['rms_m'] * 1e3:8.2f} mm {ratio:>14s}  time {r['time_s']:8.1f} s "
+              f"(CPU {r['cpu_s']:8.1f} s){extra}"
               + ("" if r["ok"] else f"  FAILED: {r['message']}"), flush=True)
 
 
@@ -176,14 +179,15 @@ def main(argv=None) -> int:
                 rows.append(run_engine(e, cam, scene.poses, tracks=tracks, refine=args.refine and n <= args.refine_max,
                                        verification=verification, workdir=workdir))
                 if rows[-1]["ok"]:
-                    times.setdefault(e, []).append((n, rows[-1]["time_s"]))
+                    times.setdefault(e, []).append((n, rows[-1]["time_s"], rows[-1]["cpu_s"]))
             print_rows(rows, n)
-        print("growth exponent of the wall time (slope of log time against log images):")
+        print("growth exponent (slope of log time against log images) of the wall time and of the CPU time:")
         for e, pts in times.items():
             if len(pts) >= 2:
-                x, y = np.log([p[0] for p in pts]), np.log([p[1] for p in pts])
-                slope = np.polyfit(x, y, 1)[0]
-                print(f"  {e:20s} {slope:.2f} over {', '.join(str(p[0]) for p in pts)} images"
+                x = np.log([p[0] for p in pts])
+                wall = np.polyfit(x, np.log([p[1] for p in pts]), 1)[0]
+                cpu = np.polyfit(x, np.log([p[2] for p in pts]), 1)[0]
+                print(f"  {e:20s} wall {wall:.2f}, CPU {cpu:.2f} over {', '.join(str(p[0]) for p in pts)} images"
                       + ("  (goal <= 1.2)" if e != "native" else ""))
         if args.rendered:
             from calib.camera.sphere import SphereCamera
