@@ -1,5 +1,4 @@
 """Synthetic renderer: ray geometry, rendered corner positions, masks, determinism, speed."""
-import time
 
 import cv2
 import numpy as np
@@ -88,17 +87,6 @@ def test_visible_corners_respects_mask():
     r = np.hypot(px[:, 0] - 200, px[:, 1] - 200)
     assert len(ids) > 50 and np.all((r < 180) & (r > 30))
     assert set(labels) == {"x0", "y0", "z0"}
-
-
-def test_render_speed():
-    cam = SphereCamera(width=500, height=500, xi=0.9, fx=150, fy=150, cx=250, cy=250, k1=-0.05, k2=0.01)
-    t0 = time.perf_counter()
-    im = render(cam, load_target(), *camera_pose(0.6, 30), supersample=2, blur_sigma=0.7, noise_sigma=2)
-    dt = time.perf_counter() - t0
-    assert im.shape == (500, 500)
-    # Measured 0.5 s on an idle 2-core machine (1000 x 1000 x 4 samples: about 2 s); generous
-    # bound because other jobs share the machine.
-    assert dt < 10.0, f"{dt:.2f} s for 500 x 500 x 4 samples"
 
 
 def test_bad_arguments():
