@@ -175,6 +175,9 @@ def decompose_pcata(P_cata: np.ndarray, width: int, height: int) -> Decompositio
     M = M / M[5, 5]
     cx, cy = M[3, 5], M[4, 5]
     ax, ay = M[3, 3] - cx * cx, M[4, 4] - cy * cy
+    if not (np.isfinite(ax) and np.isfinite(ay) and ax > 0 and ay > 0):  # f^2 / (2 w) for a valid P_cata
+        raise ValueError(f"P_cata does not decompose (M44 - cx^2 = {ax:.3g} and M55 - cy^2 = {ay:.3g} must be "
+                         "positive): a view too noisy or too degenerate for the linear method")
     xi2_x = (M[0, 5] - cx * cx) / (-2 * ax)
     xi2_y = (M[2, 5] - cy * cy) / (-2 * ay)
     xi = float(np.sqrt(np.clip(0.5 * (xi2_x + xi2_y), 0.0, None)))
