@@ -475,8 +475,6 @@ def reconstruct(calib_path, rig_path, tracks_path, images_dir, out_dir, sigma_px
                                              mask=mask, workspace=workspace),
                    progress=progress)
     _end_progress(progress)
-    if result.mask_description and images is not None:
-        log.info("mask: %s", result.mask_description)
     if not result.success:
         _fail(result.message)
     rec = result.reconstruction.reconstruction
