@@ -169,6 +169,25 @@ class Reconstruction:
             out[name] = (float(np.degrees(ang)), float(np.linalg.norm(t - im.t_cam_from_world)))
         return out
 
+    def with_consistent_frames(self) -> "Reconstruction":
+        """A copy in which every frame's rig_from_world is its reference camera's image's (else its
+        first image's) cam_from_world composed with (cam_from_rig)^-1, and every image of the
+        frame has cam_from_world = cam_from_rig o rig_from_world (rig_residuals then zero)."""
+        from dataclasses import replace
+
+        images, frames = dict(self.images), {}
+        for fid, fr in self.frames.items():
+            rig = self.rigs[fr.rig]
+            c = rig.ref_camera if rig.ref_camera in fr.images else next(iter(fr.images))
+            im, rc = self.images[fr.images[c]], rig.cameras[c]
+            R = rc.R_cam_from_rig.T @ im.R_cam_from_world
+            t = rc.R_cam_from_rig.T @ (im.t_cam_from_world - rc.t_cam_from_rig)
+            frames[fid] = Frame(fr.rig, R, t, dict(fr.images))
+            for cc, name in fr.images.items():
+                Rc, tc = compose(rig.cameras[cc].R_cam_from_rig, rig.cameras[cc].t_cam_from_rig, R, t)
+                images[name] = ImagePose(cc, Rc, tc, fid)
+        return replace(self, images=images, frames=frames)
+
     @property
     def n_obs(self) -> np.ndarray:
         """Observations per point, (P,)."""

@@ -4,7 +4,8 @@ One folder (the workspace) holds:
 
     database.db     COLMAP's SQLite database: one EQUIRECTANGULAR camera per calibration
                     (params [W, H]; see omnisfm.geometry.equirect), a trivial rig and one frame
-                    per image, images, keypoints as the equirectangular pixels of the
+                    per image (or, with the project's rigs, the rigs and frames of
+                    :func:`write_rigs`), images, keypoints as the equirectangular pixels of the
                     observations' unit rays (float32), SIFT descriptors (uint8) when features
                     come from images, matches and two-view geometries
     keypoints.npz   the project's side of every keypoint, in the database's keypoint order:
@@ -28,7 +29,7 @@ from calib.io.atomic import atomic_write_bytes
 from omnisfm.geometry.equirect import EquirectMap
 
 __all__ = ["DB_NAME", "SIDECAR_NAME", "ImageKeypoints", "TwoView", "DatabaseContents", "open_database",
-           "write_camera", "write_image", "write_two_view", "read_database", "write_sidecar", "read_sidecar",
+           "write_camera", "write_image", "write_rigs", "write_two_view", "read_database", "write_sidecar", "read_sidecar",
            "rootsift_uint8"]
 
 DB_NAME = "database.db"
@@ -116,6 +117,42 @@ def write_image(db, name: str, camera_id: int, eq_pixels: np.ndarray, descriptor
         db.write_descriptors(image_id, pycolmap.FeatureDescriptors(
             pycolmap.FeatureExtractorType.SIFT, np.ascontiguousarray(descriptors, dtype=np.uint8)))
     return image_id
+
+
+def write_rigs(db, rigs: list[tuple[int, list[tuple[int, tuple[np.ndarray, np.ndarray] | None]]]],
+               frames: list[tuple[int, list[tuple[int, int]]]]) -> list[int]:
+    """Replace the database's rigs and frames: `rigs` [(reference camera id, [(camera id,
+    sensor_from_rig (R (3, 3), t (3,)) or None when unknown), ...]), ...], every camera of the
+    database in exactly one rig; `frames` [(index into rigs, [(camera id, image id), ...]), ...],
+    every image in exactly one frame (its frame_id updated). Returns the frames' ids, in order."""
+    import pycolmap
+
+    def sensor(cid):
+        return pycolmap.sensor_t(pycolmap.SensorType.CAMERA, int(cid))
+
+    db.clear_frames()
+    db.clear_rigs()
+    rig_ids = []
+    for ref, others in rigs:
+        rig = pycolmap.Rig()
+        rig.add_ref_sensor(sensor(ref))
+        for cid, pose in others:
+            rig.add_sensor(sensor(cid), None if pose is None else
+                           pycolmap.Rigid3d(pycolmap.Rotation3d(np.asarray(pose[0], float)), np.asarray(pose[1], float)))
+        rig_ids.append(db.write_rig(rig))
+    frame_ids = []
+    for r, members in frames:
+        frame = pycolmap.Frame()
+        frame.rig_id = rig_ids[r]
+        for cid, image_id in members:
+            frame.add_data_id(pycolmap.data_t(sensor(cid), int(image_id)))
+        fid = db.write_frame(frame)
+        for _, image_id in members:
+            image = db.read_image(int(image_id))
+            image.frame_id = fid
+            db.update_image(image)
+        frame_ids.append(fid)
+    return frame_ids
 
 
 def write_two_view(db, id1: int, id2: int, inliers: np.ndarray, R: np.ndarray, t: np.ndarray) -> None:

@@ -1,7 +1,7 @@
 """The COLMAP engine: a reconstruction stage that runs COLMAP's mappers on unit rays.
 
-`run(options, camera, workspace, tracks=... | images=..., mask=None, progress=None) ->
-omnisfm.sfm.incremental.ReconstructResult`, so that the pipeline chains the project's refinement
+`run(options, camera, workspace, tracks=... | images=..., mask=None, progress=None, image_camera=None,
+rigs=None, image_frame=None) -> omnisfm.sfm.incremental.ReconstructResult`, so that the pipeline chains the project's refinement
 (omnisfm.sfm.refine, the true sphere model) after it exactly as after the native mapper.
 
 1. The bridge: every observation is lifted to its unit ray by the sphere model and stored in the
@@ -30,6 +30,17 @@ omnisfm.sfm.incremental.ReconstructResult`, so that the pipeline chains the proj
    to and keeps only that track's observations (COLMAP may merge tracks through an accepted
    outlier match).
 
+6. Several cameras and rigs: one virtual camera per sphere camera, each with its own pole
+   rotation; the project's rigs become COLMAP rigs (the reference sensor the rig's reference
+   camera's virtual camera, sensor_from_rig the pole rotations composed with cam_from_rig:
+   _RigLayout) and the images of one instant COLMAP frames, as COLMAP's rig support and its
+   panorama pipeline (pycolmap/panorama.py) set them up. A known cam_from_rig is held by the
+   mapper; when one is to be estimated (rig file `refine: true`), COLMAP's own workflow for
+   unknown rig poses is followed: a first run with every camera in a rig of its own, cam_from_rig
+   the mean over the frames of that model, then the run with the rigs and sensor_from_rig refined
+   (every rig's, with COLMAP's options). The Reconstruction then holds the rigs and frames as the
+   native mapper writes them (omnisfm.io.reconstruction).
+
 Resumable: every step reads the database first and does only what is missing (keypoints of images
 not yet written, pairs not yet matched or verified); the mapped model is kept in
 `<workspace>/sparse_<mapper>` and reused by a second run with the same mapper on the same
@@ -47,12 +58,13 @@ from typing import Callable
 import numpy as np
 
 from calib.camera.rays import lift_pixels, ray_covariances
+from calib.camera.so3 import project_to_rotation
 from calib.camera.sphere import SphereCamera
 from calib.errors import InputError
 from omnisfm.geometry.equirect import EquirectMap, equirect_for_camera
 from omnisfm.geometry.ransac import RansacOptions
 from omnisfm.geometry.relative_pose import RelativePoseOptions, estimate_relative_pose
-from omnisfm.io.reconstruction import ImagePose, Reconstruction
+from omnisfm.io.reconstruction import Frame, ImagePose, Reconstruction, Rig, RigCamera
 from omnisfm.sfm import colmap_db as DB
 from omnisfm.sfm.features import FeatureOptions, detect_features
 from omnisfm.sfm.incremental import ReconstructResult
@@ -124,13 +136,22 @@ def _sigma_rad(camera: SphereCamera, sigma_px: float) -> float:
     return (1.0 + camera.xi) * sigma_px / (0.5 * (camera.fx + camera.fy))
 
 
+def _threshold_deg(cameras: dict[int, SphereCamera], options: ColmapOptions) -> float:
+    """The verification's angular threshold: given, or 3 sigma (the largest over the cameras)."""
+    if options.max_angular_error_deg is not None:
+        return float(options.max_angular_error_deg)
+    return float(np.degrees(3 * max(_sigma_rad(c, options.sigma_px) for c in cameras.values())))
+
+
 # -- 1-2: images and keypoints ---------------------------------------------------------------
 
-def _keypoints_from_tracks(camera, tracks: Tracks, mask) -> dict[str, tuple[DB.ImageKeypoints, np.ndarray, None]]:
+def _keypoints_from_tracks(cameras, image_camera, tracks: Tracks,
+                           masks) -> dict[str, tuple[DB.ImageKeypoints, np.ndarray, None]]:
     out = {}
     for name in tracks.image_names():
         sel = np.flatnonzero(tracks.image == name)
-        rays, ok = lift_pixels(camera, tracks.pixels[sel], mask)
+        c = image_camera[name]
+        rays, ok = lift_pixels(cameras[c], tracks.pixels[sel], masks.get(c))
         sel = sel[ok]
         cols = (tracks.colors[sel] if tracks.colors is not None else np.full((len(sel), 3), 160)).astype(np.uint8)
         out[name] = (DB.ImageKeypoints(tracks.pixels[sel], cols, tracks.track[sel].astype(int)), rays[ok], None)
@@ -195,12 +216,19 @@ def _matcher(options: ColmapOptions, n_images: int) -> Matcher:
 
 # -- the stage ---------------------------------------------------------------------------------
 
-def run(options: ColmapOptions, camera: SphereCamera, workspace, *, tracks: Tracks | None = None,
-        images: dict[str, np.ndarray] | None = None, mask: np.ndarray | None = None,
-        progress: Progress | None = None) -> ReconstructResult:
+def run(options: ColmapOptions, camera: SphereCamera | dict[int, SphereCamera], workspace, *,
+        tracks: Tracks | None = None, images: dict[str, np.ndarray] | None = None,
+        mask: np.ndarray | dict[int, np.ndarray] | None = None, progress: Progress | None = None,
+        image_camera: dict[str, int] | None = None, rigs: dict[int, Rig] | None = None,
+        image_frame: dict[str, str] | None = None) -> ReconstructResult:
     """Features -> database -> matches -> verification on rays -> COLMAP mapper -> Reconstruction
     (see the module docstring). progress(stage, done, total) with stage "features", "matching",
-    "verification", "mapping"."""
+    "verification", "mapping".
+
+    camera: one SphereCamera for every image, or {camera id: SphereCamera} with image_camera
+    {image: camera id}; mask: one (H, W) bool for every camera or {camera id: mask}. rigs {rig id:
+    omnisfm.io.reconstruction.Rig} over those camera ids and image_frame {image: frame id}: the
+    images of one frame are one COLMAP frame of the rig (module docstring, 6)."""
     import pycolmap
 
     if (tracks is None) == (images is None):
@@ -209,8 +237,21 @@ def run(options: ColmapOptions, camera: SphereCamera, workspace, *, tracks: Trac
     ws.mkdir(parents=True, exist_ok=True)
     db_path, side_path = ws / DB.DB_NAME, ws / DB.SIDECAR_NAME
     timings: dict[str, float] = {}
-    eq, pole_share = equirect_for_camera(camera, mask)
+    cameras = dict(camera) if isinstance(camera, dict) else {0: camera}
+    cam_ids = sorted(cameras)
     names = tracks.image_names() if tracks is not None else list(images)
+    if image_camera is None:
+        if len(cameras) != 1:
+            raise InputError("several cameras need image_camera (image -> camera id)")
+        image_camera = {n: cam_ids[0] for n in names}
+    unknown = [n for n in names if image_camera.get(n) not in cameras]
+    if unknown:
+        raise InputError(f"image {unknown[0]} has no camera among {cam_ids}")
+    masks = dict(mask) if isinstance(mask, dict) else {c: mask for c in cam_ids}
+    eqs, pole_share = {}, {}
+    for c in cam_ids:
+        eqs[c], pole_share[c] = equirect_for_camera(cameras[c], masks.get(c))
+    layout = _RigLayout(rigs, cameras, image_camera, image_frame, names) if rigs else None
     if len(names) < 2:
         return ReconstructResult(False, f"need at least two images, got {len(names)}", None)
     matcher = _matcher(options, len(names)) if (images is not None or options.matcher is not Matcher.AUTO) \
@@ -221,30 +262,32 @@ def run(options: ColmapOptions, camera: SphereCamera, workspace, *, tracks: Trac
     sidecar = DB.read_sidecar(side_path)
     rays: dict[str, np.ndarray] = {}
     with DB.open_database(db_path) as db:
-        cams = db.read_all_cameras()
+        cams = sorted(db.read_all_cameras(), key=lambda cc: cc.camera_id)
         if cams:
-            c = cams[0]
-            if (c.model.name, c.width, c.height) != ("EQUIRECTANGULAR", eq.width, eq.height):
-                raise InputError(f"{db_path} was made for another camera ({c.model.name} {c.width} x {c.height}); "
-                                 "use another workspace")
-            cid = c.camera_id
+            want = [("EQUIRECTANGULAR", eqs[c].width, eqs[c].height) for c in cam_ids]
+            have = [(cc.model.name, cc.width, cc.height) for cc in cams]
+            if have != want:
+                got = ", ".join(f"{m} {w} x {h}" for m, w, h in have)
+                raise InputError(f"{db_path} was made for other cameras ({got}); use another workspace")
+            colmap_cam = {c: cc.camera_id for c, cc in zip(cam_ids, cams)}
         else:
-            cid = DB.write_camera(db, eq)
+            colmap_cam = {c: DB.write_camera(db, eqs[c]) for c in cam_ids}
         present = {im.name: im.image_id for im in db.read_all_images()}
-        from_tracks = _keypoints_from_tracks(camera, tracks, mask) if tracks is not None else None
+        from_tracks = _keypoints_from_tracks(cameras, image_camera, tracks, masks) if tracks is not None else None
         for k, name in enumerate(names):
+            c = image_camera[name]
             if name in present and name in sidecar:
                 kp = sidecar[name]
-                r, ok = lift_pixels(camera, kp.pixels, None)
+                r, ok = lift_pixels(cameras[c], kp.pixels, None)
                 rays[name] = r
             else:
                 if name in present:
                     raise InputError(f"{db_path} holds image {name} but {side_path} does not; use a fresh workspace")
                 kp, r, desc = (from_tracks[name] if from_tracks is not None
-                               else _keypoints_from_image(camera, images[name], mask, options.features,
+                               else _keypoints_from_image(cameras[c], images[name], masks.get(c), options.features,
                                                           options.extractor))
-                present[name] = DB.write_image(db, name, cid, eq.pixels_from_rays(r) if len(r) else np.zeros((0, 2)),
-                                               desc)
+                present[name] = DB.write_image(db, name, colmap_cam[c],
+                                               eqs[c].pixels_from_rays(r) if len(r) else np.zeros((0, 2)), desc)
                 sidecar[name] = kp
                 rays[name] = r
             if progress:
@@ -266,35 +309,202 @@ def run(options: ColmapOptions, camera: SphereCamera, workspace, *, tracks: Trac
     # 4. verification on rays
     t0 = time.perf_counter()
     if options.verification is Verification.COLMAP:
-        n_verified = _verify_colmap(db_path, ws, camera, eq, options)
+        n_verified = _verify_colmap(db_path, ws, cameras, eqs, options)
     else:
-        n_verified = _verify(db_path, camera, eq, names, ids, rays, options, progress)
+        n_verified = _verify(db_path, cameras, eqs, image_camera, names, ids, rays, options, progress)
     timings["verification_s"] = time.perf_counter() - t0
     if n_verified == 0:
         return ReconstructResult(False, "no image pair has enough verified matches", None)
 
-    # 5. mapping
+    # 5. mapping (6. with rigs: COLMAP's rigs and frames; unknown cam_from_rig from a first run without them)
     t0 = time.perf_counter()
     model_dir = ws / f"sparse_{options.mapper.value}"
-    model = _map(db_path, ws, model_dir, options, len(names), progress, f"{len(names)} images, {n_verified} pairs")
+    inputs = f"{len(names)} images, {n_verified} pairs"
+    convert = dict(cameras=cameras, eqs=eqs, sidecar=sidecar, colmap_cam=colmap_cam)
+    if layout is not None:
+        cam_from_rig = layout.given
+        if layout.unknown:
+            layout.write(db_path, colmap_cam, eqs, ids, None)
+            first = _map(db_path, ws, ws / f"sparse_{options.mapper.value}_without_rigs", options, len(names),
+                         progress, inputs + "; without rigs")
+            if first is None:
+                return ReconstructResult(False, f"COLMAP's {options.mapper.value} mapper reconstructed nothing "
+                                                "(first run, without rigs)", None)
+            estimated, why = layout.estimate(_convert(first, **convert))
+            if why:
+                return ReconstructResult(False, why, None)
+            cam_from_rig = {**cam_from_rig, **estimated}
+        desc = layout.write(db_path, colmap_cam, eqs, ids, cam_from_rig)
+        model = _map(db_path, ws, model_dir, options, len(names), progress, f"{inputs}; rigs {desc}",
+                     refine_rigs=bool(layout.unknown))
+    else:
+        model = _map(db_path, ws, model_dir, options, len(names), progress, inputs)
     timings["mapping_s"] = time.perf_counter() - t0
     if model is None:
         return ReconstructResult(False, f"COLMAP's {options.mapper.value} mapper reconstructed nothing", None)
-    recon = _convert(model, camera, eq, sidecar)
+    recon = _convert(model, **convert)
+    if layout is not None:
+        recon = layout.attach(recon, model, colmap_cam, eqs)
     if tracks is not None and tracks.plane.any():
         label = {int(t): str(pl) for t, pl in zip(tracks.track, tracks.plane) if pl}
         recon.plane[:] = [label.get(int(t), "") for t in recon.track_ids]
     order = list(recon.images)
     unregistered = {n: f"not registered by COLMAP's {options.mapper.value} mapper" for n in names if n not in recon.images}
+    eq_summary = {int(c): {"width": eqs[c].width, "height": eqs[c].height,
+                           "pole_axis": int(np.argmax(np.abs(eqs[c].R_eq_from_cam[1]))),
+                           "near_pole_share": [float(v) for v in pole_share[c]]} for c in cam_ids}
     recon.summary.update({"engine": f"colmap-{options.mapper.value}", "matcher": matcher.value,
-                          "equirect": {"width": eq.width, "height": eq.height,
-                                       "pole_axis": int(np.argmax(np.abs(eq.R_eq_from_cam[1]))),
-                                       "near_pole_share": [float(s) for s in pole_share]},
+                          "equirect": eq_summary[cam_ids[0]] if len(cam_ids) == 1 else eq_summary,
                           "verified_pairs": int(n_verified), "timings": timings,
                           "registration_order": order, "unregistered": unregistered})
     msg = (f"COLMAP {options.mapper.value}: registered {len(order)} of {len(names)} images, "
-           f"{len(recon.track_ids)} points")
+           f"{len(recon.track_ids)} points" + (f", {len(recon.frames)} frames" if recon.frames else ""))
     return ReconstructResult(True, msg, recon, order, unregistered)
+
+
+class _RigLayout:
+    """The project's rigs and frames as COLMAP's (module docstring, 6).
+
+    COLMAP's rig frame is its reference sensor's: the virtual camera of the reference camera r.
+    With x_eq_c = R_eq_c x_c (omnisfm.geometry.equirect) and the project's rig frame the real
+    reference camera's, the virtual camera c's sensor_from_rig is
+
+        R = R_eq_c R_cam_from_rig R_eq_r^T,    t = R_eq_c t_cam_from_rig
+
+    and back, cam_from_rig = (R_eq_c^T R R_eq_r, R_eq_c^T t), rig_from_world = R_eq_r^T
+    (COLMAP's rig_from_world)."""
+
+    def __init__(self, rigs: dict[int, Rig], cameras, image_camera, image_frame, names):
+        self.rigs = rigs
+        self.rig_of: dict[int, int] = {}
+        for rid, rig in rigs.items():
+            for c in rig.cameras:
+                if c not in cameras:
+                    raise InputError(f"rig {rid}: camera {c} is not one of the cameras {sorted(cameras)}")
+                if c in self.rig_of:
+                    raise InputError(f"camera {c} is in two rigs")
+                self.rig_of[c] = rid
+        # cam_from_rig known (from the rig file) and to be estimated, per non-reference camera
+        self.given = {c: (rc.R_cam_from_rig, rc.t_cam_from_rig) for rid, rig in rigs.items()
+                      for c, rc in rig.cameras.items() if c != rig.ref_camera and not rc.refine}
+        self.unknown = [c for rid, rig in rigs.items() for c, rc in rig.cameras.items()
+                        if c != rig.ref_camera and rc.refine]
+        self.frames: dict[str, dict[int, str]] = {}  # frame id -> camera -> image
+        self.frame_rig: dict[str, int] = {}
+        self.image_frame: dict[str, str] = {}
+        for n in names:
+            c = image_camera[n]
+            f = (image_frame or {}).get(n)
+            if f is None or c not in self.rig_of:
+                continue
+            f = str(f)
+            members = self.frames.setdefault(f, {})
+            if c in members or self.frame_rig.setdefault(f, self.rig_of[c]) != self.rig_of[c]:
+                raise InputError(f"frame {f}: its images must be of distinct cameras of one rig")
+            members[c] = n
+            self.image_frame[n] = f
+        self.image_camera = image_camera
+        self.names = names
+
+    def write(self, db_path, colmap_cam, eqs, ids, cam_from_rig) -> str:
+        """COLMAP's rigs and frames into the database: with cam_from_rig {camera: (R, t)} (every
+        non-reference rig camera) the project's rigs, with None every camera in a rig of its own
+        and every image in a frame of its own. Returns a description of the layout."""
+        cam_ids = sorted(colmap_cam)
+        rigs, index = [], {}
+        if cam_from_rig is not None:
+            for rid, rig in self.rigs.items():
+                ref = rig.ref_camera
+                R_ref = eqs[ref].R_eq_from_cam
+                others = []
+                for c in rig.cameras:
+                    if c != ref:
+                        R, t = cam_from_rig[c]
+                        R_c = eqs[c].R_eq_from_cam
+                        others.append((colmap_cam[c], (R_c @ R @ R_ref.T, R_c @ np.asarray(t, float))))
+                index.update({c: len(rigs) for c in rig.cameras})
+                rigs.append((colmap_cam[ref], others))
+        for c in cam_ids:
+            if c not in index:
+                index[c] = len(rigs)
+                rigs.append((colmap_cam[c], []))
+        frames, done = [], set()
+        if cam_from_rig is not None:
+            for f, members in self.frames.items():
+                frames.append((index[next(iter(members))], [(colmap_cam[c], ids[n]) for c, n in members.items()]))
+                done.update(members.values())
+        for n in self.names:
+            if n not in done:
+                c = self.image_camera[n]
+                frames.append((index[c], [(colmap_cam[c], ids[n])]))
+        with DB.open_database(db_path) as db:
+            DB.write_rigs(db, rigs, frames)
+        if cam_from_rig is None:
+            return "none"
+        return "; ".join(f"{c}: " + " ".join(f"{v:.9g}" for v in np.r_[np.ravel(R), t])
+                         for c, (R, t) in sorted(cam_from_rig.items())) + f"; {len(self.frames)} frames"
+
+    def estimate(self, recon: Reconstruction) -> tuple[dict, str]:
+        """cam_from_rig of the cameras to be estimated from a reconstruction without rigs: over the
+        frames where the camera's and the reference camera's images are registered, the rotation
+        nearest to the mean of cam_from_world o (ref_from_world)^-1 and the mean translation.
+        Returns ({camera: (R, t)}, '') or ({}, why not)."""
+        out = {}
+        for c in self.unknown:
+            ref = self.rigs[self.rig_of[c]].ref_camera
+            Rs, ts = [], []
+            for members in self.frames.values():
+                a, b = recon.images.get(members.get(c, "")), recon.images.get(members.get(ref, ""))
+                if a is not None and b is not None:
+                    R = a.R_cam_from_world @ b.R_cam_from_world.T
+                    Rs.append(R)
+                    ts.append(a.t_cam_from_world - R @ b.t_cam_from_world)
+            if not Rs:
+                return {}, (f"camera {c}: no frame with its image and the reference camera {ref}'s registered "
+                            "(needed to estimate its cam_from_rig)")
+            out[c] = (project_to_rotation(np.mean(Rs, axis=0)), np.mean(ts, axis=0))
+        return out, ""
+
+    def attach(self, recon: Reconstruction, model, colmap_cam, eqs) -> Reconstruction:
+        """The rigs (cam_from_rig as COLMAP left it) and the frames with a registered image into the
+        project's reconstruction (class docstring)."""
+        import pycolmap
+
+        by_name = {im.name: im for im in model.images.values()}
+        out_rigs = {}
+        for rid, rig in self.rigs.items():
+            ref = rig.ref_camera
+            R_ref = eqs[ref].R_eq_from_cam
+            cams = {}
+            for c, rc in rig.cameras.items():
+                if c == ref:
+                    cams[c] = RigCamera(np.eye(3), np.zeros(3), False)
+                    continue
+                some = [by_name[n] for f, m in self.frames.items() for cc, n in m.items()
+                        if cc == c and n in recon.images]
+                if not some:
+                    cams[c] = rc
+                    continue
+                crig = model.rigs[model.frames[some[0].frame_id].rig_id]
+                S = crig.sensor_from_rig(pycolmap.sensor_t(pycolmap.SensorType.CAMERA, colmap_cam[c]))
+                R_c = eqs[c].R_eq_from_cam
+                cams[c] = RigCamera(R_c.T @ np.asarray(S.rotation.matrix()) @ R_ref,
+                                    R_c.T @ np.asarray(S.translation), rc.refine)
+            out_rigs[rid] = Rig(ref, cams)
+        frames, images = {}, dict(recon.images)
+        for f, members in self.frames.items():
+            reg = {c: n for c, n in members.items() if n in recon.images}
+            if not reg:
+                continue
+            rid = self.frame_rig[f]
+            fr = model.frames[by_name[next(iter(reg.values()))].frame_id]
+            pose = fr.rig_from_world
+            R_ref = eqs[self.rigs[rid].ref_camera].R_eq_from_cam
+            frames[f] = Frame(rid, R_ref.T @ np.asarray(pose.rotation.matrix()), R_ref.T @ np.asarray(pose.translation),
+                              reg)
+            for n in reg.values():
+                images[n] = replace(images[n], frame=f)
+        return replace(recon, images=images, rigs=out_rigs, frames=frames)
 
 
 def _matches_from_tracks(db_path, names, ids, sidecar, pairs, options: ColmapOptions, progress) -> None:
@@ -332,17 +542,15 @@ def _colmap_match(db_path, matcher: Matcher, options: ColmapOptions) -> None:
                                   device=pycolmap.Device.cpu)
 
 
-def _verify(db_path, camera, eq: EquirectMap, names, ids, rays, options: ColmapOptions, progress) -> int:
+def _verify(db_path, cameras, eqs: dict[int, EquirectMap], image_camera, names, ids, rays, options: ColmapOptions,
+            progress) -> int:
     """The project's relative pose on rays for every matched pair without a two-view geometry."""
     by_id = {ids[n]: n for n in names}
-    thr = options.max_angular_error_deg
-    if thr is None:
-        thr = float(np.degrees(3 * _sigma_rad(camera, options.sigma_px)))
+    thr = _threshold_deg(cameras, options)
     rng = np.random.default_rng(options.seed)
     rel_opts = RelativePoseOptions(max_angular_error_deg=thr, ransac=replace(RelativePoseOptions().ransac, seed=rng),
                                    min_inliers=options.min_matches)
-    covs = {n: ray_covariances(camera, r, options.sigma_px) for n, r in rays.items()}
-    R_eq = eq.R_eq_from_cam
+    covs = {n: ray_covariances(cameras[image_camera[n]], r, options.sigma_px) for n, r in rays.items()}
     import pycolmap
 
     with DB.open_database(db_path) as db:
@@ -362,9 +570,10 @@ def _verify(db_path, camera, eq: EquirectMap, names, ids, rays, options: ColmapO
                 rel = estimate_relative_pose(rays[a][m[:, 0]], rays[b][m[:, 1]], rel_opts,
                                              covariances=(covs[a][m[:, 0]], covs[b][m[:, 1]]))
                 if rel.success and rel.n_inliers >= options.min_matches:
-                    # virtual cameras: R' = R_eq R R_eq^T, t' = R_eq t
-                    DB.write_two_view(db, i1, i2, m[rel.inlier_mask], R_eq @ rel.R_cam2_from_cam1 @ R_eq.T,
-                                      R_eq @ rel.t_cam2_from_cam1)
+                    # virtual cameras: R' = R_eq2 R R_eq1^T, t' = R_eq2 t
+                    Ra, Rb = eqs[image_camera[a]].R_eq_from_cam, eqs[image_camera[b]].R_eq_from_cam
+                    DB.write_two_view(db, i1, i2, m[rel.inlier_mask], Rb @ rel.R_cam2_from_cam1 @ Ra.T,
+                                      Rb @ rel.t_cam2_from_cam1)
                     ok = True
             if not ok:
                 db.write_two_view_geometry(i1, i2, pycolmap.TwoViewGeometry())  # UNDEFINED: tried, failed
@@ -374,9 +583,10 @@ def _verify(db_path, camera, eq: EquirectMap, names, ids, rays, options: ColmapO
     return n_ok
 
 
-def _verify_colmap(db_path, ws: Path, camera, eq: EquirectMap, options: ColmapOptions) -> int:
-    """COLMAP's verification (calibrated, on the virtual camera) of the matched pairs without a
-    two-view geometry; the angular threshold becomes equirectangular pixels."""
+def _verify_colmap(db_path, ws: Path, cameras, eqs: dict[int, EquirectMap], options: ColmapOptions) -> int:
+    """COLMAP's verification (calibrated, on the virtual cameras) of the matched pairs without a
+    two-view geometry; the angular threshold becomes equirectangular pixels (COLMAP takes one
+    threshold: with several cameras, the mean of theirs)."""
     import pycolmap
 
     with DB.open_database(db_path) as db:
@@ -387,11 +597,9 @@ def _verify_colmap(db_path, ws: Path, camera, eq: EquirectMap, options: ColmapOp
     if todo:
         pairs = ws / "pairs_to_verify.txt"
         pairs.write_text("".join(f"{names[a]} {names[b]}\n" for a, b in todo))
-        thr = options.max_angular_error_deg
-        if thr is None:
-            thr = float(np.degrees(3 * _sigma_rad(camera, options.sigma_px)))
+        thr = np.radians(_threshold_deg(cameras, options))
         vo = pycolmap.TwoViewGeometryOptions()
-        vo.ransac.max_error = float(np.radians(thr) / eq.radians_per_pixel())
+        vo.ransac.max_error = float(np.mean([thr / e.radians_per_pixel() for e in eqs.values()]))
         vo.ransac.random_seed = options.seed
         vo.min_num_inliers = options.min_matches
         vo.compute_relative_pose = True
@@ -400,10 +608,13 @@ def _verify_colmap(db_path, ws: Path, camera, eq: EquirectMap, options: ColmapOp
         return sum(1 for n in db.read_two_view_geometry_num_inliers()[1] if n > 0)
 
 
-def _map(db_path, ws: Path, model_dir: Path, options: ColmapOptions, n_images: int, progress, inputs: str):
-    """The chosen COLMAP mapper with the camera fixed; the largest model (pycolmap.Reconstruction),
+def _map(db_path, ws: Path, model_dir: Path, options: ColmapOptions, n_images: int, progress, inputs: str,
+         refine_rigs: bool = False):
+    """The chosen COLMAP mapper with the cameras fixed; the largest model (pycolmap.Reconstruction),
     read back from model_dir when a previous run wrote it from the same database contents
-    (`inputs`, kept in model_dir/inputs.txt)."""
+    (`inputs`, kept in model_dir/inputs.txt). The rigs' sensor_from_rig are refined with
+    refine_rigs, else held (incremental: Mapper.ba_refine_sensor_from_rig; global: the
+    refine_sensor_from_rig of rotation averaging, global positioning and bundle adjustment)."""
     import pycolmap
 
     stamp = model_dir / "inputs.txt"
@@ -426,6 +637,7 @@ def _map(db_path, ws: Path, model_dir: Path, options: ColmapOptions, n_images: i
     inc.num_threads = options.num_threads
     inc.random_seed = options.seed
     inc.extract_colors = False
+    inc.ba_refine_sensor_from_rig = refine_rigs
     if progress:
         progress("mapping", 0, n_images)
     if options.mapper is Mapper.INCREMENTAL:
@@ -447,6 +659,8 @@ def _map(db_path, ws: Path, model_dir: Path, options: ColmapOptions, n_images: i
         g.mapper.bundle_adjustment.refine_extra_params = False
         g.mapper.bundle_adjustment.ceres.use_gpu = False
         g.mapper.global_positioning.use_gpu = False
+        for o in (g.mapper, g.mapper.rotation_averaging, g.mapper.global_positioning, g.mapper.bundle_adjustment):
+            o.refine_sensor_from_rig = refine_rigs
         models = pycolmap.global_mapping(str(db_path), str(ws), str(out), g)
     else:
         h = pycolmap.HierarchicalPipelineOptions()
@@ -467,15 +681,19 @@ def _map(db_path, ws: Path, model_dir: Path, options: ColmapOptions, n_images: i
     return best
 
 
-def _convert(model, camera: SphereCamera, eq: EquirectMap, sidecar: dict[str, DB.ImageKeypoints]) -> Reconstruction:
-    """A COLMAP model of the virtual cameras -> the project's Reconstruction (original pixels)."""
+def _convert(model, cameras: dict[int, SphereCamera], eqs: dict[int, EquirectMap],
+             sidecar: dict[str, DB.ImageKeypoints], colmap_cam: dict[int, int]) -> Reconstruction:
+    """A COLMAP model of the virtual cameras -> the project's Reconstruction (original pixels;
+    no rigs and frames: _RigLayout.attach adds them)."""
+    cam_of = {v: k for k, v in colmap_cam.items()}
     images, names_by_id = {}, {}
     for image_id, im in model.images.items():
         if not im.has_pose:
             continue
         pose = im.cam_from_world()
-        R, t = eq.cam_from_eq(np.asarray(pose.rotation.matrix()), np.asarray(pose.translation))
-        images[im.name] = ImagePose(0, R, t)
+        c = cam_of[im.camera_id]
+        R, t = eqs[c].cam_from_eq(np.asarray(pose.rotation.matrix()), np.asarray(pose.translation))
+        images[im.name] = ImagePose(c, R, t)
         names_by_id[image_id] = im.name
     pts, tids, cols, obs_im, obs_tr, obs_px = [], [], [], [], [], []
     used: set[int] = set()
@@ -508,7 +726,7 @@ def _convert(model, camera: SphereCamera, eq: EquirectMap, sidecar: dict[str, DB
     X = np.array(pts, float).reshape(-1, 3)
     obs_im_a, obs_tr_a = np.array(obs_im, dtype=object), np.array(obs_tr, dtype=int)
     obs_px_a = np.array(obs_px, float).reshape(-1, 2)
-    cameras = {0: camera}
+    cameras = dict(cameras)
     err = angular_rms_deg(cameras, images, tids_a, X, obs_im_a, obs_tr_a, obs_px_a)
     return Reconstruction(cameras, images, tids_a, X, np.rint(np.array(cols).reshape(-1, 3)).astype(np.uint8), err,
                           np.full(len(tids_a), "", dtype=object), obs_im_a, obs_tr_a, obs_px_a, summary={})

@@ -27,6 +27,12 @@ directions the data inform) follows chi^2 with that many degrees of freedom. Wit
 (FREE) the two estimates are independent: m^2 = d^T (Sigma_cal + Sigma_post)^-1 d, chi^2(n).
 m^2 above the 99 % quantile warns that the scene disagrees with the calibration.
 
+Rigs: with frames (omnisfm.io.reconstruction), the images of a frame keep the relative poses of
+their rig's cam_from_rig, as the reconstruction has them, through stiff rig constraints
+(omnisfm.bundle.rig, sigmas RIG_SIGMAS); when every such cam_from_rig is known (not estimated)
+with a baseline, the rig fixes the scale (no scale gauge). The refined frames' rig_from_world
+come from their reference images (Reconstruction.with_consistent_frames).
+
 Noise: pixel_sigma starts the weights; unless sigma_known the covariances are scaled by the
 estimated sigma0 (omnisfm.bundle.covariance), reported in the summary beside the RMS.
 """
@@ -50,6 +56,7 @@ log = logging.getLogger(__name__)
 
 DEFAULT_FREE = ("xi", "fx", "fy", "cx", "cy")
 AGREEMENT_LEVEL = 0.99  # of the Mahalanobis test against the calibration
+RIG_SIGMAS = (1e-5, 1e-5)  # rad, world units: the rig constraints of a reconstruction with frames (stiff)
 
 
 class IntrinsicsMode(enum.Enum):
@@ -173,7 +180,32 @@ def _bundle(options: RefineOptions, recon: Reconstruction, progress, joint: bool
                             loss_scale_px=options.loss_scale_px, outlier_threshold_px=options.outlier_threshold_px,
                             pixel_sigma=options.pixel_sigma, sigma_known=options.sigma_known,
                             max_iterations=options.max_iterations, joint_point_covariance=joint)
-    return B.run(bopts, problem, progress=progress), mode, free, names, cam_ids
+    constraints, metric = _rig_constraints(recon, names)
+    return (B.run(bopts, problem, progress=progress, constraints=constraints, constraints_fix_scale=metric), mode, free,
+            names, cam_ids)
+
+
+def _rig_constraints(recon: Reconstruction, names: list[str]):
+    """The rig factors (omnisfm.bundle.rig, sigmas RIG_SIGMAS: each rig's cam_from_rig is held as
+    the reconstruction has it) over the frames with two or more images, and whether they fix the
+    scale (every non-reference camera of the rigs used has a known cam_from_rig, refine False, with a
+    non-zero baseline). (None, False) without frames."""
+    from omnisfm.bundle.rig import rig_constraints
+
+    pos = {n: k for k, n in enumerate(names)}
+    frames = []
+    for fr in recon.frames.values():
+        cams = recon.rigs[fr.rig].cameras
+        members = [(pos[n], (cams[c].R_cam_from_rig, cams[c].t_cam_from_rig)) for c, n in fr.images.items() if n in pos]
+        if len(members) >= 2:
+            frames.append(members)
+    if not frames:
+        return None, False
+    others = [rc for rid in {fr.rig for fr in recon.frames.values()}
+              for c, rc in recon.rigs[rid].cameras.items() if c != recon.rigs[rid].ref_camera]
+    metric = bool(others) and all(not rc.refine and np.linalg.norm(rc.t_cam_from_rig) > 0 for rc in others)
+    poses = [(recon.images[n].R_cam_from_world, recon.images[n].t_cam_from_world) for n in names]
+    return rig_constraints(frames, poses, *RIG_SIGMAS), metric
 
 
 def run(options: RefineOptions, recon: Reconstruction,
@@ -182,7 +214,8 @@ def run(options: RefineOptions, recon: Reconstruction,
     if not res.success:
         return RefineResult(False, res.message, None, res, warnings=list(res.warnings))
     cameras = {cid: cam for cid, cam in zip(cam_ids, res.cameras)}
-    images = {n: ImagePose(recon.images[n].camera, np.asarray(R), np.asarray(t)) for n, (R, t) in zip(names, res.poses)}
+    images = {n: ImagePose(recon.images[n].camera, np.asarray(R), np.asarray(t), recon.images[n].frame)
+              for n, (R, t) in zip(names, res.poses)}
     # observations used in the end; points keep at least two of them
     index = recon.point_index()
     keep_obs = np.zeros(len(recon.obs_track), dtype=bool)
@@ -237,6 +270,8 @@ def run(options: RefineOptions, recon: Reconstruction,
                       obs_pixels=recon.obs_pixels[keep_obs], summary=summary, camera_std=std)
     pcov = None if res.point_covariances is None else np.asarray(res.point_covariances)[keep_pts]
     refined = replace(refined, point_covariances=pcov)
+    if refined.frames:
+        refined = refined.with_consistent_frames()
     msg = (f"refined: RMS {res.initial_rms_px:.3f} -> {res.final_rms_px:.3f} px, sigma0 "
            f"{res.sigma0 * res.pixel_sigma:.3f} px, in {res.iterations} iterations, "
            f"{res.n_outliers_removed} observations removed as outliers; intrinsics {mode.value}")
