@@ -137,7 +137,7 @@ def _hold_undetermined_intrinsics(setup: Setup, options: BundleOptions, state: t
             warn(f"camera {c}: the data cannot determine {fixed_names[c]}; held at their initial values")
     layout = FactorLayout(setup.layout.free_image, setup.layout.free_point, tuple(np.array(ix, int) for ix in new_idx))
     cache = setup.cache.subset(np.arange(setup.cache.M), layout)
-    return Setup(layout, cache, setup.used, setup.gauge), fixed_names, None
+    return Setup(layout, cache, setup.used, setup.gauge, extra_values=setup.extra_values), fixed_names, None
 
 
 def _refine(problem: BundleProblem, options: BundleOptions, setup: Setup, state: tuple, params0: np.ndarray,
@@ -172,8 +172,20 @@ def _refine(problem: BundleProblem, options: BundleOptions, setup: Setup, state:
         if setup_new is None:
             warn(f"after removing outliers: {err}; keeping the previous refinement")
             break
+        if setup.extra_values is not None:
+            setup_new.extra_values = _extra_at(values, setup.extra)
         setup = setup_new
     return _Refinement(setup, rnd, values, state, histories, n_removed, iterations, initial_rms)
+
+
+def _extra_at(values, extra: tuple):
+    """The extra (Pose3) variables of a setup, read from `values` into a new gtsam.Values."""
+    import gtsam
+
+    out = gtsam.Values()
+    for key, _ in extra:
+        out.insert(key, values.atPose3(key))
+    return out
 
 
 @single_threaded_blas
@@ -187,7 +199,11 @@ def run(options: BundleOptions, problem: BundleProblem,
 
     constraints: optional callable free_image (n_images,) bool -> gtsam.NonlinearFactorGraph of
     extra factors on the pose keys (omnisfm.bundle.factor.pose_key, world_from_cam Pose3; held
-    images are not variables), e.g. the rig constraints of omnisfm.bundle.rig;
+    images are not variables), e.g. the rig constraints of omnisfm.bundle.rig. When it has an
+    attribute `variables` (gtsam.Values of Pose3, e.g. omnisfm.bundle.rig.RigConstraints' cam_from_rig),
+    those are further variables of the refinement, started there (camera-side columns of the
+    Schur solver); their refined values are BundleResult.constraint_values, and `with_variables(values)`
+    restarts the constraints from them (the sigma rounds below);
     constraints_fix_scale: they fix the scale (a metric rig), so no scale-gauge factor is added.
 
     With intrinsics priors, or an outlier threshold that follows the noise
@@ -209,8 +225,11 @@ def run(options: BundleOptions, problem: BundleProblem,
         options = replace(options, pixel_sigma=res.pixel_sigma * res.sigma0,
                           outlier_threshold_px=thr * res.sigma0 if follow else thr)
         logger.info("sigma0 %.3f: refining again with pixel_sigma %.4g px", res.sigma0, options.pixel_sigma)
+        cons = constraints
+        if res.constraint_values is not None and hasattr(constraints, "with_variables"):
+            cons = constraints.with_variables(res.constraint_values)
         again = _run(options, replace(problem, cameras=res.cameras, poses=res.poses,
-                                      points_in_world=res.points_in_world), progress, None, constraints,
+                                      points_in_world=res.points_in_world), progress, None, cons,
                      constraints_fix_scale)
         if not again.success:
             break
@@ -260,9 +279,14 @@ def _run(options: BundleOptions, problem: BundleProblem, progress, free_image, c
         if not options.fixed_points:
             free_image[options.fixed_image] = False
     free_idx = np.array([INTRINSIC_NAMES.index(n) for n in INTRINSIC_NAMES if n in options.free_intrinsics], int)
+    extra0 = getattr(constraints, "variables", None)
+    if extra0 is not None and not extra0.size():
+        extra0 = None
 
     def new_setup(used, state):
         setup, err = make_setup(problem, options, used, state, free_image, free_idx, warn)
+        if setup is not None:
+            setup.extra_values = extra0
         if local and setup is not None and setup.gauge is not None:
             held_seen = np.unique(problem.obs_image[setup.used])
             if np.count_nonzero(~free_image[held_seen]) >= 2:
@@ -315,4 +339,5 @@ def _run(options: BundleOptions, problem: BundleProblem, progress, free_image, c
                         ref.histories[0][0], ref.histories[-1][-1], ref.initial_rms, final_rms, res_all, used_final,
                         cov_int, cov_pose, cov_pt, tuple(warnings), ref.n_removed,
                         tuple(tuple(f) for f in fixed_names), ref.iterations, time.perf_counter() - t0,
-                        sigma0, redundancy, float(options.pixel_sigma), scale, joint)
+                        sigma0, redundancy, float(options.pixel_sigma), scale, joint,
+                        _extra_at(ref.values, ref.setup.extra) if ref.setup.extra else None)

@@ -54,11 +54,20 @@ class Setup:
     used: np.ndarray  # (M,) bool over the problem's observations
     gauge: tuple | None  # ("pose", fixed_image, scale_image, d, sigma) or ("point", a, b, d, sigma)
     _cols: "Columns | None" = None
+    #: Pose3 variables only the extra factors use (the cam_from_rig of omnisfm.bundle.rig): their
+    #: values (gtsam.Values, inserted by build_round; None: none), camera-side columns of the
+    #: reduced system
+    extra_values: object = None
+
+    @property
+    def extra(self) -> tuple:
+        """(key, dim 6) of the extra variables."""
+        return () if self.extra_values is None else tuple((int(k), 6) for k in self.extra_values.keys())
 
     @property
     def cols(self) -> "Columns":
         if self._cols is None:
-            self._cols = Columns(self.layout, self.gauge, self.cache)
+            self._cols = Columns(self.layout, self.gauge, self.cache, self.extra)
         return self._cols
 
 
@@ -139,6 +148,8 @@ class Round:
 def build_round(setup: Setup, options: BundleOptions, initial_params: np.ndarray) -> Round:
     values = gtsam.Values()
     setup.cache.insert_initial(values)
+    if setup.extra_values is not None:
+        values.insert(setup.extra_values)
     return Round(setup, other_factors(setup, options, initial_params), values)
 
 

@@ -220,6 +220,9 @@ class BundleResult:
     pixel_sigma: float = float("nan")  # the pixel_sigma of the final refinement
     covariance_scale: float = 1.0  # the factor applied to the covariances (sigma0^2, or 1 when known)
     joint_point_covariance: object = None  # covariance.JointPointCovariance with options.joint_point_covariance
+    #: the refined extra variables of the constraints (gtsam.Values, e.g. the cam_from_rig of
+    #: omnisfm.bundle.rig.RigConstraints; None without them)
+    constraint_values: object = None
 
 
 def check_options(options: BundleOptions, problem: BundleProblem) -> None:

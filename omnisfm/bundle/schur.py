@@ -54,11 +54,13 @@ class Columns:
     """Column layout of the reduced ("camera") system and the row maps of one cache.
 
     Columns, in order: the free poses (6 each, image order), the free intrinsics (camera order),
-    then the free points the gauge factor uses (3 each): they are coupled by that factor, so they
-    are kept in the reduced system. Every other free point is eliminated (3x3 blocks).
+    the extra variables `extra_keys` ((key, dim) pairs: variables only the other factors use, e.g. the
+    cam_from_rig variables of omnisfm.bundle.rig), then the free points the gauge factor uses (3
+    each): they are coupled by that factor, so they are kept in the reduced system. Every other
+    free point is eliminated (3x3 blocks).
     """
 
-    def __init__(self, layout: FactorLayout, gauge, cache: SphereObservationCache):
+    def __init__(self, layout: FactorLayout, gauge, cache: SphereObservationCache, extra_keys: tuple = ()):
         n_img, P = len(layout.free_image), len(layout.free_point)
         extra = np.zeros(P, bool)
         if gauge is not None and gauge[0] == "point":
@@ -80,6 +82,10 @@ class Columns:
                 self.keys.append(intrinsics_key(c))
                 self.dims.append(len(idx))
                 off += len(idx)
+        for key, dim in extra_keys:
+            self.keys.append(key)
+            self.dims.append(int(dim))
+            off += int(dim)
         self.D_cam = off
         for j in np.flatnonzero(extra):
             self.extra_col[j] = off

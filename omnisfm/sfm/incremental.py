@@ -36,8 +36,9 @@ observation_manager), on unit rays over the full field of view:
 9. rigs (`run(..., rigs=, image_frame=)`): the images of one frame register together
    (cam_from_world = cam_from_rig o rig_from_world), every adjustment keeps their relative poses
    (omnisfm.bundle.rig), a known cam_from_rig fixes the scale (metric initial pair from a frame),
-   one to be refined is estimated from the frames after a global adjustment and re-estimated after
-   each; the Reconstruction then holds rigs and frames (omnisfm.io.reconstruction).
+   one to be refined is first estimated from the frames after a global adjustment and from then
+   on is a variable of every adjustment (joint with the poses and points); the Reconstruction
+   then holds rigs and frames (omnisfm.io.reconstruction).
 
 Cost: observations are indexed per image and per track (CSR arrays), candidate lists are handled
 with vectorised numpy; each registration touches only the observations of its image's tracks and
@@ -530,7 +531,8 @@ class _Rigs:
 
     def constraints(self, m: _Map, imgs: np.ndarray, sigma_rad: float, sigma_m: float):
         """The rig factors (omnisfm.bundle.rig) over the problem images imgs (registered image
-        indices), or None when no frame has two of them."""
+        indices), or None when no frame has two of them; the cam_from_rig to be refined (once
+        estimated) are variables of them (`read_back` takes the result)."""
         from omnisfm.bundle.rig import rig_constraints
 
         if not self.active:
@@ -540,7 +542,8 @@ class _Rigs:
         for f in np.unique(self.frame_of[imgs]):
             if f < 0:
                 continue
-            members = [(pos[int(j)], (self.R[m.image_camera[j]], self.t[m.image_camera[j]]))
+            members = [(pos[int(j)], (self.R[m.image_camera[j]], self.t[m.image_camera[j]]),
+                        int(m.image_camera[j]) if self.refine[m.image_camera[j]] else None)
                        for j in self.frames[f] if int(j) in pos and self.known[m.image_camera[j]]]
             if len(members) >= 2:
                 frames.append(members)
@@ -548,11 +551,18 @@ class _Rigs:
             return None
         return rig_constraints(frames, [(m.R[i], m.t[i]) for i in imgs], sigma_rad, sigma_m)
 
+    def read_back(self, cons, values) -> None:
+        """The refined cam_from_rig variables of constraints `cons` from BundleResult.constraint_values."""
+        if cons is None or values is None:
+            return
+        for c, (R, t) in cons.cam_from_rig(values).items():
+            self.R[c], self.t[c] = R, t
+
     def estimate(self, m: _Map) -> None:
-        """cam_from_rig of the cameras to be refined: the mean over the frames with the reference
+        """cam_from_rig of the cameras to be refined and not yet estimated: the mean over the frames with the reference
         image and the camera's image registered of cam_from_world o (ref_from_world)^-1 (rotation:
         the nearest rotation to the mean matrix, translation: the mean)."""
-        for c in np.flatnonzero(self.refine):
+        for c in np.flatnonzero(self.refine & ~self.known):
             Rs, ts = [], []
             for members in self.frames:
                 cams = m.image_camera[members]
@@ -765,7 +775,7 @@ class _Mapper:
                                 obs_pixels=m.tracks.pixels[obs])
         opts = self._bundle_options(iterations, fixed, scale)
         kw = {}
-        rigs = self.rigs
+        rigs, cons = self.rigs, None
         if rigs is not None and rigs.active:
             cons = rigs.constraints(m, imgs, *self.rig_sigmas)
             if cons is not None:
@@ -780,6 +790,8 @@ class _Mapper:
         for k, i in enumerate(imgs):
             if free[k]:
                 m.set_pose(int(i), *res.poses[k])
+        if cons is not None:
+            rigs.read_back(cons, res.constraint_values)
         Xn = res.points_in_world
         fine = np.all(np.isfinite(Xn), axis=1)
         m.X[pts[fine]] = Xn[fine]
@@ -817,8 +829,8 @@ class _Mapper:
         free = (m.obs_pt < 0) & m.reg[m.obs_img]
         self.triangulate_tracks(np.unique(m.obs_trk[free]))
         pts = self.adjust(None, self.options.global_ba_iterations)
-        if self.rigs is not None and self.rigs.refine.any():
-            self.rigs.estimate(self.m)
+        if self.rigs is not None and (self.rigs.refine & ~self.rigs.known).any():
+            self.rigs.estimate(self.m)  # first estimate; a variable of the adjustments from then on
         self.after_adjustment(pts)
         free = (m.obs_pt < 0) & m.reg[m.obs_img]
         self.triangulate_tracks(np.unique(m.obs_trk[free]))
@@ -970,7 +982,8 @@ def run(options: ReconstructOptions, camera: SphereCamera | dict, tracks: Tracks
     adjustment (omnisfm.bundle.rig); with every cam_from_rig known the initial pair is a frame's
     pair with its known (metric) relative pose and the scale stays metric; a camera whose
     cam_from_rig is to be refined is registered alone until it is estimated from the frames
-    (after a global adjustment, re-estimated after each). When an image of a frame registers,
+    (after a global adjustment; a variable of every adjustment from then on, with stiff rig
+    factors). When an image of a frame registers,
     the frame's images of known cam_from_rig register with it. progress(stage, done, total) with
     stage "register | P points | RMS x px" after every registration (done = registered images)."""
     t_start = time.perf_counter()
@@ -1019,8 +1032,6 @@ def run(options: ReconstructOptions, camera: SphereCamera | dict, tracks: Tracks
     mp = _Mapper(m, options, np.radians(thr_abs), tri_opts, rng, cam_list)
     if rigs:
         mp.rigs = _Rigs(m, rigs, image_frame, cam_ids)
-        if mp.rigs.refine.any():
-            mp.rig_sigmas = (2e-3, 2e-3)  # estimated rigs: loose, re-estimated between adjustments
 
     # 2. initial pair (a frame's pair with its known relative pose for metric rigs)
     best, reasons = None, []

@@ -50,11 +50,27 @@ def test_dual_fisheye_rig_estimates_cam_from_rig():
     rs = corridor_rig(16, {0: fish, 1: fish}, truth, forward=True, seed=3)
     rig = {0: Rig(0, {0: RigCamera(np.eye(3), np.zeros(3)), 1: RigCamera(np.eye(3), np.zeros(3), True)})}
     rec, s, traj, rot = _run(rs, rig)
-    assert traj < 0.002 and rot < 0.1
+    # cam_from_rig a joint variable of the adjustments: 0.52 mm, 0.031 deg measured (re-estimated
+    # between adjustments instead: 0.69 mm, 0.046 deg)
+    assert traj < 0.001 and rot < 0.04
     est = rec.rigs[0].cameras[1]
     assert est.refine
-    assert np.degrees(Rotation.from_matrix(est.R_cam_from_rig @ R_back.T).magnitude()) < 0.05
-    assert np.linalg.norm(s * est.t_cam_from_rig - truth[1][1]) < 0.002  # metres, of a 3 cm offset
+    assert np.degrees(Rotation.from_matrix(est.R_cam_from_rig @ R_back.T).magnitude()) < 0.01
+    assert np.linalg.norm(s * est.t_cam_from_rig - truth[1][1]) < 0.0005  # metres, of a 3 cm offset
+
+
+def test_stereo_rig_estimates_cam_from_rig():
+    # seed 2: the stereo rig of the first test with cam_from_rig of camera 1 unknown (identity
+    # given, refine: true): the scale is arbitrary, the rig's offset is found up to it
+    cam = catadioptric_camera()
+    truth = {0: (np.eye(3), np.zeros(3)), 1: (np.eye(3), np.array([-0.3, 0.0, 0.0]))}
+    rs = corridor_rig(16, {0: cam, 1: cam}, truth, seed=2)
+    rig = {0: Rig(0, {0: RigCamera(np.eye(3), np.zeros(3)), 1: RigCamera(np.eye(3), np.zeros(3), True)})}
+    rec, s, traj, rot = _run(rs, rig)
+    assert traj < 0.001 and rot < 0.04  # 0.31 mm, 0.015 deg measured
+    est = rec.rigs[0].cameras[1]
+    assert np.degrees(Rotation.from_matrix(est.R_cam_from_rig).magnitude()) < 0.01
+    assert np.linalg.norm(s * est.t_cam_from_rig - truth[1][1]) < 0.001  # metres, of a 30 cm baseline
 
 
 def test_reconstruct_command_with_two_cameras_and_a_rig(tmp_path):
