@@ -429,14 +429,20 @@ def reconstruct(calib_path, rig_path, tracks_path, images_dir, out_dir, sigma_px
     if sigma_px <= 0 or (threshold_deg is not None and threshold_deg <= 0) or min_angle_deg < 0:
         _fail("--sigma-px and --threshold-deg must be positive, --min-angle-deg not negative")
     if len(calib_path) > 1 or rig_path:
-        if engine != "native":
-            _fail(f"--engine {engine} takes one camera; several cameras and rigs need --engine native")
         if tracks_path is None:
             _fail("several cameras or a rig: give --tracks (image names FOLDER/FILE)")
+        colmap = None
+        if engine != "native":
+            from omnisfm.sfm import colmap_engine as CE
+
+            colmap = (P.Engine(engine), CE.ColmapOptions(sigma_px=sigma_px, max_angular_error_deg=threshold_deg, seed=seed),
+                      workspace_dir or str(out_dir).rstrip("/\\") + ".colmap",
+                      None if no_refine else _refine_options(intrinsics, refine_intrinsics, None, 2.0, 4.0, sigma_px,
+                                                             sigma_known))
         _reconstruct_cameras(calib_path, rig_path, tracks_path, out_dir,
                              RC.ReconstructOptions(max_angular_error_deg=threshold_deg,
                                                    min_triangulation_angle_deg=min_angle_deg, sigma_px=sigma_px,
-                                                   sigma_known=sigma_known, seed=seed))
+                                                   sigma_known=sigma_known, seed=seed), colmap)
         return
     calib_path = calib_path[0]
     camera, calib_doc = read_calibration(calib_path)
@@ -563,10 +569,11 @@ def refine(recon_dir, out_dir, intrinsics, refine_intrinsics, robust, robust_sca
     click.echo(f"wrote {out_dir}" + (f" and {rrd_path}" if rrd_path else ""))
 
 
-def _reconstruct_cameras(calib_specs, rig_path, tracks_path, out_dir, options) -> None:
-    """Several cameras and rigs (omnisfm.sfm.incremental with image_camera, rigs, image_frame): the
-    mapper's final global adjustment (with the rig constraints) is the result; the refinement stage
-    is not run."""
+def _reconstruct_cameras(calib_specs, rig_path, tracks_path, out_dir, options, colmap=None) -> None:
+    """Several cameras and rigs. Native (colmap None): omnisfm.sfm.incremental with image_camera,
+    rigs, image_frame; the mapper's final global adjustment (with the rig constraints) is the
+    result, the refinement stage is not run. colmap (engine, ColmapOptions, workspace,
+    RefineOptions or None): the pipeline with that COLMAP engine and the refinement."""
     import yaml
 
     from calib.io.calibration import read_calibration
@@ -574,14 +581,15 @@ def _reconstruct_cameras(calib_specs, rig_path, tracks_path, out_dir, options) -
     from omnisfm.sfm import incremental as RC
     from omnisfm.sfm.tracks import read_tracks_csv
 
-    cams, folders = {}, {}
+    cams, covs, folders = {}, {}, {}
     for k, spec in enumerate(calib_specs):
         folder, sep, path = spec.partition("=")
         if not sep:
             folder, path = "", spec
         if len(calib_specs) > 1 and not folder:
             _fail(f"--calib {spec}: with several cameras give FOLDER=calib.yaml")
-        cams[k], _ = read_calibration(path)
+        cams[k], doc = read_calibration(path)
+        covs[k] = doc.get("covariance")
         folders[folder] = k
     tracks = read_tracks_csv(tracks_path)
     image_camera, image_frame = {}, {}
@@ -602,6 +610,33 @@ def _reconstruct_cameras(calib_specs, rig_path, tracks_path, out_dir, options) -
         if unknown:
             _fail(f"{rig_path}: camera ids {unknown} are not among the {len(cams)} --calib cameras")
     progress = _stage_progress("reconstruct")
+    if colmap is not None:
+        import pycolmap
+
+        from omnisfm.sfm import pipeline as P
+
+        pycolmap.logging.minloglevel = 0 if logging.getLogger().isEnabledFor(logging.DEBUG) else 2
+        engine, copts, workspace, refine_opts = colmap
+        if refine_opts is not None and refine_opts.intrinsics is not None and refine_opts.intrinsics.value == "prior" \
+                and any(c is None for c in covs.values()):
+            _fail("--intrinsics prior needs every calibration's covariance (re-run omnisfm calibrate, or use "
+                  "--intrinsics fixed or free)")
+        result = P.run(P.PipelineOptions(engine=engine, colmap=copts, reconstruct=options, refine=refine_opts,
+                                         mask=P.MaskMode.NONE),
+                       P.PipelineInputs(camera=cams, camera_covariance=covs, tracks=tracks, image_camera=image_camera,
+                                        rigs=rigs, image_frame=image_frame if rigs else None, workspace=workspace),
+                       progress=progress)
+        _end_progress(progress)
+        if not result.success:
+            _fail(result.message)
+        recon_io.write(out_dir, result.final)
+        _print_reconstruction(result.final, result.reconstruction.message)
+        if result.refinement is not None:
+            _print_refinement(result.refinement)
+        if result.final.frames:
+            click.echo(f"  frames {len(result.final.frames)}, rigs {len(result.final.rigs)}")
+        click.echo(f"wrote {out_dir}")
+        return
     res = RC.run(options, cams, tracks, progress=progress, image_camera=image_camera, rigs=rigs,
                  image_frame=image_frame if rigs else None)
     _end_progress(progress)

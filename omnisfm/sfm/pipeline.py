@@ -86,19 +86,42 @@ class PipelineOptions:
 @dataclass(frozen=True)
 class PipelineInputs:
     """One calibrated camera and either its images (name -> (H, W[, 3]) uint8, in the order they
-    were taken) or 2D tracks. `mask` (H, W) bool with MaskMode.GIVEN; `target_points` (track id ->
+    were taken) or 2D tracks. Several cameras: `camera` {camera id: SphereCamera} with
+    `image_camera` {image: camera id} (`camera_covariance` and `mask` then per camera id, or
+    one for all); `rigs` {rig id: omnisfm.io.reconstruction.Rig} and `image_frame` {image: frame
+    id}: the images of one frame were taken at one instant by the cameras of one rig
+    (omnisfm.sfm.incremental and omnisfm.sfm.colmap_engine take them; the native engine with
+    several cameras takes tracks only). `mask` (H, W) bool with MaskMode.GIVEN; `target_points` (track id ->
     (3,) metres) and `target_labels` (track id -> face) for measuring against a known target.
     `camera_covariance`: the calibration's Gaussian on the intrinsics (calib.yaml's covariance);
     the reconstruction carries it (Reconstruction.camera_prior) and the refinement takes it as its
     prior (omnisfm.sfm.refine.IntrinsicsMode)."""
-    camera: SphereCamera
-    camera_covariance: IntrinsicsCovariance | None = None
+    camera: SphereCamera | dict[int, SphereCamera]
+    camera_covariance: IntrinsicsCovariance | dict[int, IntrinsicsCovariance] | None = None
     images: dict[str, np.ndarray] | None = None
     tracks: Tracks | None = None
     mask: np.ndarray | None = None
     target_points: dict[int, np.ndarray] | None = None
     target_labels: dict[int, str] | None = None
     workspace: str | None = None  # COLMAP engines: the folder of the COLMAP database (None: a temporary one)
+    image_camera: dict[str, int] | None = None  # several cameras: image -> camera id
+    rigs: dict | None = None  # rig id -> omnisfm.io.reconstruction.Rig
+    image_frame: dict[str, str] | None = None  # with rigs: image -> frame id
+
+    @property
+    def cameras(self) -> dict[int, SphereCamera]:
+        """{camera id: SphereCamera} (camera id 0 for a single camera)."""
+        return dict(self.camera) if isinstance(self.camera, dict) else {0: self.camera}
+
+    def camera_of(self, image: str) -> int:
+        """The camera id of an image."""
+        if self.image_camera is None:
+            if isinstance(self.camera, dict) and len(self.camera) != 1:
+                raise InputError("several cameras need image_camera (image -> camera id)")
+            return next(iter(self.cameras))
+        if image not in self.image_camera or self.image_camera[image] not in self.cameras:
+            raise InputError(f"image {image} has no camera among {sorted(self.cameras)}")
+        return self.image_camera[image]
 
 
 @dataclass(frozen=True)
@@ -121,7 +144,18 @@ class PipelineResult:
         return None if self.reconstruction is None else self.reconstruction.reconstruction
 
 
-def _mask(options: PipelineOptions, inputs: PipelineInputs) -> tuple[np.ndarray | None, str]:
+def _mask(options: PipelineOptions, inputs: PipelineInputs):
+    """The scene mask: (H, W) bool or None, and its description; with several cameras {camera
+    id: mask or None}."""
+    if isinstance(inputs.camera, dict):
+        out, desc = {}, []
+        for cid, cam in inputs.cameras.items():
+            given = inputs.mask.get(cid) if isinstance(inputs.mask, dict) else inputs.mask
+            images = None if inputs.images is None else \
+                {n: im for n, im in inputs.images.items() if inputs.camera_of(n) == cid}
+            out[cid], d = _mask(options, replace(inputs, camera=cam, mask=given, images=images, image_camera=None))
+            desc.append(f"camera {cid}: {d}")
+        return out, "; ".join(desc)
     h, w = inputs.camera.height, inputs.camera.width
     if options.mask is MaskMode.NONE:
         return None, "no mask"
@@ -143,8 +177,8 @@ def _check(inputs: PipelineInputs) -> None:
     if inputs.images is not None:
         if not inputs.images:
             raise InputError("no images")
-        cam = inputs.camera
         for name, im in inputs.images.items():
+            cam = inputs.cameras[inputs.camera_of(name)]
             h, w = im.shape[:2]
             if (w, h) != (cam.width, cam.height):
                 raise InputError(f"image {name} is {w} x {h} but the calibration is for {cam.width} x {cam.height}")
@@ -157,11 +191,25 @@ def run(options: PipelineOptions, inputs: PipelineInputs, progress: Progress | N
     mask, mask_desc = _mask(options, inputs)
     if mask is not None:
         log.info("mask: %s", mask_desc)
+    several = isinstance(inputs.camera, dict) or inputs.rigs is not None
     report = None
     n_images = len(inputs.images) if inputs.images is not None else len(inputs.tracks.image_names())
     mapper = colmap_mapper(options.engine, n_images)
     if mapper is not None:
         rec, tracks = _run_colmap(options, inputs, mask, mapper, progress)
+        partial = dict(tracks=tracks, mask=mask, mask_description=mask_desc, reconstruction=rec)
+        if not rec.success:
+            return PipelineResult(False, f"reconstruction failed: {rec.message}", **partial)
+        return _finish(options, inputs, rec, partial, progress)
+    if several:
+        if inputs.tracks is None:
+            raise InputError("the native engine with several cameras or rigs takes tracks, not images")
+        tracks = inputs.tracks
+        names = tracks.image_names()
+        cam_of = {n: inputs.camera_of(n) for n in names}
+        masks = {n: mask.get(cam_of[n]) if isinstance(mask, dict) else mask for n in names}
+        rec = RC.run(options.reconstruct, inputs.cameras, tracks, masks, progress=progress, image_camera=cam_of,
+                     rigs=inputs.rigs, image_frame=inputs.image_frame if inputs.rigs else None)
         partial = dict(tracks=tracks, mask=mask, mask_description=mask_desc, reconstruction=rec)
         if not rec.success:
             return PipelineResult(False, f"reconstruction failed: {rec.message}", **partial)
@@ -189,6 +237,10 @@ def _run_colmap(options: PipelineOptions, inputs: PipelineInputs, mask, mapper: 
 
     copts = replace(options.colmap, mapper=mapper)
     kw = dict(tracks=inputs.tracks, images=inputs.images, mask=mask, progress=progress)
+    if isinstance(inputs.camera, dict) or inputs.rigs is not None:
+        names = inputs.tracks.image_names() if inputs.tracks is not None else list(inputs.images)
+        kw.update(image_camera={n: inputs.camera_of(n) for n in names}, rigs=inputs.rigs,
+                  image_frame=inputs.image_frame if inputs.rigs else None)
     if inputs.workspace is not None:
         return CE.run(copts, inputs.camera, inputs.workspace, **kw), inputs.tracks
     with tempfile.TemporaryDirectory(prefix="omnisfm-colmap-") as ws:
@@ -198,8 +250,11 @@ def _run_colmap(options: PipelineOptions, inputs: PipelineInputs, mask, mapper: 
 def _finish(options: PipelineOptions, inputs: PipelineInputs, rec: RC.ReconstructResult, partial: dict,
             progress) -> PipelineResult:
     """Refinement and measurement after a successful reconstruction stage."""
-    if inputs.camera_covariance is not None:
-        recon = replace(rec.reconstruction, camera_prior={c: inputs.camera_covariance for c in rec.reconstruction.cameras})
+    cov = inputs.camera_covariance
+    priors = {} if cov is None else {c: cov.get(c) if isinstance(cov, dict) else cov for c in rec.reconstruction.cameras}
+    priors = {c: p for c, p in priors.items() if p is not None}
+    if priors:
+        recon = replace(rec.reconstruction, camera_prior=priors)
         rec = replace(rec, reconstruction=recon)
         partial = {**partial, "reconstruction": rec}
     refined = None

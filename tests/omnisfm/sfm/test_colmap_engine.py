@@ -1,5 +1,6 @@
 """The COLMAP engine: its database written and read back, and COLMAP's incremental mapper on the
-rays of a moving catadioptric camera (omnisfm.sim.sequences.corridor_loop, seed 1) against the truth."""
+rays of a moving catadioptric camera (omnisfm.sim.sequences.corridor_loop, seed 1) and of a
+two-camera rig (omnisfm.sim.sequences.corridor_rig, seed 2) against the truth."""
 import numpy as np
 import pytest
 
@@ -117,6 +118,53 @@ def test_rendered_sequence_end_to_end_through_cli(tmp_path):
     assert main(args) == 0  # resumes from the workspace
     again = recon_io.read(tmp_path / "rec")
     assert set(again.images) == set(poses) and len(again.track_ids) == pytest.approx(len(rec.track_ids), rel=0.02)
+
+
+def test_two_camera_rig_through_cli_colmap_incremental(tmp_path):
+    """A stereo rig of two catadioptric cameras 30 cm apart (omnisfm.sim.sequences.corridor_rig,
+    12 frames, seed 2), its cam_from_rig unknown (refine: true): `reconstruct --engine
+    colmap-incremental --calib cam0=... --calib cam1=... --rig --tracks`; every frame registered
+    and rig-consistent, the rig poses and cam_from_rig against the truth after a similarity."""
+    import yaml
+    from scipy.spatial.transform import Rotation
+
+    from calib.io.atomic import atomic_write_text
+    from calib.io.calibration import camera_to_dict
+    from omnisfm.cli import main
+    from omnisfm.io import reconstruction as recon_io
+    from omnisfm.io.reconstruction import Rig, RigCamera
+    from omnisfm.sfm.tracks import write_tracks_csv
+    from omnisfm.sim.sequences import catadioptric_camera, corridor_rig
+
+    cam = catadioptric_camera()
+    t_true = np.array([-0.3, 0.0, 0.0])
+    rs = corridor_rig(12, {0: cam, 1: cam}, {0: (np.eye(3), np.zeros(3)), 1: (np.eye(3), t_true)}, seed=2)
+    for k in (0, 1):
+        atomic_write_text(tmp_path / f"c{k}.yaml", yaml.safe_dump(camera_to_dict(cam)))
+    rig = {0: Rig(0, {0: RigCamera(np.eye(3), np.zeros(3)), 1: RigCamera(np.eye(3), np.zeros(3), True)})}
+    atomic_write_text(tmp_path / "rigs.yaml", yaml.safe_dump(recon_io.rigs_to_dict(rig)))
+    write_tracks_csv(tmp_path / "tracks.csv", rs.scene.tracks())
+    code = main(["reconstruct", "--engine", "colmap-incremental", "--calib", f"cam0={tmp_path / 'c0.yaml'}",
+                 "--calib", f"cam1={tmp_path / 'c1.yaml'}", "--rig", str(tmp_path / "rigs.yaml"),
+                 "--tracks", str(tmp_path / "tracks.csv"), "--sigma-px", "0.5", "--intrinsics", "fixed",
+                 "--out", str(tmp_path / "r")])
+    assert code == 0
+    rec = recon_io.read(tmp_path / "r")
+    assert "refinement" in rec.summary and rec.summary["engine"] == "colmap-incremental"
+    assert len(rec.images) == 24 and len(rec.frames) == 12 and set(rec.frames["0003"].images) == {0, 1}
+    assert rec.images["cam1/0003"].frame == "0003" and rec.images["cam1/0003"].camera == 1
+    assert max(max(v) for v in rec.rig_residuals().values()) < 1e-9
+    fids = sorted(rec.frames)
+    est = np.array([-rec.frames[f].R_rig_from_world.T @ rec.frames[f].t_rig_from_world for f in fids])
+    true = {f"{int(f[5:]):04d}": rs.rig_from_world[f] for f in rs.rig_from_world}
+    C = np.array([-true[f][0].T @ true[f][1] for f in fids])
+    s, R, t = similarity_align(est, C)
+    rms = np.sqrt(np.mean(np.sum((s * est @ R.T + t - C) ** 2, axis=1)))
+    rot = max(Rotation.from_matrix(rec.frames[f].R_rig_from_world @ R.T @ true[f][0].T).magnitude() for f in fids)
+    assert 0 < rms < 0.002 and 0 < np.degrees(rot) < 0.1  # metres, degrees (0.5 px noise)
+    rc = rec.rigs[0].cameras[1]
+    assert rc.refine and 0 < np.degrees(Rotation.from_matrix(rc.R_cam_from_rig).magnitude()) < 0.05
+    assert 0 < np.linalg.norm(s * rc.t_cam_from_rig - t_true) < 0.002  # metres, of a 30 cm baseline
 
 
 def test_engine_choice_by_number_of_images():
