@@ -36,13 +36,24 @@ import numpy as np
 
 from omnisfm.bundle.factor import cam_from_world_from_pose3, pose3_from_cam_from_world, pose_key
 
-__all__ = ["relative_pose", "rig_key", "frame_pair_error", "frame_pair_factor", "RigConstraints",
-           "rig_constraints"]
+__all__ = ["relative_pose", "rig_key", "cam_from_rig_of", "frame_pair_error", "frame_pair_factor",
+           "RigConstraints", "rig_constraints"]
 
 
 def rig_key(c: int) -> int:
     """Key of camera c's rig_from_cam Pose3 variable (its cam_from_rig to be refined)."""
     return gtsam.symbol("r", int(c))
+
+
+def cam_from_rig_of(values: gtsam.Values) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """Camera index -> cam_from_rig (R, t) of every rig_key variable in `values` (e.g.
+    BundleResult.constraint_values)."""
+    out = {}
+    for k in values.keys():
+        s = gtsam.Symbol(k)
+        if chr(s.chr()) == "r":
+            out[int(s.index())] = cam_from_world_from_pose3(values.atPose3(k))
+    return out
 
 
 def relative_pose(cam_a_from_rig, cam_j_from_rig) -> tuple[np.ndarray, np.ndarray]:
@@ -144,11 +155,8 @@ class RigConstraints:
 
     def cam_from_rig(self, values: gtsam.Values) -> dict[int, tuple[np.ndarray, np.ndarray]]:
         """Camera index -> cam_from_rig (R, t) of every variable, read from `values`."""
-        out = {}
-        for k in self.variables.keys():
-            c = gtsam.Symbol(k).index()
-            out[int(c)] = cam_from_world_from_pose3(values.atPose3(k))
-        return out
+        return {int(gtsam.Symbol(k).index()): cam_from_world_from_pose3(values.atPose3(k))
+                for k in self.variables.keys()}
 
 
 def _member(m):

@@ -28,10 +28,12 @@ directions the data inform) follows chi^2 with that many degrees of freedom. Wit
 m^2 above the 99 % quantile warns that the scene disagrees with the calibration.
 
 Rigs: with frames (omnisfm.io.reconstruction), the images of a frame keep the relative poses of
-their rig's cam_from_rig, as the reconstruction has them, through stiff rig constraints
-(omnisfm.bundle.rig, sigmas RIG_SIGMAS); when every such cam_from_rig is known (not estimated)
-with a baseline, the rig fixes the scale (no scale gauge). The refined frames' rig_from_world
-come from their reference images (Reconstruction.with_consistent_frames).
+their rig's cam_from_rig through stiff rig constraints (omnisfm.bundle.rig, sigmas RIG_SIGMAS):
+a known cam_from_rig (RigCamera.refine False) is held as the reconstruction has it, one to be
+refined (refine True) is a joint variable of the refinement, started from the reconstruction's
+value, and the refined rigs carry its result; when every such cam_from_rig is known with a
+baseline, the rig fixes the scale (no scale gauge). The refined frames' rig_from_world come from
+their reference images (Reconstruction.with_consistent_frames).
 
 Noise: pixel_sigma starts the weights; unless sigma_known the covariances are scaled by the
 estimated sigma0 (omnisfm.bundle.covariance), reported in the summary beside the RMS.
@@ -180,14 +182,15 @@ def _bundle(options: RefineOptions, recon: Reconstruction, progress, joint: bool
                             loss_scale_px=options.loss_scale_px, outlier_threshold_px=options.outlier_threshold_px,
                             pixel_sigma=options.pixel_sigma, sigma_known=options.sigma_known,
                             max_iterations=options.max_iterations, joint_point_covariance=joint)
-    constraints, metric = _rig_constraints(recon, names)
+    constraints, metric = _rig_constraints(recon, names, cam_ids)
     return (B.run(bopts, problem, progress=progress, constraints=constraints, constraints_fix_scale=metric), mode, free,
             names, cam_ids)
 
 
-def _rig_constraints(recon: Reconstruction, names: list[str]):
-    """The rig factors (omnisfm.bundle.rig, sigmas RIG_SIGMAS: each rig's cam_from_rig is held as
-    the reconstruction has it) over the frames with two or more images, and whether they fix the
+def _rig_constraints(recon: Reconstruction, names: list[str], cam_ids: list[int]):
+    """The rig factors (omnisfm.bundle.rig, sigmas RIG_SIGMAS: a known cam_from_rig held as the
+    reconstruction has it, one with refine True a variable keyed by the camera's index in
+    cam_ids) over the frames with two or more images, and whether they fix the
     scale (every non-reference camera of the rigs used has a known cam_from_rig, refine False, with a
     non-zero baseline). (None, False) without frames."""
     from omnisfm.bundle.rig import rig_constraints
@@ -196,7 +199,8 @@ def _rig_constraints(recon: Reconstruction, names: list[str]):
     frames = []
     for fr in recon.frames.values():
         cams = recon.rigs[fr.rig].cameras
-        members = [(pos[n], (cams[c].R_cam_from_rig, cams[c].t_cam_from_rig)) for c, n in fr.images.items() if n in pos]
+        members = [(pos[n], (cams[c].R_cam_from_rig, cams[c].t_cam_from_rig), cam_ids.index(c) if cams[c].refine else None)
+                   for c, n in fr.images.items() if n in pos]
         if len(members) >= 2:
             frames.append(members)
     if not frames:
@@ -271,6 +275,15 @@ def run(options: RefineOptions, recon: Reconstruction,
     pcov = None if res.point_covariances is None else np.asarray(res.point_covariances)[keep_pts]
     refined = replace(refined, point_covariances=pcov)
     if refined.frames:
+        if res.constraint_values is not None:
+            from omnisfm.bundle.rig import cam_from_rig_of
+            from omnisfm.io.reconstruction import Rig, RigCamera
+
+            est = cam_from_rig_of(res.constraint_values)
+            rigs = {rid: Rig(rig.ref_camera, {c: RigCamera(*est[cam_ids.index(c)], True) if cam_ids.index(c) in est else rc
+                                              for c, rc in rig.cameras.items()})
+                    for rid, rig in refined.rigs.items()}
+            refined = replace(refined, rigs=rigs)
         refined = refined.with_consistent_frames()
     msg = (f"refined: RMS {res.initial_rms_px:.3f} -> {res.final_rms_px:.3f} px, sigma0 "
            f"{res.sigma0 * res.pixel_sigma:.3f} px, in {res.iterations} iterations, "

@@ -104,3 +104,70 @@ def test_reconstruct_command_with_two_cameras_and_a_rig(tmp_path):
     C9 = rec.images["cam0/0009"].center_in_world
     T0, T9 = (-rs.scene.poses[n][0].T @ rs.scene.poses[n][1] for n in ("cam0/0000", "cam0/0009"))
     assert abs(np.linalg.norm(C9 - C0) / np.linalg.norm(T9 - T0) - 1) < 0.01  # metric
+
+
+def _rig_reconstruction(seed: int, n_frames: int, right: "RigCamera", scale: float, pose_noise: float):
+    """A Reconstruction of the simulated stereo rig (catadioptric cameras 30 cm apart, the right
+    one turned 3 deg about y) at the truth scaled by `scale`, the right images' poses and the
+    points perturbed; rig camera 1 as `right`. Returns it, the true cam_from_rig of camera 1
+    and the true distance between the first and the last left camera centre."""
+    from omnisfm.io.reconstruction import Frame, ImagePose, Reconstruction
+
+    cam = catadioptric_camera()
+    R1 = Rotation.from_rotvec([0, np.radians(3), 0]).as_matrix()
+    truth = {0: (np.eye(3), np.zeros(3)), 1: (R1, np.array([-0.3, 0.0, 0.01]))}
+    rs = corridor_rig(n_frames, {0: cam, 1: cam}, truth, seed=seed)
+    sc = rs.scene
+    rng = np.random.default_rng(seed + 100)
+    images = {}
+    for n, (R, t) in sc.poses.items():
+        if rs.image_camera[n] == 1:
+            R, t = Rotation.from_rotvec(rng.normal(0, pose_noise, 3)).as_matrix() @ R, t + rng.normal(0, pose_noise, 3)
+        images[n] = ImagePose(rs.image_camera[n], R, scale * t, rs.image_frame[n])
+    frames = {}
+    for f, (R, t) in rs.rig_from_world.items():
+        frames[f] = Frame(0, R, scale * t, {c: n for n, c in rs.image_camera.items() if rs.image_frame[n] == f})
+    P, M = len(sc.points_in_world), len(sc.obs_point)
+    X = scale * (sc.points_in_world + rng.normal(0, 0.005, (P, 3)))
+    rec = Reconstruction({0: cam, 1: cam}, images, np.arange(P), X, np.zeros((P, 3), np.uint8), np.zeros(P),
+                         np.full(P, "", dtype=object), sc.obs_image.astype(object), sc.obs_point.copy(),
+                         sc.obs_pixels.copy(), rigs={0: Rig(0, {0: RigCamera(np.eye(3), np.zeros(3)), 1: right})},
+                         frames=frames)
+    C = [-R.T @ t for R, t in (sc.poses[f"cam0/{k:04d}"] for k in (0, n_frames - 1))]
+    return rec, truth[1], float(np.linalg.norm(C[1] - C[0]))
+
+
+def _left_distance(rec, n_frames):
+    return float(np.linalg.norm(rec.images[f"cam0/{n_frames - 1:04d}"].center_in_world
+                                - rec.images["cam0/0000"].center_in_world))
+
+
+def test_refinement_keeps_a_known_rig_and_its_metric_scale():
+    # seed 6: 10 frames, the reconstruction 3 % too large, the known rig's baseline brings it back
+    from omnisfm.sfm import refine as RF
+
+    R1 = Rotation.from_rotvec([0, np.radians(3), 0]).as_matrix()
+    rec, _, d_true = _rig_reconstruction(6, 10, RigCamera(R1, np.array([-0.3, 0.0, 0.01])), 1.03, 0.002)
+    res = RF.run(RF.RefineOptions(intrinsics=RF.IntrinsicsMode.FIXED, pixel_sigma=0.5), rec)
+    assert res.success, res.message
+    out = res.reconstruction
+    assert abs(_left_distance(out, 10) / d_true - 1) < 0.002  # metric again (3 % before)
+    assert max(max(v) for v in out.rig_residuals().values()) < 1e-9
+    assert set(out.frames) == set(rec.frames)
+
+
+def test_refinement_refines_an_estimated_cam_from_rig():
+    # seed 6: cam_from_rig of camera 1 to be refined, given 1 deg and 2 cm off the truth; the right
+    # images' poses 0.002 rad / 2 mm off; the scale gauge keeps the (true) left-camera distance
+    from omnisfm.sfm import refine as RF
+
+    R1 = Rotation.from_rotvec([0, np.radians(3), 0]).as_matrix()
+    given = RigCamera(Rotation.from_rotvec([np.radians(1.0), 0, 0]).as_matrix() @ R1, np.array([-0.28, 0.01, 0.0]), True)
+    rec, (Rt, tt), d_true = _rig_reconstruction(6, 10, given, 1.0, 0.002)
+    res = RF.run(RF.RefineOptions(intrinsics=RF.IntrinsicsMode.FIXED, pixel_sigma=0.5), rec)
+    assert res.success, res.message
+    est = res.reconstruction.rigs[0].cameras[1]
+    assert est.refine
+    assert np.degrees(Rotation.from_matrix(est.R_cam_from_rig @ Rt.T).magnitude()) < 0.02
+    assert np.linalg.norm(est.t_cam_from_rig - tt) < 0.001  # metres
+    assert max(max(v) for v in res.reconstruction.rig_residuals().values()) < 1e-9
