@@ -15,10 +15,14 @@ against the board poses of the calibration over the image pairs, and the wall ti
 camera's poles are chosen from the calibration's rays (omnisfm.geometry.equirect.
 equirect_for_camera): the share of the visible rays within 30 deg of each camera axis is printed.
 
-    python scripts/real_engines.py [--sets miniomni,fisheye2]
+    python scripts/real_engines.py [--sets miniomni,fisheye2,jy]
                                    [--engines native,colmap-incremental,colmap-global,colmap-incremental+opencv]
 
 (ENGINE+opencv: the same engine with OpenCV's SIFT instead of COLMAP's, pycolmap.FeatureExtractor.)
+
+jy: the JY fisheye stereo pairs as one rig (run_jy; ENGINE+opencv does not apply): per engine and
+cam_from_rig estimated / known, frames registered, the rig's baseline and rotation against the
+calibration's and the board's square size and right angle, as scripts/rig_reconstruction.py.
 
 Wall times on the shared machine (2 cores) under load.
 """
@@ -91,6 +95,56 @@ def run_set(key: str, engines: list[str]) -> None:
               flush=True)
 
 
+def run_jy(engines: list[str]) -> None:
+    """The JY stereo pairs as one rig (scripts/rig_reconstruction.py: each camera calibrated from its
+    board images, the board corners the tracks, a frame per pair, the right camera's cam_from_rig
+    estimated or known) through each engine: native (the incremental mapper with rigs), colmap-*
+    (the COLMAP engine with the rigs as COLMAP rigs and frames, then the GTSAM refinement with the
+    rig constraints, intrinsics held at the calibrations as the native mapper holds them)."""
+    from rig_reconstruction import RIG_HEADER, rig_inputs, rig_row, rig_tracks
+    from stereo_rig_check import JY_DIR, calibrate_rig, mean_rotation
+
+    from omnisfm.sfm import incremental as RC
+
+    if not JY_DIR.is_dir():
+        print(f"{JY_DIR} not found")
+        return
+    rig = calibrate_rig()
+    boards = [rig.board_rig(n) for n in rig.pairs]
+    R_cal, t_cal = mean_rotation([b[0] for b in boards]), np.mean([b[1] for b in boards], axis=0)
+    tracks, image_camera, image_frame = rig_tracks(rig)
+    cameras = {0: rig.left, 1: rig.right}
+    n_images = len(set(tracks.image))
+    print(f"\n## opencv_fisheye_stereo_JY: {len(rig.pairs)} pairs as one rig (board corners as tracks); calibration's "
+          f"rig: baseline {1000 * np.linalg.norm(t_cal):.2f} mm, rotation {np.degrees(np.linalg.norm(cv2.Rodrigues(R_cal)[0])):.3f} deg\n")
+    print(RIG_HEADER)
+    for engine in [e for e in engines if "+" not in e]:
+        for mode in ("estimated", "known"):
+            rigs = rig_inputs(mode, R_cal, t_cal)
+            t0 = time.perf_counter()
+            if engine == "native":
+                res = RC.run(RC.ReconstructOptions(sigma_px=0.5), cameras, tracks, image_camera=image_camera,
+                             rigs=rigs, image_frame=image_frame)
+                rec, msg = res.reconstruction, res.message
+            else:
+                opts = P.PipelineOptions(engine=P.Engine(engine), mask=P.MaskMode.NONE,
+                                         colmap=CE.ColmapOptions(sigma_px=0.5),
+                                         refine=RF.RefineOptions(intrinsics=RF.IntrinsicsMode.FIXED, pixel_sigma=0.5))
+                with tempfile.TemporaryDirectory(prefix="real-jy-") as ws:
+                    out = P.run(opts, P.PipelineInputs(camera=cameras, tracks=tracks, image_camera=image_camera,
+                                                       rigs=rigs, image_frame=image_frame, workspace=ws))
+                rec, msg = out.final if out.success else None, out.message
+                mapped = out.reconstruction.reconstruction if out.reconstruction is not None else None
+                if mapped is not None and mapped.frames:
+                    print(rig_row(f"{engine} (COLMAP's model, before the refinement)", mode, mapped, n_images, rig,
+                                  R_cal, t_cal, float("nan")), flush=True)
+            wall = time.perf_counter() - t0
+            if rec is None or not rec.frames:
+                print(f"| {engine} | {mode} | failed: {msg} | | | | | | | | | | {wall:.1f} |", flush=True)
+                continue
+            print(rig_row(engine, mode, rec, n_images, rig, R_cal, t_cal, wall), flush=True)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--sets", default="miniomni,fisheye2")
@@ -104,7 +158,10 @@ def main(argv=None) -> int:
         print(f"{DATASETS} not found")
         return 1
     for key in args.sets.split(","):
-        run_set(key, args.engines.split(","))
+        if key == "jy":
+            run_jy(args.engines.split(","))
+        else:
+            run_set(key, args.engines.split(","))
     return 0
 
 

@@ -73,6 +73,33 @@ def reprojection_rms(rec) -> float:
     return float(np.sqrt(np.mean(np.concatenate(d) ** 2)))
 
 
+RIG_HEADER = ("| engine | cam_from_rig | images | frames | RMS px | baseline mm | vs calibration "
+              "| rotation vs calibration deg | square (neighbours) mm | grid pitch row / col mm | right angle deg "
+              "| planarity mm | time s |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+
+
+def rig_row(engine: str, mode: str, rec, n_images: int, rig, R_cal, t_cal, wall: float) -> str:
+    """One markdown row of RIG_HEADER for a reconstruction of the pairs with rigs and frames (mode
+    'estimated': the scale set by the board's mean neighbour distance, else metric)."""
+    m0 = board_metrics(rec.track_ids, rec.points_in_world, rig.cols, rig.rows)
+    scale = SQUARE_MM / (1000 * m0["square"]) if mode == "estimated" else 1.0
+    m = board_metrics(rec.track_ids, rec.points_in_world * scale, rig.cols, rig.rows)
+    rc = rec.rigs[0].cameras[1]
+    base = 1000 * np.linalg.norm(rc.t_cam_from_rig) * scale
+    rot = np.degrees(Rotation.from_matrix(rc.R_cam_from_rig @ R_cal.T).magnitude())
+    return (f"| {engine} | {mode} | {len(rec.images)}/{n_images} | {len(rec.frames)} | {reprojection_rms(rec):.3f} "
+            f"| {base:.2f} | {base / (1000 * np.linalg.norm(t_cal)):.4f} | {rot:.3f} | {1000 * m['square']:.2f} "
+            f"| {1000 * m['pitch_a']:.2f} / {1000 * m['pitch_b']:.2f} | {m['angle']:.3f} | {1000 * m['planarity']:.3f} "
+            f"| {f'{wall:.1f}' if np.isfinite(wall) else '-'} |")
+
+
+def rig_inputs(mode: str, R_cal, t_cal) -> dict:
+    """The rig file of a mode: the right camera's cam_from_rig estimated (identity given, refine:
+    true) or known (the calibration's)."""
+    right = RigCamera(np.eye(3), np.zeros(3), True) if mode == "estimated" else RigCamera(R_cal, t_cal, False)
+    return {0: Rig(0, {0: RigCamera(np.eye(3), np.zeros(3)), 1: right})}
+
+
 def main() -> int:
     logging.basicConfig(level=logging.ERROR)
     if not JY_DIR.is_dir():
@@ -89,30 +116,17 @@ def main() -> int:
           f"rotation {np.degrees(Rotation.from_matrix(R_cal).magnitude()):.3f} deg\n")
     tracks, image_camera, image_frame = rig_tracks(rig)
     cameras = {0: rig.left, 1: rig.right}
-    print("| cam_from_rig | images | frames | RMS px | baseline mm | vs calibration | rotation vs calibration deg "
-          "| square (neighbours) mm | grid pitch row / col mm | right angle deg | planarity mm | time s |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print(RIG_HEADER)
     for mode in ("estimated", "known"):
-        right = RigCamera(np.eye(3), np.zeros(3), True) if mode == "estimated" else RigCamera(R_cal, t_cal, False)
-        rigs = {0: Rig(0, {0: RigCamera(np.eye(3), np.zeros(3)), 1: right})}
+        rigs = rig_inputs(mode, R_cal, t_cal)
         t1 = time.perf_counter()
         res = RC.run(RC.ReconstructOptions(sigma_px=0.5), cameras, tracks, image_camera=image_camera, rigs=rigs,
                      image_frame=image_frame)
         wall = time.perf_counter() - t1
         if not res.success:
-            print(f"| {mode} | failed: {res.message} |")
+            print(f"| native | {mode} | failed: {res.message} |")
             continue
-        rec = res.reconstruction
-        m0 = board_metrics(rec.track_ids, rec.points_in_world, rig.cols, rig.rows)
-        scale = SQUARE_MM / (1000 * m0["square"]) if mode == "estimated" else 1.0
-        m = board_metrics(rec.track_ids, rec.points_in_world * scale, rig.cols, rig.rows)
-        rc = rec.rigs[0].cameras[1]
-        base = 1000 * np.linalg.norm(rc.t_cam_from_rig) * scale
-        rot = np.degrees(Rotation.from_matrix(rc.R_cam_from_rig @ R_cal.T).magnitude())
-        print(f"| {mode} | {len(rec.images)}/{len(set(tracks.image))} | {len(rec.frames)} | {reprojection_rms(rec):.3f} "
-              f"| {base:.2f} | {base / (1000 * np.linalg.norm(t_cal)):.4f} | {rot:.3f} | {1000 * m['square']:.2f} "
-              f"| {1000 * m['pitch_a']:.2f} / {1000 * m['pitch_b']:.2f} | {m['angle']:.3f} | {1000 * m['planarity']:.3f} "
-              f"| {wall:.1f} |", flush=True)
+        print(rig_row("native", mode, res.reconstruction, len(set(tracks.image)), rig, R_cal, t_cal, wall), flush=True)
     print("\n(estimated: the scale is set by the board's mean neighbour distance = 24.4 mm, so that column "
           "is 24.40 by construction and the grid pitch is the check; known: metric from the calibration's rig, "
           "every board figure is a measurement)")
