@@ -429,20 +429,21 @@ def reconstruct(calib_path, rig_path, tracks_path, images_dir, out_dir, sigma_px
     if sigma_px <= 0 or (threshold_deg is not None and threshold_deg <= 0) or min_angle_deg < 0:
         _fail("--sigma-px and --threshold-deg must be positive, --min-angle-deg not negative")
     if len(calib_path) > 1 or rig_path:
-        if tracks_path is None:
-            _fail("several cameras or a rig: give --tracks (image names FOLDER/FILE)")
-        colmap = None
-        if engine != "native":
-            from omnisfm.sfm import colmap_engine as CE
+        from omnisfm.sfm import colmap_engine as CE
 
-            colmap = (P.Engine(engine), CE.ColmapOptions(sigma_px=sigma_px, max_angular_error_deg=threshold_deg, seed=seed),
-                      workspace_dir or str(out_dir).rstrip("/\\") + ".colmap",
-                      None if no_refine else _refine_options(intrinsics, refine_intrinsics, None, 2.0, 4.0, sigma_px,
-                                                             sigma_known))
-        _reconstruct_cameras(calib_path, rig_path, tracks_path, out_dir,
-                             RC.ReconstructOptions(max_angular_error_deg=threshold_deg,
-                                                   min_triangulation_angle_deg=min_angle_deg, sigma_px=sigma_px,
-                                                   sigma_known=sigma_known, seed=seed), colmap)
+        mode = {"auto": P.MaskMode.AUTO, "none": P.MaskMode.NONE}.get(mask_spec, P.MaskMode.GIVEN)
+        options = P.PipelineOptions(
+            matching=MatchingOptions(seed=seed, guided=guided), mask=mode if images_dir else P.MaskMode.NONE,
+            engine=P.Engine(engine),
+            colmap=CE.ColmapOptions(sigma_px=sigma_px, max_angular_error_deg=threshold_deg, seed=seed),
+            reconstruct=RC.ReconstructOptions(max_angular_error_deg=threshold_deg,
+                                              min_triangulation_angle_deg=min_angle_deg, sigma_px=sigma_px,
+                                              sigma_known=sigma_known, seed=seed),
+            refine=None if no_refine else _refine_options(intrinsics, refine_intrinsics, None, 2.0, 4.0, sigma_px,
+                                                          sigma_known))
+        _reconstruct_cameras(calib_path, rig_path, tracks_path, images_dir, out_dir, options,
+                             workspace_dir or str(out_dir).rstrip("/\\") + ".colmap",
+                             _read_mask(mask_spec) if mode is P.MaskMode.GIVEN else None)
         return
     calib_path = calib_path[0]
     camera, calib_doc = read_calibration(calib_path)
@@ -569,16 +570,19 @@ def refine(recon_dir, out_dir, intrinsics, refine_intrinsics, robust, robust_sca
     click.echo(f"wrote {out_dir}" + (f" and {rrd_path}" if rrd_path else ""))
 
 
-def _reconstruct_cameras(calib_specs, rig_path, tracks_path, out_dir, options, colmap=None) -> None:
-    """Several cameras and rigs. Native (colmap None): omnisfm.sfm.incremental with image_camera,
-    rigs, image_frame; the mapper's final global adjustment (with the rig constraints) is the
-    result, the refinement stage is not run. colmap (engine, ColmapOptions, workspace,
-    RefineOptions or None): the pipeline with that COLMAP engine and the refinement."""
+def _reconstruct_cameras(calib_specs, rig_path, tracks_path, images_dir, out_dir, options, workspace, mask) -> None:
+    """Several cameras and rigs through the pipeline (omnisfm.sfm.pipeline with cameras per image,
+    rigs and frames, then the refinement with the rig constraints): --calib FOLDER=calib.yaml per
+    camera (camera ids 0, 1, ... in that order); with --tracks the images are named FOLDER/FILE,
+    with --images the folder has a subfolder FOLDER per camera; the images of one FILE name in
+    the cameras' folders form a frame of the rig file. options: PipelineOptions; workspace: of
+    the COLMAP engines; mask: the given mask (MaskMode.GIVEN) for every camera."""
     import yaml
 
     from calib.io.calibration import read_calibration
     from omnisfm.io import reconstruction as recon_io
-    from omnisfm.sfm import incremental as RC
+    from omnisfm.sfm import pipeline as P
+    from omnisfm.sfm.features import read_image_folder
     from omnisfm.sfm.tracks import read_tracks_csv
 
     cams, covs, folders = {}, {}, {}
@@ -591,9 +595,18 @@ def _reconstruct_cameras(calib_specs, rig_path, tracks_path, out_dir, options, c
         cams[k], doc = read_calibration(path)
         covs[k] = doc.get("covariance")
         folders[folder] = k
-    tracks = read_tracks_csv(tracks_path)
+    tracks = images = None
+    if tracks_path:
+        tracks = read_tracks_csv(tracks_path)
+        names = tracks.image_names()
+    else:
+        images = {}
+        for folder in folders:
+            sub = Path(images_dir) / folder
+            images.update({f"{folder}/{n}" if folder else n: im for n, im in read_image_folder(sub).items()})
+        names = list(images)
     image_camera, image_frame = {}, {}
-    for name in tracks.image_names():
+    for name in names:
         folder, _, rest = name.rpartition("/")
         if folder not in folders:
             _fail(f"image {name}: no --calib for its folder {folder!r}")
@@ -609,43 +622,30 @@ def _reconstruct_cameras(calib_specs, rig_path, tracks_path, out_dir, options, c
         unknown = sorted({c for r in rigs.values() for c in r.cameras if c not in cams})
         if unknown:
             _fail(f"{rig_path}: camera ids {unknown} are not among the {len(cams)} --calib cameras")
-    progress = _stage_progress("reconstruct")
-    if colmap is not None:
+    refine_opts = options.refine
+    if refine_opts is not None and refine_opts.intrinsics is not None and refine_opts.intrinsics.value == "prior" \
+            and any(c is None for c in covs.values()):
+        _fail("--intrinsics prior needs every calibration's covariance (re-run omnisfm calibrate, or use "
+              "--intrinsics fixed or free)")
+    if options.engine is not P.Engine.NATIVE:
         import pycolmap
 
-        from omnisfm.sfm import pipeline as P
-
         pycolmap.logging.minloglevel = 0 if logging.getLogger().isEnabledFor(logging.DEBUG) else 2
-        engine, copts, workspace, refine_opts = colmap
-        if refine_opts is not None and refine_opts.intrinsics is not None and refine_opts.intrinsics.value == "prior" \
-                and any(c is None for c in covs.values()):
-            _fail("--intrinsics prior needs every calibration's covariance (re-run omnisfm calibrate, or use "
-                  "--intrinsics fixed or free)")
-        result = P.run(P.PipelineOptions(engine=engine, colmap=copts, reconstruct=options, refine=refine_opts,
-                                         mask=P.MaskMode.NONE),
-                       P.PipelineInputs(camera=cams, camera_covariance=covs, tracks=tracks, image_camera=image_camera,
-                                        rigs=rigs, image_frame=image_frame if rigs else None, workspace=workspace),
-                       progress=progress)
-        _end_progress(progress)
-        if not result.success:
-            _fail(result.message)
-        recon_io.write(out_dir, result.final)
-        _print_reconstruction(result.final, result.reconstruction.message)
-        if result.refinement is not None:
-            _print_refinement(result.refinement)
-        if result.final.frames:
-            click.echo(f"  frames {len(result.final.frames)}, rigs {len(result.final.rigs)}")
-        click.echo(f"wrote {out_dir}")
-        return
-    res = RC.run(options, cams, tracks, progress=progress, image_camera=image_camera, rigs=rigs,
-                 image_frame=image_frame if rigs else None)
+    progress = _stage_progress("reconstruct")
+    result = P.run(options, P.PipelineInputs(camera=cams, camera_covariance=covs, tracks=tracks, images=images,
+                                             mask=mask, image_camera=image_camera, rigs=rigs,
+                                             image_frame=image_frame if rigs else None,
+                                             workspace=None if options.engine is P.Engine.NATIVE else workspace),
+                   progress=progress)
     _end_progress(progress)
-    if not res.success:
-        _fail(res.message)
-    recon_io.write(out_dir, res.reconstruction)
-    _print_reconstruction(res.reconstruction, res.message)
-    if res.reconstruction.frames:
-        click.echo(f"  frames {len(res.reconstruction.frames)}, rigs {len(res.reconstruction.rigs)}")
+    if not result.success:
+        _fail(result.message)
+    recon_io.write(out_dir, result.final)
+    _print_reconstruction(result.final, result.reconstruction.message)
+    if result.refinement is not None:
+        _print_refinement(result.refinement)
+    if result.final.frames:
+        click.echo(f"  frames {len(result.final.frames)}, rigs {len(result.final.rigs)}")
     click.echo(f"wrote {out_dir}")
 
 

@@ -171,8 +171,10 @@ def match_images(options: MatchingOptions, camera, images: dict[str, np.ndarray]
                  masks: dict[str, np.ndarray] | None = None, progress=None):
     """Features, pairwise matching verified by the relative pose on rays, and tracks.
 
-    images: name -> (H, W[, 3]) uint8; masks: name -> (H, W) bool (where the scene is visible).
-    progress(stage, done, total) with stage "features" or "matching". Returns (Tracks,
+    camera: the SphereCamera of every image, or {name: SphereCamera} (several cameras: every pair
+    of images is matched, across cameras and within a rig's frame too, on the rays of each image's
+    own camera). images: name -> (H, W[, 3]) uint8; masks: name -> (H, W) bool (where the scene is
+    visible). progress(stage, done, total) with stage "features" or "matching". Returns (Tracks,
     MatchingReport)."""
     from calib.camera.rays import lift_pixels
     from omnisfm.geometry.ransac import RansacOptions
@@ -183,7 +185,8 @@ def match_images(options: MatchingOptions, camera, images: dict[str, np.ndarray]
     feats, rays = {}, {}
     for k, n in enumerate(names):
         f = detect_features(images[n], None if masks is None else masks.get(n), options.features)
-        r, ok = lift_pixels(camera, f.pixels, None if masks is None else masks.get(n))
+        r, ok = lift_pixels(camera[n] if isinstance(camera, dict) else camera, f.pixels,
+                            None if masks is None else masks.get(n))
         feats[n] = Features(f.pixels[ok], f.descriptors[ok], f.colors[ok])
         rays[n] = r[ok]
         if progress:

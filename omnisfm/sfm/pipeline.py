@@ -90,8 +90,9 @@ class PipelineInputs:
     `image_camera` {image: camera id} (`camera_covariance` and `mask` then per camera id, or
     one for all); `rigs` {rig id: omnisfm.io.reconstruction.Rig} and `image_frame` {image: frame
     id}: the images of one frame were taken at one instant by the cameras of one rig
-    (omnisfm.sfm.incremental and omnisfm.sfm.colmap_engine take them; the native engine with
-    several cameras takes tracks only). `mask` (H, W) bool with MaskMode.GIVEN; `target_points` (track id ->
+    (omnisfm.sfm.incremental and omnisfm.sfm.colmap_engine take them; with images, the features
+    of each image are taken with its camera's mask and every pair of images is matched, those of
+    one frame included). `mask` (H, W) bool with MaskMode.GIVEN; `target_points` (track id ->
     (3,) metres) and `target_labels` (track id -> face) for measuring against a known target.
     `camera_covariance`: the calibration's Gaussian on the intrinsics (calib.yaml's covariance);
     the reconstruction carries it (Reconstruction.camera_prior) and the refinement takes it as its
@@ -201,30 +202,27 @@ def run(options: PipelineOptions, inputs: PipelineInputs, progress: Progress | N
         if not rec.success:
             return PipelineResult(False, f"reconstruction failed: {rec.message}", **partial)
         return _finish(options, inputs, rec, partial, progress)
+    names = inputs.tracks.image_names() if inputs.images is None else list(inputs.images)
     if several:
-        if inputs.tracks is None:
-            raise InputError("the native engine with several cameras or rigs takes tracks, not images")
-        tracks = inputs.tracks
-        names = tracks.image_names()
         cam_of = {n: inputs.camera_of(n) for n in names}
         masks = {n: mask.get(cam_of[n]) if isinstance(mask, dict) else mask for n in names}
-        rec = RC.run(options.reconstruct, inputs.cameras, tracks, masks, progress=progress, image_camera=cam_of,
-                     rigs=inputs.rigs, image_frame=inputs.image_frame if inputs.rigs else None)
-        partial = dict(tracks=tracks, mask=mask, mask_description=mask_desc, reconstruction=rec)
-        if not rec.success:
-            return PipelineResult(False, f"reconstruction failed: {rec.message}", **partial)
-        return _finish(options, inputs, rec, partial, progress)
-    if inputs.images is not None:
-        masks = None if mask is None else {n: mask for n in inputs.images}
-        tracks, report = match_images(options.matching, inputs.camera, inputs.images, masks, progress=progress)
+        cameras = {n: inputs.cameras[cam_of[n]] for n in names}
+    else:
+        masks = None if mask is None else {n: mask for n in names}
+        cameras = inputs.camera
+    if inputs.images is not None:  # features per image with its camera's mask, every pair matched
+        tracks, report = match_images(options.matching, cameras, inputs.images, masks, progress=progress)
         if len(tracks) == 0:
             why = "; ".join(report.reasons()[:3])
             return PipelineResult(False, f"no image pair has enough verified matches ({why})", tracks, report,
                                   mask, mask_desc)
     else:
         tracks = inputs.tracks
-    masks = None if mask is None else {n: mask for n in tracks.image_names()}
-    rec = RC.run(options.reconstruct, inputs.camera, tracks, masks, progress=progress)
+    if several:
+        rec = RC.run(options.reconstruct, inputs.cameras, tracks, masks, progress=progress, image_camera=cam_of,
+                     rigs=inputs.rigs, image_frame=inputs.image_frame if inputs.rigs else None)
+    else:
+        rec = RC.run(options.reconstruct, inputs.camera, tracks, masks, progress=progress)
     partial = dict(tracks=tracks, matching=report, mask=mask, mask_description=mask_desc, reconstruction=rec)
     if not rec.success:
         return PipelineResult(False, f"reconstruction failed: {rec.message}", **partial)

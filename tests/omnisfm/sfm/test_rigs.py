@@ -171,3 +171,52 @@ def test_refinement_refines_an_estimated_cam_from_rig():
     assert np.degrees(Rotation.from_matrix(est.R_cam_from_rig @ Rt.T).magnitude()) < 0.02
     assert np.linalg.norm(est.t_cam_from_rig - tt) < 0.001  # metres
     assert max(max(v) for v in res.reconstruction.rig_residuals().values()) < 1e-9
+
+
+def test_reconstruct_command_from_the_images_of_a_two_camera_rig(tmp_path):
+    # A stereo rig of two 190-degree fisheyes (256 x 256, 15 cm apart, looking sideways at the
+    # wall) moving 15 cm per frame through the textured room of calib.sim.textured_scene (seed
+    # 0), 5 frames rendered: `omnisfm reconstruct --images ROOT --calib left=... --calib right=...
+    # --rig rigs.yaml` (ROOT/left, ROOT/right); features per camera, every pair matched, the
+    # known rig fixes the scale
+    import cv2
+    import yaml
+
+    from calib.camera import so3
+    from calib.io.atomic import atomic_write_text
+    from calib.io.calibration import camera_to_dict
+    from calib.sim.textured_scene import dual_fisheye_cameras, make_room, render_room
+    from omnisfm.cli import main
+    from omnisfm.io import reconstruction as recon_io
+
+    cam, _ = dual_fisheye_cameras(size=256, fov_deg=190.0)
+    room = make_room(length=6.0, width=3.0, height=2.5, seed=0)
+    base = np.array([-0.15, 0.0, 0.0])
+    vv, uu = np.mgrid[0:256, 0:256]
+    circle = (uu - cam.cx) ** 2 + (vv - cam.cy) ** 2 <= (0.48 * 256) ** 2
+    truth = {}
+    for side in ("left", "right"):
+        (tmp_path / side).mkdir()
+        atomic_write_text(tmp_path / f"{side}.yaml", yaml.safe_dump(camera_to_dict(cam)))
+    for i in range(5):
+        C = np.array([1.5 + 0.15 * i, 0.2 * np.sin(0.5 * i), 0.05 * np.cos(i)])
+        R = so3.exp(np.array([np.pi / 2, 0.0, 0.0])) @ so3.exp(np.array([0.02 * np.sin(i), 0.02 * np.cos(i), 0.04 * i])).T
+        truth[f"frame{i}.png"] = C
+        for side, tc in (("left", np.zeros(3)), ("right", base)):
+            cv2.imwrite(str(tmp_path / side / f"frame{i}.png"),
+                        render_room(cam, room, R, -R @ C + tc, supersample=2, mask=circle))
+    rig = {0: Rig(0, {0: RigCamera(np.eye(3), np.zeros(3)), 1: RigCamera(np.eye(3), base)})}
+    atomic_write_text(tmp_path / "rigs.yaml", yaml.safe_dump(recon_io.rigs_to_dict(rig)))
+    code = main(["reconstruct", "--images", str(tmp_path), "--calib", f"left={tmp_path / 'left.yaml'}",
+                 "--calib", f"right={tmp_path / 'right.yaml'}", "--rig", str(tmp_path / "rigs.yaml"),
+                 "--intrinsics", "fixed", "--out", str(tmp_path / "r")])
+    assert code == 0
+    rec = recon_io.read(tmp_path / "r")
+    assert len(rec.images) == 10 and len(rec.frames) == 5
+    assert set(rec.frames["frame3.png"].images.values()) == {"left/frame3.png", "right/frame3.png"}
+    assert max(max(v) for v in rec.rig_residuals().values()) < 1e-9
+    fids = sorted(rec.frames)
+    Ce = np.array([-rec.frames[f].R_rig_from_world.T @ rec.frames[f].t_rig_from_world for f in fids])
+    s, Rs, ts = similarity_align(Ce, np.array([truth[f] for f in fids]))
+    assert abs(s - 1) < 0.02  # metric from the rig (0.17 % and 0.2 mm measured)
+    assert np.sqrt(np.mean(np.sum((s * Ce @ Rs.T + ts - np.array([truth[f] for f in fids])) ** 2, axis=1))) < 0.003
