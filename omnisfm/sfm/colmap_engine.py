@@ -28,7 +28,12 @@ rigs=None, image_frame=None) -> omnisfm.sfm.incremental.ReconstructResult`, so t
    eq_from_world, points and their tracks, observations in the ORIGINAL pixels, one sphere
    camera. With tracks, a point takes the id of the input track most of its observations belong
    to and keeps only that track's observations (COLMAP may merge tracks through an accepted
-   outlier match).
+   outlier match). After the global mapper, whose rotation averaging trusts the pairs' relative
+   rotations, an image whose pose explains fewer than half of its 2D-3D correspondences through
+   the verified matches is re-posed by the absolute pose on rays when that explains at least
+   twice as many (ColmapOptions.relocalise; `_relocalise`): a repetitive pattern, e.g. a
+   checkerboard seen in every image, gives pairs whose inliers all lie on it and agree on one
+   wrong relative rotation, which then outvote the right ones.
 
 6. Several cameras and rigs: one virtual camera per sphere camera, each with its own pole
    rotation; the project's rigs become COLMAP rigs (the reference sensor the rig's reference
@@ -124,6 +129,7 @@ class ColmapOptions:
     min_matches: int = 15  # verified matches a pair needs
     max_reprojection_px: float = 4.0  # COLMAP's filter threshold, in virtual equirectangular pixels
     init_min_tri_angle_deg: float = 8.0  # COLMAP's initial pair (its default 16 suits perspective sets)
+    relocalise: bool = True  # global mapper: re-pose images that disagree with their matches (module docstring, 5)
     num_threads: int = 2
     seed: int = 0
 
@@ -330,7 +336,7 @@ def run(options: ColmapOptions, camera: SphereCamera | dict[int, SphereCamera], 
             if first is None:
                 return ReconstructResult(False, f"COLMAP's {options.mapper.value} mapper reconstructed nothing "
                                                 "(first run, without rigs)", None)
-            estimated, why = layout.estimate(_convert(first, **convert))
+            estimated, why = layout.estimate(_convert(first, **convert)[0])
             if why:
                 return ReconstructResult(False, why, None)
             cam_from_rig = {**cam_from_rig, **estimated}
@@ -342,7 +348,12 @@ def run(options: ColmapOptions, camera: SphereCamera | dict[int, SphereCamera], 
     timings["mapping_s"] = time.perf_counter() - t0
     if model is None:
         return ReconstructResult(False, f"COLMAP's {options.mapper.value} mapper reconstructed nothing", None)
-    recon = _convert(model, **convert)
+    recon, obs_kp = _convert(model, **convert)
+    relocalised = {}
+    if options.mapper is Mapper.GLOBAL and options.relocalise:
+        t0 = time.perf_counter()
+        recon, relocalised = _relocalise(recon, obs_kp, db_path, ids, rays, eqs, sidecar, layout, options)
+        timings["relocalise_s"] = time.perf_counter() - t0
     if layout is not None:
         recon = layout.attach(recon, model, colmap_cam, eqs)
     if tracks is not None and tracks.plane.any():
@@ -355,7 +366,7 @@ def run(options: ColmapOptions, camera: SphereCamera | dict[int, SphereCamera], 
                            "near_pole_share": [float(v) for v in pole_share[c]]} for c in cam_ids}
     recon.summary.update({"engine": f"colmap-{options.mapper.value}", "matcher": matcher.value,
                           "equirect": eq_summary[cam_ids[0]] if len(cam_ids) == 1 else eq_summary,
-                          "verified_pairs": int(n_verified), "timings": timings,
+                          "verified_pairs": int(n_verified), "timings": timings, "relocalised": relocalised,
                           "registration_order": order, "unregistered": unregistered})
     msg = (f"COLMAP {options.mapper.value}: registered {len(order)} of {len(names)} images, "
            f"{len(recon.track_ids)} points" + (f", {len(recon.frames)} frames" if recon.frames else ""))
@@ -681,10 +692,100 @@ def _map(db_path, ws: Path, model_dir: Path, options: ColmapOptions, n_images: i
     return best
 
 
+def _relocalise(recon: Reconstruction, obs_kp: np.ndarray, db_path, ids: dict[str, int], rays: dict[str, np.ndarray],
+                eqs: dict[int, EquirectMap], sidecar: dict[str, DB.ImageKeypoints], layout,
+                options: ColmapOptions) -> tuple[Reconstruction, dict]:
+    """Re-pose the images whose global-mapper pose disagrees with their verified matches (module
+    docstring, 5): per registered image (not in a frame of several images), the 2D-3D
+    correspondences (its keypoint, the point of the keypoint it is matched to in another image,
+    by the two-view inlier matches; per keypoint the point most of its matches give); when the
+    pose explains fewer than half of them within COLMAP's filter angle (max_reprojection_px
+    equirectangular pixels), the absolute pose on rays (omnisfm.geometry.absolute_pose) is
+    estimated, and it replaces the pose, with its inliers as the image's observations, when it
+    has at least min_matches and twice as many inliers (points left with fewer than two
+    observations are dropped). Returns the reconstruction and
+    {image: [inliers before, after]} of the replaced poses."""
+    import pycolmap
+
+    from omnisfm.geometry.absolute_pose import (AbsolutePoseOptions, absolute_angular_errors,
+                                                estimate_absolute_pose)
+
+    by_id = {v: k for k, v in ids.items()}
+    point_of = {n: np.full(len(sidecar[n].pixels), -1, dtype=int) for n in recon.images}  # keypoint -> point
+    for n in recon.images:
+        sel = recon.obs_image == n
+        point_of[n][obs_kp[sel]] = recon.obs_track[sel]
+    votes: dict[str, list[np.ndarray]] = {n: [] for n in recon.images}
+    with DB.open_database(db_path) as db:
+        pair_ids, tvgs = db.read_two_view_geometries()
+    for p, g in zip(pair_ids, tvgs):
+        a, b = (by_id.get(i) for i in pycolmap.pair_id_to_image_pair(p))
+        m = np.asarray(g.inlier_matches, dtype=int).reshape(-1, 2)
+        if a not in point_of or b not in point_of or not len(m):
+            continue
+        for n, o, kn, ko in ((a, b, m[:, 0], m[:, 1]), (b, a, m[:, 1], m[:, 0])):
+            t = point_of[o][ko]
+            votes[n].append(np.column_stack([kn[t >= 0], t[t >= 0]]))
+    index = recon.point_index()
+    images, replaced = dict(recon.images), {}
+    keep = np.ones(len(recon.obs_track), bool)
+    add_im, add_tr, add_px = [], [], []
+    framed = set() if layout is None else {n for m in layout.frames.values() if len(m) > 1 for n in m.values()}
+    for n, vs in votes.items():
+        vs = np.vstack(vs) if vs else np.zeros((0, 2), int)
+        if n in framed or len(vs) < options.min_matches:
+            continue
+        pairs, counts = np.unique(vs, axis=0, return_counts=True)
+        best = {}
+        for (k, t), c in zip(pairs, counts):  # per keypoint the point most matches give
+            if c > best.get(int(k), (0, 0))[1]:
+                best[int(k)] = (int(t), int(c))
+        kps = np.array(list(best))
+        X = recon.points_in_world[[index[best[k][0]] for k in kps]]
+        im = images[n]
+        r = rays[n][kps]
+        thr = options.max_reprojection_px * eqs[im.camera].radians_per_pixel()
+        n_now = int((absolute_angular_errors(im.R_cam_from_world, im.t_cam_from_world, r, X) < thr).sum())
+        if n_now >= 0.5 * len(kps):
+            continue
+        res = estimate_absolute_pose(r, X, AbsolutePoseOptions(
+            max_angular_error_deg=float(np.degrees(thr)), min_inliers=options.min_matches,
+            ransac=replace(AbsolutePoseOptions().ransac, seed=options.seed)))
+        if not res.success or res.n_inliers < max(options.min_matches, 2 * n_now):
+            continue
+        log.info("%s: the global mapper's pose explains %d of %d matched points, the absolute pose %d: re-posed",
+                 n, n_now, len(kps), res.n_inliers)
+        images[n] = replace(im, R_cam_from_world=res.R_cam_from_world, t_cam_from_world=res.t_cam_from_world)
+        replaced[n] = [n_now, int(res.n_inliers)]
+        keep &= recon.obs_image != n
+        seen = set()
+        for k in kps[res.inlier_mask]:
+            t = best[int(k)][0]
+            if t not in seen:  # one observation of a point per image
+                seen.add(t)
+                add_im.append(n)
+                add_tr.append(t)
+                add_px.append(sidecar[n].pixels[int(k)])
+    if not replaced:
+        return recon, replaced
+    obs_im = np.concatenate([recon.obs_image[keep], np.array(add_im, dtype=object)])
+    obs_tr = np.concatenate([recon.obs_track[keep], np.array(add_tr, dtype=int)])
+    obs_px = np.vstack([recon.obs_pixels[keep], np.array(add_px, float).reshape(-1, 2)])
+    tids, counts = np.unique(obs_tr, return_counts=True)
+    pts = np.isin(recon.track_ids, tids[counts >= 2])
+    obs = np.isin(obs_tr, recon.track_ids[pts])
+    obs_im, obs_tr, obs_px = obs_im[obs], obs_tr[obs], obs_px[obs]
+    X = recon.points_in_world[pts]
+    err = angular_rms_deg(recon.cameras, images, recon.track_ids[pts], X, obs_im, obs_tr, obs_px)
+    return replace(recon, images=images, track_ids=recon.track_ids[pts], points_in_world=X, colors=recon.colors[pts],
+                   plane=recon.plane[pts], error_deg=err, obs_image=obs_im, obs_track=obs_tr, obs_pixels=obs_px), replaced
+
+
 def _convert(model, cameras: dict[int, SphereCamera], eqs: dict[int, EquirectMap],
-             sidecar: dict[str, DB.ImageKeypoints], colmap_cam: dict[int, int]) -> Reconstruction:
+             sidecar: dict[str, DB.ImageKeypoints], colmap_cam: dict[int, int]) -> tuple[Reconstruction, np.ndarray]:
     """A COLMAP model of the virtual cameras -> the project's Reconstruction (original pixels;
-    no rigs and frames: _RigLayout.attach adds them)."""
+    no rigs and frames: _RigLayout.attach adds them) and the keypoint index of each of its
+    observations, (M,) int."""
     cam_of = {v: k for k, v in colmap_cam.items()}
     images, names_by_id = {}, {}
     for image_id, im in model.images.items():
@@ -695,7 +796,7 @@ def _convert(model, cameras: dict[int, SphereCamera], eqs: dict[int, EquirectMap
         R, t = eqs[c].cam_from_eq(np.asarray(pose.rotation.matrix()), np.asarray(pose.translation))
         images[im.name] = ImagePose(c, R, t)
         names_by_id[image_id] = im.name
-    pts, tids, cols, obs_im, obs_tr, obs_px = [], [], [], [], [], []
+    pts, tids, cols, obs_im, obs_tr, obs_px, obs_kp = [], [], [], [], [], [], []
     used: set[int] = set()
     next_id = 1 + max([int(k.track.max()) for k in sidecar.values() if len(k.track)] + [0])
     # longest first: when COLMAP split an input track, its largest part keeps the input id
@@ -722,11 +823,13 @@ def _convert(model, cameras: dict[int, SphereCamera], eqs: dict[int, EquirectMap
             obs_im.append(n)
             obs_tr.append(tid)
             obs_px.append(sidecar[n].pixels[k])
+            obs_kp.append(k)
     tids_a = np.array(tids, dtype=int)
     X = np.array(pts, float).reshape(-1, 3)
     obs_im_a, obs_tr_a = np.array(obs_im, dtype=object), np.array(obs_tr, dtype=int)
     obs_px_a = np.array(obs_px, float).reshape(-1, 2)
     cameras = dict(cameras)
     err = angular_rms_deg(cameras, images, tids_a, X, obs_im_a, obs_tr_a, obs_px_a)
-    return Reconstruction(cameras, images, tids_a, X, np.rint(np.array(cols).reshape(-1, 3)).astype(np.uint8), err,
-                          np.full(len(tids_a), "", dtype=object), obs_im_a, obs_tr_a, obs_px_a, summary={})
+    return (Reconstruction(cameras, images, tids_a, X, np.rint(np.array(cols).reshape(-1, 3)).astype(np.uint8), err,
+                           np.full(len(tids_a), "", dtype=object), obs_im_a, obs_tr_a, obs_px_a, summary={}),
+            np.array(obs_kp, dtype=int))
