@@ -120,11 +120,12 @@ def write_image(db, name: str, camera_id: int, eq_pixels: np.ndarray, descriptor
 
 
 def write_rigs(db, rigs: list[tuple[int, list[tuple[int, tuple[np.ndarray, np.ndarray] | None]]]],
-               frames: list[tuple[int, list[tuple[int, int]]]]) -> list[int]:
+               frames: list[tuple[int, list[tuple[int, int]]]]) -> tuple[list[int], list[int]]:
     """Replace the database's rigs and frames: `rigs` [(reference camera id, [(camera id,
     sensor_from_rig (R (3, 3), t (3,)) or None when unknown), ...]), ...], every camera of the
     database in exactly one rig; `frames` [(index into rigs, [(camera id, image id), ...]), ...],
-    every image in exactly one frame (its frame_id updated). Returns the frames' ids, in order."""
+    every image in exactly one frame (its frame_id updated). Returns the rigs' and the frames'
+    ids, in order."""
     import pycolmap
 
     def sensor(cid):
@@ -152,7 +153,7 @@ def write_rigs(db, rigs: list[tuple[int, list[tuple[int, tuple[np.ndarray, np.nd
             image.frame_id = fid
             db.update_image(image)
         frame_ids.append(fid)
-    return frame_ids
+    return rig_ids, frame_ids
 
 
 def write_two_view(db, id1: int, id2: int, inliers: np.ndarray, R: np.ndarray, t: np.ndarray) -> None:

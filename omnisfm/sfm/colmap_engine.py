@@ -43,7 +43,9 @@ rigs=None, image_frame=None) -> omnisfm.sfm.incremental.ReconstructResult`, so t
    mapper; when one is to be estimated (rig file `refine: true`), COLMAP's own workflow for
    unknown rig poses is followed: a first run with every camera in a rig of its own, cam_from_rig
    the mean over the frames of that model, then the run with the rigs and sensor_from_rig refined
-   (every rig's, with COLMAP's options). The Reconstruction then holds the rigs and frames as the
+   (the incremental mapper holds the rigs whose every cam_from_rig is known, constant_rigs; the
+   global mapper's options refine every rig's; a known camera in a rig with an estimated one is
+   refined too). The Reconstruction then holds the rigs and frames as the
    native mapper writes them (omnisfm.io.reconstruction).
 
 Resumable: every step reads the database first and does only what is missing (keypoints of images
@@ -340,9 +342,9 @@ def run(options: ColmapOptions, camera: SphereCamera | dict[int, SphereCamera], 
             if why:
                 return ReconstructResult(False, why, None)
             cam_from_rig = {**cam_from_rig, **estimated}
-        desc = layout.write(db_path, colmap_cam, eqs, ids, cam_from_rig)
+        desc, constant = layout.write(db_path, colmap_cam, eqs, ids, cam_from_rig)
         model = _map(db_path, ws, model_dir, options, len(names), progress, f"{inputs}; rigs {desc}",
-                     refine_rigs=bool(layout.unknown))
+                     refine_rigs=bool(layout.unknown), constant_rigs=constant)
     else:
         model = _map(db_path, ws, model_dir, options, len(names), progress, inputs)
     timings["mapping_s"] = time.perf_counter() - t0
@@ -417,14 +419,17 @@ class _RigLayout:
         self.image_camera = image_camera
         self.names = names
 
-    def write(self, db_path, colmap_cam, eqs, ids, cam_from_rig) -> str:
+    def write(self, db_path, colmap_cam, eqs, ids, cam_from_rig) -> tuple[str, set[int]]:
         """COLMAP's rigs and frames into the database: with cam_from_rig {camera: (R, t)} (every
         non-reference rig camera) the project's rigs, with None every camera in a rig of its own
-        and every image in a frame of its own. Returns a description of the layout."""
+        and every image in a frame of its own. Returns a description of the layout and the COLMAP
+        ids of the project's rigs whose every cam_from_rig is known."""
         cam_ids = sorted(colmap_cam)
-        rigs, index = [], {}
+        rigs, index, known = [], {}, []
         if cam_from_rig is not None:
             for rid, rig in self.rigs.items():
+                if not any(c in self.unknown for c in rig.cameras):
+                    known.append(len(rigs))
                 ref = rig.ref_camera
                 R_ref = eqs[ref].R_eq_from_cam
                 others = []
@@ -449,11 +454,12 @@ class _RigLayout:
                 c = self.image_camera[n]
                 frames.append((index[c], [(colmap_cam[c], ids[n])]))
         with DB.open_database(db_path) as db:
-            DB.write_rigs(db, rigs, frames)
+            rig_ids, _ = DB.write_rigs(db, rigs, frames)
         if cam_from_rig is None:
-            return "none"
-        return "; ".join(f"{c}: " + " ".join(f"{v:.9g}" for v in np.r_[np.ravel(R), t])
-                         for c, (R, t) in sorted(cam_from_rig.items())) + f"; {len(self.frames)} frames"
+            return "none", set()
+        return ("; ".join(f"{c}: " + " ".join(f"{v:.9g}" for v in np.r_[np.ravel(R), t])
+                          for c, (R, t) in sorted(cam_from_rig.items())) + f"; {len(self.frames)} frames",
+                {int(rig_ids[k]) for k in known})
 
     def estimate(self, recon: Reconstruction) -> tuple[dict, str]:
         """cam_from_rig of the cameras to be estimated from a reconstruction without rigs: over the
@@ -515,7 +521,23 @@ class _RigLayout:
                               reg)
             for n in reg.values():
                 images[n] = replace(images[n], frame=f)
-        return replace(recon, images=images, rigs=out_rigs, frames=frames)
+        return self.metric(replace(recon, images=images, rigs=out_rigs, frames=frames))
+
+    def metric(self, recon: Reconstruction) -> Reconstruction:
+        """The reconstruction scaled so that the known cam_from_rig keep their given baselines (the
+        mean ratio over the known cameras with a baseline): COLMAP's mapper normalises the scale
+        of its model, known rigs included, when some rig is refined."""
+        ratios = [np.linalg.norm(t) / np.linalg.norm(recon.rigs[self.rig_of[c]].cameras[c].t_cam_from_rig)
+                  for c, (_, t) in self.given.items()
+                  if np.linalg.norm(t) > 0 and np.linalg.norm(recon.rigs[self.rig_of[c]].cameras[c].t_cam_from_rig) > 0]
+        if not ratios or abs(np.mean(ratios) - 1.0) < 1e-12:
+            return recon
+        k = float(np.mean(ratios))
+        images = {n: replace(im, t_cam_from_world=k * im.t_cam_from_world) for n, im in recon.images.items()}
+        frames = {f: replace(fr, t_rig_from_world=k * fr.t_rig_from_world) for f, fr in recon.frames.items()}
+        rigs = {rid: Rig(rig.ref_camera, {c: replace(rc, t_cam_from_rig=k * rc.t_cam_from_rig)
+                                          for c, rc in rig.cameras.items()}) for rid, rig in recon.rigs.items()}
+        return replace(recon, images=images, frames=frames, rigs=rigs, points_in_world=k * recon.points_in_world)
 
 
 def _matches_from_tracks(db_path, names, ids, sidecar, pairs, options: ColmapOptions, progress) -> None:
@@ -620,12 +642,13 @@ def _verify_colmap(db_path, ws: Path, cameras, eqs: dict[int, EquirectMap], opti
 
 
 def _map(db_path, ws: Path, model_dir: Path, options: ColmapOptions, n_images: int, progress, inputs: str,
-         refine_rigs: bool = False):
+         refine_rigs: bool = False, constant_rigs: set[int] = frozenset()):
     """The chosen COLMAP mapper with the cameras fixed; the largest model (pycolmap.Reconstruction),
     read back from model_dir when a previous run wrote it from the same database contents
     (`inputs`, kept in model_dir/inputs.txt). The rigs' sensor_from_rig are refined with
-    refine_rigs, else held (incremental: Mapper.ba_refine_sensor_from_rig; global: the
-    refine_sensor_from_rig of rotation averaging, global positioning and bundle adjustment)."""
+    refine_rigs, else held (incremental: Mapper.ba_refine_sensor_from_rig, and with it the
+    constant_rigs (COLMAP rig ids) held; global: the refine_sensor_from_rig of rotation averaging,
+    global positioning and bundle adjustment, for every rig)."""
     import pycolmap
 
     stamp = model_dir / "inputs.txt"
@@ -649,6 +672,7 @@ def _map(db_path, ws: Path, model_dir: Path, options: ColmapOptions, n_images: i
     inc.random_seed = options.seed
     inc.extract_colors = False
     inc.ba_refine_sensor_from_rig = refine_rigs
+    inc.constant_rigs = set(constant_rigs)
     if progress:
         progress("mapping", 0, n_images)
     if options.mapper is Mapper.INCREMENTAL:
