@@ -121,8 +121,6 @@ class RigConstraints:
                 if var_a is None and var_j is None:
                     self._known_pair(g, a, cfr_a, j, cfr_j, free_image, noise)
                     continue
-                if not (free_image[a] or free_image[j] or var_a is not None or var_j is not None):
-                    continue
                 slots = []
                 for i in (a, j):
                     slots.append((pose_key(i), None) if free_image[i] else (None, pose3_from_cam_from_world(*self.poses[i])))

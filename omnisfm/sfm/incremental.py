@@ -616,7 +616,7 @@ class _Mapper:
         self.rms_px = float("nan")
         self.gauge = (0, 1)
         self.rigs: _Rigs | None = None
-        self.rig_sigmas = (1e-5, 1e-5)  # rad, world units: known rigs (stiff)
+        self.rig_sigmas = (1e-5, 1e-5)  # rad, world units: stiff (a cam_from_rig to be refined is a variable)
 
     # -- triangulation ----------------------------------------------------------------------
     def triangulate_tracks(self, tracks: np.ndarray) -> int:
@@ -829,8 +829,12 @@ class _Mapper:
         free = (m.obs_pt < 0) & m.reg[m.obs_img]
         self.triangulate_tracks(np.unique(m.obs_trk[free]))
         pts = self.adjust(None, self.options.global_ba_iterations)
-        if self.rigs is not None and (self.rigs.refine & ~self.rigs.known).any():
-            self.rigs.estimate(self.m)  # first estimate; a variable of the adjustments from then on
+        rg = self.rigs
+        if rg is not None and (rg.refine & ~rg.known).any():
+            before = rg.known.copy()
+            rg.estimate(self.m)  # first estimate; a variable of the adjustments from then on
+            if (rg.known & ~before).any():  # adjust again with the rig factors (the rig jointly refined)
+                pts = self.adjust(None, self.options.global_ba_iterations)
         self.after_adjustment(pts)
         free = (m.obs_pt < 0) & m.reg[m.obs_img]
         self.triangulate_tracks(np.unique(m.obs_trk[free]))
