@@ -32,10 +32,9 @@ from scipy.spatial.transform import Rotation
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from calib.camera.sphere import SphereCamera  # noqa: E402
-from omnisfm.geometry.similarity import similarity_align  # noqa: E402
 from omnisfm.io.reconstruction import Rig, RigCamera  # noqa: E402
 from omnisfm.sfm import incremental as RC  # noqa: E402
-from omnisfm.sim.sequences import catadioptric_camera, corridor_rig  # noqa: E402
+from omnisfm.sim.sequences import catadioptric_camera, corridor_rig, perturbed_rig_problem, rig_errors  # noqa: E402
 
 
 def run(rs, rig):
@@ -44,14 +43,7 @@ def run(rs, rig):
     if not res.success:
         return None
     rec = res.reconstruction
-    fids = list(rec.frames)
-    Ce = np.array([-rec.frames[f].R_rig_from_world.T @ rec.frames[f].t_rig_from_world for f in fids])
-    Ct = np.array([-rs.rig_from_world[f][0].T @ rs.rig_from_world[f][1] for f in fids])
-    s, R, t = similarity_align(Ce, Ct)
-    traj = float(np.sqrt(np.mean(np.sum((s * Ce @ R.T + t - Ct) ** 2, axis=1))))
-    rot = max(np.degrees(Rotation.from_matrix(rec.frames[f].R_rig_from_world @ R.T @ rs.rig_from_world[f][0].T)
-                         .magnitude()) for f in fids)
-    return rec, s, traj, rot, len(rec.images), len(rs.scene.poses)
+    return (rec, *rig_errors(rs, rec.frames), len(rec.images), len(rs.scene.poses))
 
 
 def timing(n_frames: int, seed: int = 4) -> None:
@@ -67,18 +59,7 @@ def timing(n_frames: int, seed: int = 4) -> None:
     t1 = np.array([-0.3, 0.0, 0.01])
     rs = corridor_rig(n_frames, {0: cam, 1: cam}, {0: (np.eye(3), np.zeros(3)), 1: (R1, t1)}, seed=seed)
     sc = rs.scene
-    names = list(sc.poses)
-    rng = np.random.default_rng(seed + 100)
-    poses = [sc.poses[names[0]]] + [(so3.exp(rng.normal(0, 0.003, 3)) @ R, t + rng.normal(0, 0.01, 3))
-                                    for R, t in (sc.poses[n] for n in names[1:])]
-    index = {n: i for i, n in enumerate(names)}
-    prob = B.BundleProblem(cameras=[cam, cam], poses=poses, image_camera=np.array([rs.image_camera[n] for n in names]),
-                           points_in_world=sc.points_in_world + rng.normal(0, 0.01, sc.points_in_world.shape),
-                           obs_image=np.array([index[n] for n in sc.obs_image]), obs_point=sc.obs_point,
-                           obs_pixels=sc.obs_pixels)
-    frames = {}
-    for n in names:
-        frames.setdefault(rs.image_frame[n], []).append(index[n])
+    prob, names, frames = perturbed_rig_problem(rs, seed + 100)
     C = [-R.T @ t for R, t in (sc.poses[n] for n in names)]
     far = int(np.argmax([np.linalg.norm(c - C[0]) for c in C]))
     opts = B.BundleOptions(free_intrinsics=(), pixel_sigma=0.5, outlier_threshold_px=None, compute_covariances=False,

@@ -23,7 +23,8 @@ from calib.camera import so3
 from calib.camera.sphere import SphereCamera, project_in_cam
 from omnisfm.sim.scenes import Scene
 
-__all__ = ["RigSequence", "catadioptric_camera", "corridor_loop", "corridor_rig", "loop_length"]
+__all__ = ["RigSequence", "catadioptric_camera", "corridor_loop", "corridor_rig", "loop_length", "rig_errors",
+           "perturbed_rig_problem"]
 
 
 def catadioptric_camera() -> SphereCamera:
@@ -209,3 +210,48 @@ def corridor_rig(n_frames: int, cameras: dict, cam_from_rig: dict, *, forward: b
             uv.append(px)
     scene = _seen_twice(Scene, cameras[next(iter(cameras))], X, poses, oi, op, uv, noise_px)
     return RigSequence(scene, dict(cameras), image_camera, image_frame, dict(cam_from_rig), rig_poses)
+
+
+def rig_errors(rs: RigSequence, frames: dict) -> tuple[float, float, float]:
+    """Reconstructed frames {frame id: omnisfm.io.reconstruction.Frame} (rig_from_world) against
+    the truth of `rs`: the similarity s R x + t that best aligns their rig centres to the true ones
+    (omnisfm.geometry.similarity), and (s, RMS centre error after it in metres, largest rotation
+    error in degrees)."""
+    from scipy.spatial.transform import Rotation
+
+    from omnisfm.geometry.similarity import similarity_align
+
+    fids = list(frames)
+    Ce = np.array([-frames[f].R_rig_from_world.T @ frames[f].t_rig_from_world for f in fids])
+    Ct = np.array([-rs.rig_from_world[f][0].T @ rs.rig_from_world[f][1] for f in fids])
+    s, R, t = similarity_align(Ce, Ct)
+    traj = float(np.sqrt(np.mean(np.sum((s * Ce @ R.T + t - Ct) ** 2, axis=1))))
+    rot = max(float(np.degrees(Rotation.from_matrix(frames[f].R_rig_from_world @ R.T @ rs.rig_from_world[f][0].T)
+                               .magnitude())) for f in fids)
+    return float(s), traj, rot
+
+
+def perturbed_rig_problem(rs: RigSequence, seed: int, pose_sigma: float = 0.003, translation_sigma: float = 0.01,
+                          point_sigma: float = 0.01):
+    """The bundle problem (omnisfm.bundle.problem.BundleProblem) of a rig sequence at the truth with
+    every pose but the first image's rotated by N(0, pose_sigma) rad per axis and moved by
+    N(0, translation_sigma) m, the points moved by N(0, point_sigma) m (numpy Generator seeded by
+    `seed`). Returns (problem, image names in problem order, {frame id: [problem image indices]})."""
+    from omnisfm.bundle.problem import BundleProblem
+
+    sc = rs.scene
+    names = list(sc.poses)
+    rng = np.random.default_rng(seed)
+    poses = [sc.poses[names[0]]] + [(so3.exp(rng.normal(0, pose_sigma, 3)) @ R, t + rng.normal(0, translation_sigma, 3))
+                                    for R, t in (sc.poses[n] for n in names[1:])]
+    index = {n: i for i, n in enumerate(names)}
+    cam_ids = list(rs.cameras)
+    problem = BundleProblem(cameras=[rs.cameras[c] for c in cam_ids], poses=poses,
+                            image_camera=np.array([cam_ids.index(rs.image_camera[n]) for n in names]),
+                            points_in_world=sc.points_in_world + rng.normal(0, point_sigma, sc.points_in_world.shape),
+                            obs_image=np.array([index[n] for n in sc.obs_image]), obs_point=sc.obs_point,
+                            obs_pixels=sc.obs_pixels)
+    frames: dict = {}
+    for n in names:
+        frames.setdefault(rs.image_frame[n], []).append(index[n])
+    return problem, names, frames

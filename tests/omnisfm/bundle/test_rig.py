@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 from calib.camera import so3
 from omnisfm.bundle import adjust as bundle
 from omnisfm.bundle.rig import frame_pair_error, frame_pair_factor, rig_constraints, rig_key
-from omnisfm.sim.sequences import catadioptric_camera, corridor_rig
+from omnisfm.sim.sequences import catadioptric_camera, corridor_rig, perturbed_rig_problem
 
 
 def test_frame_pair_jacobians_match_finite_differences():
@@ -54,21 +54,8 @@ def _rig_problem(seed: int, n_frames: int):
     R1 = Rotation.from_rotvec([0, np.radians(5), 0]).as_matrix()
     truth = {0: (np.eye(3), np.zeros(3)), 1: (R1, np.array([-0.3, 0.0, 0.01]))}
     rs = corridor_rig(n_frames, {0: cam, 1: cam}, truth, seed=seed)
-    sc = rs.scene
-    names = list(sc.poses)
-    rng = np.random.default_rng(seed + 100)
-    poses = [sc.poses[names[0]]] + [(so3.exp(rng.normal(0, 0.003, 3)) @ R, t + rng.normal(0, 0.01, 3))
-                                    for R, t in (sc.poses[n] for n in names[1:])]
-    index = {n: i for i, n in enumerate(names)}
-    prob = bundle.BundleProblem(cameras=[cam, cam], poses=poses,
-                                image_camera=np.array([rs.image_camera[n] for n in names]),
-                                points_in_world=sc.points_in_world + rng.normal(0, 0.01, sc.points_in_world.shape),
-                                obs_image=np.array([index[n] for n in sc.obs_image]), obs_point=sc.obs_point,
-                                obs_pixels=sc.obs_pixels)
-    frames = {}
-    for n in names:
-        frames.setdefault(rs.image_frame[n], []).append(index[n])
-    return prob, names, sc, frames, truth[1]
+    prob, names, frames = perturbed_rig_problem(rs, seed + 100)
+    return prob, names, rs.scene, frames, truth[1]
 
 
 @pytest.mark.parametrize("optimizer,solver", [(bundle.Optimizer.LM, bundle.LinearSolver.SCHUR),

@@ -9,7 +9,7 @@ from calib.camera.sphere import SphereCamera
 from omnisfm.geometry.similarity import similarity_align
 from omnisfm.io.reconstruction import Rig, RigCamera
 from omnisfm.sfm import incremental as RC
-from omnisfm.sim.sequences import catadioptric_camera, corridor_rig
+from omnisfm.sim.sequences import catadioptric_camera, corridor_rig, rig_errors
 
 
 def _run(rs, rig):
@@ -19,14 +19,7 @@ def _run(rs, rig):
     rec = res.reconstruction
     assert len(rec.images) == len(rs.scene.poses) and len(rec.frames) == len(rs.rig_from_world)
     assert max(max(v) for v in rec.rig_residuals().values()) < 1e-9
-    fids = list(rec.frames)
-    Ce = np.array([-rec.frames[f].R_rig_from_world.T @ rec.frames[f].t_rig_from_world for f in fids])
-    Ct = np.array([-rs.rig_from_world[f][0].T @ rs.rig_from_world[f][1] for f in fids])
-    s, R, t = similarity_align(Ce, Ct)
-    traj = float(np.sqrt(np.mean(np.sum((s * Ce @ R.T + t - Ct) ** 2, axis=1))))
-    rot = max(np.degrees(Rotation.from_matrix(rec.frames[f].R_rig_from_world @ R.T @ rs.rig_from_world[f][0].T)
-                         .magnitude()) for f in fids)
-    return rec, s, traj, rot
+    return (rec, *rig_errors(rs, rec.frames))
 
 
 def test_stereo_rig_with_known_cam_from_rig_is_metric():
