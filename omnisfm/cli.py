@@ -390,12 +390,14 @@ def _stage_progress(label: str):
 @cli.command()
 @click.option("--calib", "calib_path", required=True, multiple=True,
               help="calib.yaml of the camera; several cameras: --calib FOLDER=calib.yaml once per camera, the "
-                   "images named FOLDER/... (camera ids 0, 1, ... in that order).")
+                   "track images named FOLDER/... or the images in the subfolders FOLDER of --images (camera ids "
+                   "0, 1, ... in that order).")
 @click.option("--rig", "rig_path", type=click.Path(dir_okay=False),
               help="rigs.yaml (README, file formats; camera ids as above): images of one file name in the "
                    "cameras' folders form a frame.")
 @click.option("--tracks", "tracks_path", type=click.Path(dir_okay=False), help="CSV image,track,u,v[,plane].")
-@click.option("--images", "images_dir", type=click.Path(file_okay=False), help="Folder of images (SIFT matching).")
+@click.option("--images", "images_dir", type=click.Path(file_okay=False),
+              help="Folder of images (SIFT matching); several cameras: a subfolder per camera.")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Reconstruction folder.")
 @sigma_options
 @click.option("--threshold-deg", type=float, help="Angular inlier threshold (default: from --sigma-px).")
