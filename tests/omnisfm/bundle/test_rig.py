@@ -10,6 +10,7 @@ from scipy.spatial.transform import Rotation
 
 from calib.camera import so3
 from omnisfm.bundle import adjust as bundle
+from omnisfm.bundle import schur
 from omnisfm.bundle.rig import frame_pair_error, frame_pair_factor, rig_constraints, rig_key
 from omnisfm.sim.sequences import catadioptric_camera, corridor_rig, perturbed_rig_problem
 
@@ -58,11 +59,15 @@ def _rig_problem(seed: int, n_frames: int):
     return prob, names, rs.scene, frames, truth[1]
 
 
-@pytest.mark.parametrize("optimizer,solver", [(bundle.Optimizer.LM, bundle.LinearSolver.SCHUR),
-                                              (bundle.Optimizer.LM, bundle.LinearSolver.GTSAM),
-                                              (bundle.Optimizer.GTSAM_LM, bundle.LinearSolver.SCHUR)])
-def test_cam_from_rig_as_a_joint_variable_reaches_the_truth(optimizer, solver):
-    # seed 4: 8 frames; cam_from_rig of camera 1 starts 2 deg and 3 cm off the truth
+@pytest.mark.parametrize("optimizer,solver,sparse", [(bundle.Optimizer.LM, bundle.LinearSolver.SCHUR, False),
+                                                     (bundle.Optimizer.LM, bundle.LinearSolver.SCHUR, True),
+                                                     (bundle.Optimizer.LM, bundle.LinearSolver.GTSAM, False),
+                                                     (bundle.Optimizer.GTSAM_LM, bundle.LinearSolver.SCHUR, False)])
+def test_cam_from_rig_as_a_joint_variable_reaches_the_truth(optimizer, solver, sparse, monkeypatch):
+    # seed 4: 8 frames; cam_from_rig of camera 1 starts 2 deg and 3 cm off the truth; sparse: the
+    # Schur stepper's sparse reduced system (its limit set to 0 columns)
+    if sparse:
+        monkeypatch.setattr(schur, "SPARSE_REDUCED_LIMIT", 0)
     prob, names, sc, frames, (R1, t1) = _rig_problem(4, 8)
     R0 = so3.exp(np.radians(2.0) * np.array([0.6, 0.0, 0.8])) @ R1
     t0 = t1 + np.array([0.02, -0.02, 0.01])
