@@ -8,7 +8,8 @@ observation_manager), on unit rays over the full field of view:
 1. lift every observation to a unit ray with the covariance of sigma_px pixels of noise
    (calib.camera.rays); invalid pixels are dropped and counted;
 2. initial pair: for the images with the most observations, partners ranked by shared tracks are
-   tried at ranks 2, 4, 8 and 16 (wider baselines than the nearest); relative pose by RANSAC on rays
+   tried at ranks 2, 4, 8 and 16 (wider baselines than the nearest), and with rigs the other images
+   of the image's frame (the rig's baseline: a static rig has no other); relative pose by RANSAC on rays
    (omnisfm.geometry.relative_pose); the pair whose triangulation keeps the most points wins; its
    first image defines the world frame and its baseline the scale;
 3. register the remaining images one at a time, the one seeing the most points first, by absolute
@@ -889,8 +890,10 @@ def _initial_pair(mp: _Mapper, options: ReconstructOptions, rel_opts, images_ord
         partners = np.argsort(-common, kind="stable")
         n_partners = int(np.count_nonzero(common))  # the image itself and images sharing nothing are no partners
         ranks = [r for r in (1, 3, 7, 15) if r < n_partners] or [0]  # two images: the only partner
-        for r in ranks:
-            b = int(partners[r])
+        cands = [int(partners[r]) for r in ranks]
+        if mp.rigs is not None and mp.rigs.frame_of[a] >= 0:  # and the other images of a's frame (a rig's baseline)
+            cands += [int(j) for j in mp.rigs.frames[mp.rigs.frame_of[a]] if j != a and int(j) not in cands]
+        for b in cands:
             if common[b] < options.min_pair_points:
                 reasons.append(f"{m.names[a]}-{m.names[b]}: {common[b]} common tracks")
                 continue
