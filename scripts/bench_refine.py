@@ -43,6 +43,7 @@ from calib.camera.sphere import SphereCamera, project_in_cam
 from omnisfm.bundle import adjust as bundle
 
 SEED = 7
+FRONT_MARGIN_DEG = 5.0
 XI, F = 0.9, 300.0
 
 
@@ -235,8 +236,13 @@ def corridor_problem(n_images: int, behind: bool, seed: int = 2):
     op = sc.obs_point.copy()
     R = np.array([p[0] for p in poses])
     t = np.array([p[1] for p in poses])
-    z = (np.einsum("mij,mj->mi", R[oi], sc.points_in_world[op]) + t[oi])[:, 2]
-    keep = np.ones(len(oi), bool) if behind else z > 0
+    xc = np.einsum("mij,mj->mi", R[oi], sc.points_in_world[op]) + t[oi]
+    z = xc[:, 2]
+    # without z < 0: rays at least FRONT_MARGIN_DEG in front of the image plane, so that no
+    # observation crosses z = 0 during the optimisation (pycolmap's EUCM drops those residuals,
+    # which would make its problem a different one)
+    front = z > np.sin(np.radians(FRONT_MARGIN_DEG)) * np.linalg.norm(xc, axis=1)
+    keep = np.ones(len(oi), bool) if behind else front
     cnt = np.bincount(op[keep], minlength=len(sc.points_in_world))
     keep &= cnt[op] >= 2
     remap = -np.ones(len(sc.points_in_world), int)

@@ -12,9 +12,11 @@ diagonal is above the tolerance; the others are held at their initial values.
 from __future__ import annotations
 
 import numpy as np
+import scipy.linalg
+import scipy.sparse as sp
 
 from omnisfm.bundle.factor import SphereObservationCache
-from omnisfm.bundle.schur import Columns, normal_equations
+from omnisfm.bundle.schur import Columns, normal_equations, sparse_spd_solve
 
 __all__ = ["KEEP_PRIORITY", "point_information", "undetermined_points", "intrinsics_marginal_information",
            "pivoted_selection"]
@@ -57,12 +59,32 @@ def intrinsics_marginal_information(cache: SphereObservationCache, cols: Columns
         return None
     ne = normal_equations(cache, cols, other, unit_weights=True)
     icols = np.array(icols)
-    direct = np.diag(ne.Hcc)[icols].copy()
-    S = ne.reduce(0.0)[0]
     ocols = np.setdiff1d(np.arange(cols.D), icols)
-    S_ii, S_oi, S_oo = S[np.ix_(icols, icols)], S[np.ix_(ocols, icols)], S[np.ix_(ocols, ocols)]
-    Minfo = S_ii - S_oi.T @ np.linalg.lstsq(S_oo, S_oi, rcond=1e-14)[0] if len(ocols) else S_ii
+    if cols.sparse_reduced:
+        S = ne.reduce_sparse(0.0)[0].tocsc()
+        direct = ne.Hcc_sparse.diagonal()[icols].copy()
+        S_ii, S_oi = S[icols][:, icols].toarray(), S[ocols][:, icols].toarray()
+        S_oo = S[ocols][:, ocols].tocsc()
+    else:
+        S = ne.reduce(0.0)[0]
+        direct = np.diag(ne.Hcc)[icols].copy()
+        S_ii, S_oi, S_oo = S[np.ix_(icols, icols)], S[np.ix_(ocols, icols)], S[np.ix_(ocols, ocols)]
+    Minfo = S_ii - S_oi.T @ _solve_psd(S_oo, S_oi) if len(ocols) else S_ii
     return 0.5 * (Minfo + Minfo.T), direct, labels
+
+
+def _solve_psd(S, B: np.ndarray) -> np.ndarray:
+    """S^+ B for the symmetric positive semi-definite S (dense or scipy.sparse): Cholesky (dense)
+    or the sparse solver of omnisfm.bundle.schur when S is positive definite, else the minimum-norm
+    least-squares solution (rank-deficient S: the gauge or poses the data leave free)."""
+    try:
+        if sp.issparse(S):
+            return sparse_spd_solve(S, B)
+        return scipy.linalg.cho_solve(scipy.linalg.cho_factor(S, check_finite=True), B)
+    except (np.linalg.LinAlgError, ValueError):
+        pass
+    Sd = S.toarray() if sp.issparse(S) else S
+    return np.linalg.lstsq(Sd, B, rcond=1e-14)[0]
 
 
 def pivoted_selection(Minfo: np.ndarray, direct: np.ndarray, names: list[str], tol: float):

@@ -35,7 +35,7 @@ import scipy.sparse as sp
 from omnisfm.bundle.factor import FactorLayout, SphereObservationCache, intrinsics_key, point_key, pose_key
 
 __all__ = ["DENSE_COUPLING_LIMIT", "SPARSE_REDUCED_LIMIT", "PCG_LIMIT", "Columns", "NormalEquations",
-           "normal_equations", "other_hessian"]
+           "normal_equations", "other_hessian", "sparse_spd_solve"]
 
 #: Above this many entries of the dense point-camera coupling W (3 P x D) it is kept sparse.
 DENSE_COUPLING_LIMIT = 4_000_000
@@ -348,7 +348,7 @@ class NormalEquations:
             dc = np.zeros(0)
         elif self.cols.sparse_reduced:
             S, rhs, Hinv, V, u = self.reduce_sparse(lam, diag_c, diag_x)
-            dc = -_sparse_spd_solve(S, rhs)
+            dc = -sparse_spd_solve(S, rhs)
         else:
             S, rhs, Hinv, V, u = self.reduce(lam, diag_c, diag_x)
             dc = -scipy.linalg.cho_solve(scipy.linalg.cho_factor(S, check_finite=True), rhs)
@@ -370,9 +370,11 @@ class NormalEquations:
         return 0.5 * float(np.sum(r * r)) + float(quad) + 0.5 * self.f_o
 
 
-def _sparse_spd_solve(S: sp.csc_matrix, b: np.ndarray) -> np.ndarray:
-    """Solve S x = b for a sparse symmetric positive definite S (module docstring: CHOLMOD,
-    SuperLU, or block-Jacobi PCG above PCG_LIMIT columns)."""
+def sparse_spd_solve(S: sp.csc_matrix, b: np.ndarray) -> np.ndarray:
+    """Solve S x = b, b (n,) or (n, k), for a sparse symmetric positive definite S (module
+    docstring: CHOLMOD, SuperLU, or block-Jacobi PCG above PCG_LIMIT columns, one factorisation
+    for all k right-hand sides); raises LinAlgError when S is not finite, singular or the solution
+    is not finite."""
     import scipy.sparse.linalg as spla
 
     if not np.all(np.isfinite(S.data)) or not np.all(np.isfinite(b)):
@@ -384,20 +386,27 @@ def _sparse_spd_solve(S: sp.csc_matrix, b: np.ndarray) -> np.ndarray:
             k = min(6, n - o)
             blocks.append(np.linalg.pinv(S[o:o + k, o:o + k].toarray()))
         Minv = sp.block_diag(blocks, format="csr")
-        x, info = spla.cg(S, b, M=Minv, rtol=1e-10, maxiter=2000)
-        if info < 0:
-            raise np.linalg.LinAlgError(f"conjugate gradients failed ({info})")
-        return x
-    if _cholmod is not None:
+        cols = []
+        for rhs in (b.T if b.ndim == 2 else [b]):
+            x, info = spla.cg(S, rhs, M=Minv, rtol=1e-10, maxiter=2000)
+            if info < 0:
+                raise np.linalg.LinAlgError(f"conjugate gradients failed ({info})")
+            cols.append(x)
+        x = np.column_stack(cols) if b.ndim == 2 else cols[0]
+    elif _cholmod is not None:
         try:
-            return _cholmod(S)(b)
+            x = _cholmod(S)(b)
         except Exception as exc:  # CholmodNotPositiveDefiniteError and friends
             raise np.linalg.LinAlgError(str(exc)) from None
-    try:
-        return spla.splu(S, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                         options={"SymmetricMode": True}).solve(b)
-    except RuntimeError as exc:  # "Factor is exactly singular"
-        raise np.linalg.LinAlgError(str(exc)) from None
+    else:
+        try:
+            x = spla.splu(S, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                          options={"SymmetricMode": True}).solve(b)
+        except RuntimeError as exc:  # "Factor is exactly singular"
+            raise np.linalg.LinAlgError(str(exc)) from None
+    if not np.all(np.isfinite(x)):
+        raise np.linalg.LinAlgError("singular reduced system")
+    return x
 
 
 def normal_equations(cache: SphereObservationCache, cols: Columns, other: tuple,

@@ -324,9 +324,13 @@ def test_degenerate_problem_is_reported():
     assert "degenerate" in res.message
 
 
-def test_undetermined_intrinsics_are_held_with_a_warning():
+@pytest.mark.parametrize("sparse", [False, True])
+def test_undetermined_intrinsics_are_held_with_a_warning(sparse, monkeypatch):
     # seed 3: skew and tilt are free too, but k1, k2, p1, p2 with tilt: a camera that sees nothing
     # gives no information at all; a second, unobserved camera's intrinsics must be held.
+    # sparse: the reduced system assembled and solved sparse (as above SPARSE_REDUCED_LIMIT columns)
+    if sparse:
+        monkeypatch.setattr(schur, "SPARSE_REDUCED_LIMIT", 0)
     prob, *_ = noisy_problem(3)
     cam2 = prob.cameras[0]
     prob2 = bundle.BundleProblem(cameras=[prob.cameras[0], cam2], poses=prob.poses + [prob.poses[1]],
