@@ -69,17 +69,17 @@ def intrinsics_marginal_information(cache: SphereObservationCache, cols: Columns
         S = ne.reduce(0.0)[0]
         direct = np.diag(ne.Hcc)[icols].copy()
         S_ii, S_oi, S_oo = S[np.ix_(icols, icols)], S[np.ix_(ocols, icols)], S[np.ix_(ocols, ocols)]
-    Minfo = S_ii - S_oi.T @ _solve_psd(S_oo, S_oi) if len(ocols) else S_ii
+    Minfo = S_ii - S_oi.T @ _solve_psd(S_oo, S_oi, cols.D_pose) if len(ocols) else S_ii
     return 0.5 * (Minfo + Minfo.T), direct, labels
 
 
-def _solve_psd(S, B: np.ndarray) -> np.ndarray:
+def _solve_psd(S, B: np.ndarray, n_pose: int) -> np.ndarray:
     """S^+ B for the symmetric positive semi-definite S (dense or scipy.sparse): Cholesky (dense)
-    or the sparse solver of omnisfm.bundle.schur when S is positive definite, else the minimum-norm
+    or the sparse solver of omnisfm.bundle.schur (its first n_pose columns poses) when S is positive definite, else the minimum-norm
     least-squares solution (rank-deficient S: the gauge or poses the data leave free)."""
     try:
         if sp.issparse(S):
-            return sparse_spd_solve(S, B)
+            return sparse_spd_solve(S, B, n_pose)
         return scipy.linalg.cho_solve(scipy.linalg.cho_factor(S, check_finite=True), B)
     except (np.linalg.LinAlgError, ValueError):
         pass

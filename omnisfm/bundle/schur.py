@@ -18,9 +18,11 @@ to [1e-6, 1e32] as GTSAM's LM does, or I),
 (Triggs et al. 2000, Sect. 6.1). The 3x3 blocks are inverted in one batched numpy call. S is
 block-sparse: two images couple only when they see a common point. Up to SPARSE_REDUCED_LIMIT
 columns it is solved by dense Cholesky; above, it is assembled sparse (scipy.sparse, never a dense
-D x D array) and solved by sparse Cholesky (CHOLMOD through scikit-sparse when it is installed,
-else SuperLU with a minimum-degree ordering of S), and above PCG_LIMIT columns by conjugate
-gradients preconditioned with the inverse 6x6 / 3x3 diagonal blocks (Agarwal et al. 2010, "Bundle
+D x D array) and solved as a bordered band matrix when the poses, in reverse Cuthill-McKee order,
+form a narrow band (sequences: banded Cholesky of the poses, the intrinsics by their Schur
+complement), else by sparse Cholesky (CHOLMOD through scikit-sparse when it is installed, else
+SuperLU with a minimum-degree ordering of S), and above PCG_LIMIT columns by conjugate gradients
+preconditioned with the inverse 6x6 / 3x3 diagonal blocks (Agarwal et al. 2010, "Bundle
 adjustment in the large", Sect. 4). The same reduction without damping gives the covariances
 (omnisfm.bundle.covariance) and the intrinsics' marginal information
 (omnisfm.bundle.determinability).
@@ -74,6 +76,7 @@ class Columns:
             self.keys.append(pose_key(i))
             self.dims.append(6)
             off += 6
+        self.D_pose = off  # columns [0, D_pose): the free poses, 6 each
         for c, idx in enumerate(layout.free_index):
             if len(idx):
                 self.intr_col[c] = off
@@ -348,7 +351,7 @@ class NormalEquations:
             dc = np.zeros(0)
         elif self.cols.sparse_reduced:
             S, rhs, Hinv, V, u = self.reduce_sparse(lam, diag_c, diag_x)
-            dc = -sparse_spd_solve(S, rhs)
+            dc = -sparse_spd_solve(S, rhs, self.cols.D_pose)
         else:
             S, rhs, Hinv, V, u = self.reduce(lam, diag_c, diag_x)
             dc = -scipy.linalg.cho_solve(scipy.linalg.cho_factor(S, check_finite=True), rhs)
@@ -370,16 +373,25 @@ class NormalEquations:
         return 0.5 * float(np.sum(r * r)) + float(quad) + 0.5 * self.f_o
 
 
-def sparse_spd_solve(S: sp.csc_matrix, b: np.ndarray) -> np.ndarray:
+def sparse_spd_solve(S: sp.csc_matrix, b: np.ndarray, n_pose: int = 0) -> np.ndarray:
     """Solve S x = b, b (n,) or (n, k), for a sparse symmetric positive definite S (module
-    docstring: CHOLMOD, SuperLU, or block-Jacobi PCG above PCG_LIMIT columns, one factorisation
-    for all k right-hand sides); raises LinAlgError when S is not finite, singular or the solution
-    is not finite."""
+    docstring), one factorisation for all k right-hand sides; raises LinAlgError when S is not
+    finite, not positive definite or singular, or the solution is not finite.
+
+    n_pose: the first n_pose columns are poses (6 each). When their 6x6 block graph, in reverse
+    Cuthill-McKee order, has a bandwidth of at most a third of them (sequences: an image couples
+    only with its neighbours along the path, and the loop closures), S is solved as a bordered
+    band matrix (`_bordered_banded_solve`: LAPACK's banded Cholesky of the poses, the other columns
+    by their Schur complement); else by CHOLMOD, SuperLU, or block-Jacobi PCG above PCG_LIMIT."""
     import scipy.sparse.linalg as spla
 
     if not np.all(np.isfinite(S.data)) or not np.all(np.isfinite(b)):
         raise np.linalg.LinAlgError("non-finite reduced system")
     n = S.shape[0]
+    if n_pose >= 12:
+        x = _bordered_banded_solve(S, b, n_pose)
+        if x is not None:
+            return x
     if n > PCG_LIMIT:
         blocks = []
         for o in range(0, n, 6):
@@ -404,6 +416,57 @@ def sparse_spd_solve(S: sp.csc_matrix, b: np.ndarray) -> np.ndarray:
                           options={"SymmetricMode": True}).solve(b)
         except RuntimeError as exc:  # "Factor is exactly singular"
             raise np.linalg.LinAlgError(str(exc)) from None
+    if not np.all(np.isfinite(x)):
+        raise np.linalg.LinAlgError("singular reduced system")
+    return x
+
+
+
+def _bordered_banded_solve(S, b: np.ndarray, n_pose: int):
+    """S x = b with S = [[A, B], [B^T, C]], A the n_pose pose columns: A in reverse Cuthill-McKee
+    order of its 6x6 block graph as a band matrix (scipy.linalg.cholesky_banded), then the
+    border's Schur complement C - B^T A^-1 B by dense Cholesky (George and Liu 1981, Ch. 4).
+    Returns None when the band is wider than a third of n_pose (no gain over the general solvers);
+    raises LinAlgError when S is not positive definite."""
+    from scipy.sparse.csgraph import reverse_cuthill_mckee
+
+    S = sp.csr_matrix(S)
+    S.sum_duplicates()
+    A = S[:n_pose, :n_pose].tocoo()
+    nblk = n_pose // 6
+    graph = sp.csr_matrix((np.ones(len(A.row)), (A.row // 6, A.col // 6)), shape=(nblk, nblk))
+    order = reverse_cuthill_mckee(graph, symmetric_mode=True)
+    rank = np.empty(nblk, int)
+    rank[order] = np.arange(nblk)
+    r = 6 * rank[A.row // 6] + A.row % 6
+    c = 6 * rank[A.col // 6] + A.col % 6
+    upper = r <= c
+    bw = int(np.max(c[upper] - r[upper])) if upper.any() else 0
+    if 3 * bw > n_pose:
+        return None
+    ab = np.zeros((bw + 1, n_pose))
+    ab[bw + r[upper] - c[upper], c[upper]] = A.data[upper]
+    try:
+        factor = scipy.linalg.cholesky_banded(ab, lower=False, check_finite=False)
+    except np.linalg.LinAlgError as exc:
+        raise np.linalg.LinAlgError(f"reduced system not positive definite: {exc}") from None
+    perm = (6 * order[:, None] + np.arange(6)).ravel()  # banded index -> column
+
+    def solve_a(y):
+        z = np.empty_like(y)
+        z[perm] = scipy.linalg.cho_solve_banded((factor, False), y[perm], check_finite=False)
+        return z
+
+    b = np.asarray(b, float)
+    if n_pose == S.shape[0]:
+        x = solve_a(b)
+    else:
+        Bm = S[:n_pose, n_pose:].toarray()
+        Cm = S[n_pose:, n_pose:].toarray()
+        AiB, Aib = solve_a(Bm), solve_a(b[:n_pose])
+        xc = scipy.linalg.cho_solve(scipy.linalg.cho_factor(Cm - Bm.T @ AiB, check_finite=True),
+                                    b[n_pose:] - Bm.T @ Aib)
+        x = np.concatenate([Aib - AiB @ xc, xc])
     if not np.all(np.isfinite(x)):
         raise np.linalg.LinAlgError("singular reduced system")
     return x

@@ -3,6 +3,7 @@ SPARSE_REDUCED_LIMIT columns) reaches the dense solver's optimum; the local adju
 (bundle.adjust.run_local) moves only the free images."""
 import numpy as np
 import pytest
+import scipy.sparse as sp
 
 from omnisfm.bundle import adjust as bundle
 from omnisfm.bundle import schur
@@ -51,3 +52,48 @@ def test_local_adjustment_holds_the_other_images():
         C_true = -truth[i][0].T @ truth[i][1]
         assert 0 < np.linalg.norm(C - C_true) < 3e-3
         assert np.linalg.norm(-prob.poses[i][0].T @ prob.poses[i][1] - C_true) > 3e-3
+
+
+def _chain_system(rng, n_images, border, loop=True):
+    """An SPD reduced system of a sequence: image i couples with i+1, i+2 (and the last with the
+    first: a loop closure), then `border` dense columns (intrinsics), images shuffled."""
+    n = 6 * n_images + border
+    A = np.zeros((n, n))
+    order = rng.permutation(n_images)
+    pairs = [(i, i + k) for i in range(n_images) for k in (1, 2) if i + k < n_images]
+    if loop:
+        pairs.append((0, n_images - 1))
+    for i, j in pairs:
+        a, b = 6 * order[i], 6 * order[j]
+        blk = rng.normal(size=(6, 6))
+        A[a:a + 6, b:b + 6] += blk
+        A[b:b + 6, a:a + 6] += blk.T
+    if border:
+        Bm = rng.normal(size=(6 * n_images, border))
+        A[:6 * n_images, 6 * n_images:] = Bm
+        A[6 * n_images:, :6 * n_images] = Bm.T
+    A += np.diag(np.abs(A).sum(axis=1) + 1.0)  # diagonally dominant: positive definite
+    return A
+
+
+@pytest.mark.parametrize("border", [0, 4])
+def test_bordered_banded_solve_matches_the_dense_solution(border):
+    # seed 5: a 40-image loop in shuffled order, with and without 4 intrinsics columns
+    rng = np.random.default_rng(5)
+    A = _chain_system(rng, 40, border)
+    b = rng.normal(size=(len(A), 3))
+    x = schur._bordered_banded_solve(sp.csr_matrix(A), b, 240)
+    assert x is not None  # reverse Cuthill-McKee finds the narrow band of the shuffled chain
+    np.testing.assert_allclose(x, np.linalg.solve(A, b), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(schur.sparse_spd_solve(sp.csc_matrix(A), b[:, 0], 240), np.linalg.solve(A, b[:, 0]),
+                               rtol=1e-9, atol=1e-12)
+
+
+def test_bordered_banded_solve_declines_wide_bands_and_reports_indefinite_systems():
+    rng = np.random.default_rng(6)
+    dense = np.eye(60) + np.full((60, 60), 0.01)  # every image coupled with every other: no band
+    assert schur._bordered_banded_solve(sp.csr_matrix(dense), np.ones(60), 60) is None
+    A = _chain_system(rng, 40, 0)
+    A[7, 7] = -A[7, 7]
+    with pytest.raises(np.linalg.LinAlgError):
+        schur._bordered_banded_solve(sp.csr_matrix(A), np.ones(len(A)), 240)
