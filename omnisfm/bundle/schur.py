@@ -295,12 +295,6 @@ class NormalEquations:
             self._Hcc_dense = self.Hcc_sparse.toarray()
         return self._Hcc_dense
 
-    def _block_diag(self, B: np.ndarray):
-        Pe = len(B)
-        indptr = np.arange(0, 9 * Pe + 1, 3)
-        indices = (np.repeat(3 * np.arange(Pe), 9) + np.tile(np.arange(3), 3 * Pe))
-        return sp.csr_matrix((B.reshape(-1), indices, indptr), shape=(3 * Pe, 3 * Pe))
-
     def reduce(self, lam: float, diag_c=None, diag_x=None):
         """Damped reduced system: (S (D, D), rhs (D,), Hinv (Pe, 3, 3), V, u) with
         S = H_cc + lam diag_c - W^T Hxx_d^-1 W, rhs = g_c - W^T Hxx_d^-1 g_x, V = Hxx_d^-1 W,
@@ -319,10 +313,12 @@ class NormalEquations:
             V = (Hinv @ self.W.reshape(Pe, 3, D)).reshape(3 * Pe, D)
             S -= self.W.T @ V
             rhs -= self.W.T @ u.ravel()
-        else:
-            V = (self._block_diag(Hinv) @ self.W).tocsr()
-            S -= (self.W.T @ V).toarray()
+        elif Pe:
+            P, V = _schur_product(self.W, Hinv, D)
+            S -= P.toarray()
             rhs -= self.W.T @ u.ravel()
+        else:
+            V = sp.csr_matrix((0, D))
         return 0.5 * (S + S.T), rhs, Hinv, V, u
 
     def reduce_sparse(self, lam: float, diag_c=None, diag_x=None):
@@ -337,11 +333,11 @@ class NormalEquations:
         Hinv = np.linalg.inv(Hd) if Pe else Hd
         u = np.einsum("pij,pj->pi", Hinv, self.gx)
         W = sp.csr_matrix(self.W) if not sp.issparse(self.W) else self.W
-        V = (self._block_diag(Hinv) @ W).tocsr()
-        S = (S - W.T @ V).tocsc()
-        S = 0.5 * (S + S.T)
         rhs = self.gc - W.T @ u.ravel()
-        return S.tocsc(), rhs, Hinv, V, u
+        if not Pe:
+            return sp.csc_matrix(S), rhs, Hinv, sp.csr_matrix((0, D)), u
+        P, V = _schur_product(W, Hinv, D)
+        return (S - P).tocsc(), rhs, Hinv, V, u
 
     def solve(self, lam: float, diag_c=None, diag_x=None):
         """The damped Gauss-Newton step (d_c (D,), d_x (Pe, 3)); raises LinAlgError when the
@@ -371,6 +367,21 @@ class NormalEquations:
             r[xr] += np.einsum("mri,mi->mr", self._Jx_extra, dce[cache_pts])
         quad = 0.5 * dc @ self.H_o @ dc - self.eta_o @ dc if cols.D else 0.0
         return 0.5 * float(np.sum(r * r)) + float(quad) + 0.5 * self.f_o
+
+
+def _schur_product(W: sp.csr_matrix, Hinv: np.ndarray, D: int):
+    """(W^T Hxx_d^-1 W (D, D) CSR, V = Hxx_d^-1 W) for the sparse coupling W (3 Pe, D) whose rows
+    3j..3j+2 are point j's: the product with 3 x 6 blocks (one per point and pose; the other
+    columns padded to a multiple of 6), as block sparse products are several times faster than
+    scalar ones."""
+    Pe = len(Hinv)
+    Dp = 6 * -(-D // 6)
+    Wb = sp.csr_matrix((W.data, W.indices, W.indptr), shape=(3 * Pe, Dp)).tobsr(blocksize=(3, 6))
+    block_row = np.repeat(np.arange(Pe), np.diff(Wb.indptr))
+    Vb = sp.bsr_matrix((np.matmul(Hinv[block_row], Wb.data), Wb.indices, Wb.indptr), shape=Wb.shape)
+    P = (Wb.T @ Vb).tocsr()
+    V = Vb.tocsr()
+    return (P[:D, :D], V[:, :D]) if Dp != D else (P, V)
 
 
 def sparse_spd_solve(S: sp.csc_matrix, b: np.ndarray, n_pose: int = 0) -> np.ndarray:
