@@ -24,9 +24,12 @@ Part 3 (`python scripts/bench_refine.py [REPEATS] --sizes 10 100 400`): sequence
 (omnisfm.sim.sequences.corridor_loop, seed 2; each image sees the points within 5 m, so the
 reduced camera system is block-sparse), a fifth of part 1's perturbation of poses and points (the
 points are 1-5 m away), fx, fy, cx, cy free on both sides.
-"without z < 0": only the observations in front of the image planes (points seen twice or more
-kept): the same problem for both, and both reach the same optimum (the relative cost difference
-is printed). "with z < 0": all observations (about 40 % behind the image planes); pycolmap gets
+"without z < 0": only the observations whose rays are at least FRONT_MARGIN_DEG (5 deg) in front
+of the image planes (points seen twice or more kept), so that none crosses z = 0 while the
+optimisation moves it: pycolmap's EUCM drops the residual of an observation that does (at 400
+images, 42 of 64836 with a margin of 0 made its problem a different one, and its optimum worse
+by 1.4e-3 relative); the same problem for both, and both reach the same optimum (the relative
+cost difference is printed). "with z < 0": all observations (about 40 % behind the image planes); pycolmap gets
 the same problem but its EUCM cannot project z < 0 (it reports those residuals as failures), so
 its optimum is not ours: the line reports both costs.
 """
