@@ -59,6 +59,8 @@ class SchurStepper:
         return values.retract(self.cols.vector_values(dc, dx)), np.array([ne.L0 - ne.model(dc, dx)])
 
     def cost(self, values, which=None) -> np.ndarray:
+        # with the Jacobians: most candidates are accepted, and linearise() then finds them
+        self.rnd.setup.cache.sync(values, with_jacobians=True)
         return np.array([self.rnd.error(values)])
 
 
