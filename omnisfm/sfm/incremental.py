@@ -93,6 +93,10 @@ class ReconstructOptions:
     local_ba_images: images free in the local adjustment (the new one and those sharing most
         points with it); 0 disables the local adjustment.
     local_ba_iterations, global_ba_iterations: Levenberg-Marquardt iterations.
+    ba_relative_tolerance: relative cost decrease at which the local and the intermediate global
+        adjustments stop (more registrations and adjustments follow them; a few observations far
+        in the robust loss's linear part make the last digits converge slowly);
+        final_ba_relative_tolerance: the same for the global adjustment at the end.
     global_ba_ratio: a global adjustment runs when the registered images or the points have grown
         by this factor since the last one.
     ba_loss, ba_loss_scale_px: robust loss of the adjustments.
@@ -115,6 +119,8 @@ class ReconstructOptions:
     local_ba_iterations: int = 8
     global_ba_ratio: float = 1.1
     global_ba_iterations: int = 30
+    ba_relative_tolerance: float = 1e-4
+    final_ba_relative_tolerance: float = 1e-6
     ba_loss: Loss = Loss.HUBER
     ba_loss_scale_px: float = 2.0
     complete_tracks: bool = True
@@ -720,14 +726,15 @@ class _Mapper:
         return merged
 
     # -- bundle adjustment and filtering ------------------------------------------------------
-    def _bundle_options(self, iterations: int, fixed_image: int, scale_image: int | None) -> BundleOptions:
+    def _bundle_options(self, iterations: int, fixed_image: int, scale_image: int | None,
+                        tolerance: float) -> BundleOptions:
         o = self.options
         return BundleOptions(free_intrinsics=(), fixed_image=fixed_image, scale_image=scale_image,
                              scale_gauge=ScaleGauge.CAMERA_DISTANCE, pixel_sigma=o.sigma_px, loss=o.ba_loss,
-                             loss_scale_px=o.ba_loss_scale_px, max_iterations=iterations, relative_tolerance=1e-6,
+                             loss_scale_px=o.ba_loss_scale_px, max_iterations=iterations, relative_tolerance=tolerance,
                              detect_undetermined=False, compute_covariances=False, max_undetermined_point_fraction=1.0)
 
-    def adjust(self, free_images: np.ndarray | None, iterations: int) -> np.ndarray:
+    def adjust(self, free_images: np.ndarray | None, iterations: int, final: bool = False) -> np.ndarray:
         """Bundle adjustment of the registered images (free_images None: global, every image free
         but the first of the initial pair, scale of the initial baseline) or of free_images with the
         points they see and the other observing images held. Returns the points adjusted."""
@@ -763,7 +770,8 @@ class _Mapper:
                                 image_camera=m.image_camera[imgs], points_in_world=m.X[pts],
                                 obs_image=img_index[m.obs_img[obs]], obs_point=own,
                                 obs_pixels=m.tracks.pixels[obs])
-        opts = self._bundle_options(iterations, fixed, scale)
+        opts = self._bundle_options(iterations, fixed, scale, self.options.final_ba_relative_tolerance if final
+                                    else self.options.ba_relative_tolerance)
         kw = {}
         rigs = self.rigs
         if rigs is not None and rigs.active:
@@ -810,13 +818,13 @@ class _Mapper:
         if self.options.merge_tracks:
             self.stats["merged"] += self.merge(pts)
 
-    def global_adjustment(self) -> None:
+    def global_adjustment(self, final: bool = False) -> None:
         m = self.m
         t0 = time.perf_counter()
         # re-triangulate the tracks that failed before (unassigned registered observations)
         free = (m.obs_pt < 0) & m.reg[m.obs_img]
         self.triangulate_tracks(np.unique(m.obs_trk[free]))
-        pts = self.adjust(None, self.options.global_ba_iterations)
+        pts = self.adjust(None, self.options.global_ba_iterations, final)
         if self.rigs is not None and self.rigs.refine.any():
             self.rigs.estimate(self.m)
         self.after_adjustment(pts)
@@ -1113,7 +1121,7 @@ def run(options: ReconstructOptions, camera: SphereCamera | dict, tracks: Tracks
         unregistered.setdefault(names[k], "not registered")
     # 8. final global adjustment
     if options.final_global_ba:
-        mp.global_adjustment()
+        mp.global_adjustment(final=True)
     report()
     recon, cov = _assemble(m, cams, cam_ids, mp)
     if mp.rigs is not None and mp.rigs.active:
