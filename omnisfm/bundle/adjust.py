@@ -98,17 +98,30 @@ def _failure(problem, message, warnings, t0, cost=np.nan):
                         time.perf_counter() - t0)
 
 
-def _all_residuals(problem: BundleProblem, state) -> np.ndarray:
-    """(M, 2) pixel residuals of every observation in problem order, NaN where not projectable."""
+def _all_residuals(problem: BundleProblem, state, known: SphereObservationCache | None = None) -> np.ndarray:
+    """(M, 2) pixel residuals of every observation in problem order, NaN where not projectable.
+
+    known: a cache over some of the observations (its obs_index), evaluated here at `state` if it
+    is not already; only the other observations are evaluated anew."""
     params, R, t, X = state
+    M = len(problem.obs_image)
+    res = np.empty((M, 2))
+    rows = np.arange(M)
+    if known is not None:
+        known.ensure(*state, with_jacobians=False)
+        res[known.obs_index] = np.where(known.valid[:, None], known.res, np.nan)
+        missing = np.ones(M, bool)
+        missing[known.obs_index] = False
+        rows = np.flatnonzero(missing)
+        if not len(rows):
+            return res
     n_cams = len(params)
     layout = FactorLayout(np.zeros(problem.n_images, bool), np.zeros(len(X), bool),
                           tuple(np.zeros(0, int) for _ in range(n_cams)))
     cache = SphereObservationCache(layout, problem.image_camera, params, R, t, X,
-                                   problem.obs_image, problem.obs_point, problem.obs_pixels)
+                                   problem.obs_image[rows], problem.obs_point[rows], problem.obs_pixels[rows])
     cache.evaluate(params, R, t, X, with_jacobians=False)
-    res = np.empty_like(cache.res)
-    res[cache.obs_index] = np.where(cache.valid[:, None], cache.res, np.nan)
+    res[rows[cache.obs_index]] = np.where(cache.valid[:, None], cache.res, np.nan)
     return res
 
 
@@ -161,7 +174,7 @@ def _refine(problem: BundleProblem, options: BundleOptions, setup: Setup, state:
         state = setup.cache.read(values)
         if options.outlier_threshold_px is None or rnd_i == options.outlier_rounds:
             break
-        err_px = np.linalg.norm(_all_residuals(problem, state), axis=1)
+        err_px = np.linalg.norm(_all_residuals(problem, state, setup.cache), axis=1)
         outlier = setup.used & ~(err_px <= options.outlier_threshold_px)
         if not outlier.any():
             break
@@ -271,12 +284,8 @@ def _run(options: BundleOptions, problem: BundleProblem, progress, free_image, c
             setup.gauge = None  # a metric rig fixes the scale
         return setup, err
 
-    # Observations that cannot be projected at the initial state cannot be linearised: leave out.
-    used = np.all(np.isfinite(_all_residuals(problem, state)), axis=1)
-    if (~used).any():
-        warn(f"{int((~used).sum())} of {len(used)} observations are not projectable at the initial state "
-             f"(ray outside the model's field of view) and are left out")
-    setup, err = new_setup(used, state)
+    # (observations that cannot be projected at the initial state are left out by make_setup)
+    setup, err = new_setup(np.ones(len(problem.obs_image), bool), state)
     if setup is None:
         return _failure(problem, err, warnings, t0)
     fixed_names, rnd0 = [[] for _ in range(n_cams)], None
@@ -288,7 +297,7 @@ def _run(options: BundleOptions, problem: BundleProblem, progress, free_image, c
         return _failure(problem, f"optimisation failed: {exc}", warnings, t0)
 
     params, R, t, X = ref.state
-    res_all = _all_residuals(problem, ref.state)
+    res_all = _all_residuals(problem, ref.state, ref.setup.cache)
     used_final = ref.setup.used
     final_rms = float(np.sqrt(np.mean(np.sum(res_all[used_final] ** 2, axis=1)))) if used_final.any() else np.nan
     cov_int = cov_pose = cov_pt = None

@@ -176,12 +176,14 @@ def scale_gauge(options: BundleOptions, layout: FactorLayout, R: np.ndarray, t: 
 
 
 def make_setup(problem: BundleProblem, options: BundleOptions, used: np.ndarray, state: tuple,
-               free_image: np.ndarray, free_idx: np.ndarray, warn: Callable[[str], None]):
+               free_image: np.ndarray, free_idx: np.ndarray, warn: Callable[[str], None],
+               stage: str = "the initial state"):
     """The setup of a round over the observations `used` (M,) bool at `state` = (params
     (n_cameras, 12), R (n_images, 3, 3), t (n_images, 3), X (P, 3)): (Setup, None), or (None,
     why the problem is degenerate).
 
-    Cameras without a used observation get no intrinsics variable; undetermined points
+    Observations not projectable at `state` (named `stage` in the warning) are left out;
+    cameras without a used observation get no intrinsics variable; undetermined points
     (omnisfm.bundle.determinability) are left out with their observations; images left without
     an observation are held."""
     params, R, t, X = state
@@ -203,8 +205,19 @@ def make_setup(problem: BundleProblem, options: BundleOptions, used: np.ndarray,
                                    sigma=sigma, loss=robust_loss(options))
     probe.obs_index = rows_used[probe.obs_index]
     probe.evaluate(params, R, t, X, with_jacobians=True)
+    # observations that cannot be projected at this state cannot be linearised: left out
+    keep = probe.valid.copy()
+    if not keep.all():
+        used = used.copy()
+        used[probe.obs_index[~keep]] = False
+        warn(f"{int((~keep).sum())} of {len(keep)} observations are not projectable at {stage} "
+             f"(ray outside the model's field of view) and are left out")
+        seen_now = np.bincount(problem.image_camera[problem.obs_image[used]], minlength=n_cams) > 0
+        for c in np.flatnonzero(cams_seen & ~seen_now):
+            if len(free_idx):
+                warn(f"camera {c} has no usable observation: its intrinsics are held")
+                layout_idx[c] = np.zeros(0, int)
     free_point = np.zeros(P, dtype=bool)
-    keep = np.ones(probe.M, bool)
     if not options.fixed_points:
         Hpt, count = point_information(probe, P, sigma)
         observed = count > 0
@@ -218,7 +231,7 @@ def make_setup(problem: BundleProblem, options: BundleOptions, used: np.ndarray,
             return None, (f"degenerate problem: {n_und} of {n_obs} points are "
                           f"undetermined (cameras without baseline?)")
         used = used & free_point[problem.obs_point]
-        keep = free_point[probe.obs_point]
+        keep &= free_point[probe.obs_point]
     seen_img = np.bincount(problem.obs_image[used], minlength=n_img) > 0
     if (free_image & ~seen_img).any():
         warn(f"images {np.flatnonzero(free_image & ~seen_img).tolist()} have no usable observation: "

@@ -595,3 +595,31 @@ def test_sigma0_recovers_the_noise_level():
     assert abs(est.sigma0 * est.pixel_sigma / 0.6 - 1) < 0.1
     assert est.covariance_scale == pytest.approx(est.sigma0 ** 2) and known.covariance_scale == 1.0
     np.testing.assert_allclose(est.point_covariances, est.sigma0 ** 2 * known.point_covariances, rtol=1e-6)
+
+
+def test_unprojectable_observations_are_left_out_with_a_warning():
+    # seed 3: a new point 5 cm straight behind image 0 (outside the sphere model's field of view:
+    # s_z + xi < 0), observed by image 0 and by the images that can see it
+    prob, *_ = noisy_problem(3)
+    cam = prob.cameras[0]
+    R0, t0 = prob.poses[0]
+    P = -R0.T @ t0 + R0.T @ np.array([0.0, 0.0, -0.05])
+    oi, uv = [0], [[500.0, 500.0]]
+    for i, (R, t) in enumerate(prob.poses[1:], start=1):
+        pr = project_in_cam(cam.params, (R @ P + t)[None])
+        if pr.valid[0] and cam.in_image(pr.pixels)[0]:
+            oi.append(i)
+            uv.append(pr.pixels[0])
+    assert len(oi) >= 3
+    j = len(prob.points_in_world)
+    prob = bundle.BundleProblem(cameras=prob.cameras, poses=prob.poses, image_camera=prob.image_camera,
+                                points_in_world=np.vstack([prob.points_in_world, P]),
+                                obs_image=np.r_[prob.obs_image, oi], obs_point=np.r_[prob.obs_point, [j] * len(oi)],
+                                obs_pixels=np.vstack([prob.obs_pixels, uv]))
+    k = len(prob.obs_image) - len(oi)  # the observation in image 0
+    res = bundle.run(bundle.BundleOptions(compute_covariances=False), prob)
+    assert res.success
+    assert any(w.startswith("1 of") and "not projectable at the initial state" in w for w in res.warnings)
+    assert not res.used[k] and np.isnan(res.residuals[k]).all()
+    assert res.used[k + 1:].all() and np.isfinite(res.residuals[k + 1:]).all()
+    assert res.final_rms_px < 1.5
