@@ -134,6 +134,7 @@ class Columns:
             if len(rows) and np.any(C[rows[0]] < D):
                 self.image_groups.append((rows, C[rows[0]]))
         self.sparse_reduced = D > SPARSE_REDUCED_LIMIT
+        self.solver_plans: dict = {}  # symbolic factorisation data reused across the round's solves
         self.dense = 3 * len(self.elim_points) * (D + 1) <= DENSE_COUPLING_LIMIT and not self.sparse_reduced
         self.pose_free_row = (pc >= 0).astype(float)
         self.all_poses_free = bool(np.all(pc >= 0))
@@ -353,7 +354,7 @@ class NormalEquations:
             dc = np.zeros(0)
         elif self.cols.sparse_reduced:
             S, rhs, Hinv, V, u = self.reduce_sparse(lam, diag_c, diag_x)
-            dc = -sparse_spd_solve(S, rhs, self.cols.D_pose)
+            dc = -sparse_spd_solve(S, rhs, self.cols.D_pose, self.cols.solver_plans)
         else:
             S, rhs, Hinv, V, u = self.reduce(lam, diag_c, diag_x)
             dc = -scipy.linalg.cho_solve(scipy.linalg.cho_factor(S, check_finite=True), rhs)
@@ -390,7 +391,7 @@ def _schur_product(W: sp.csr_matrix, Hinv: np.ndarray, D: int):
     return (P[:D, :D], V[:, :D]) if Dp != D else (P, V)
 
 
-def sparse_spd_solve(S: sp.csc_matrix, b: np.ndarray, n_pose: int = 0) -> np.ndarray:
+def sparse_spd_solve(S: sp.csc_matrix, b: np.ndarray, n_pose: int = 0, plans: dict | None = None) -> np.ndarray:
     """Solve S x = b, b (n,) or (n, k), for a sparse symmetric positive definite S (module
     docstring), one factorisation for all k right-hand sides; raises LinAlgError when S is not
     finite, not positive definite or singular, or the solution is not finite.
@@ -399,14 +400,15 @@ def sparse_spd_solve(S: sp.csc_matrix, b: np.ndarray, n_pose: int = 0) -> np.nda
     Cuthill-McKee order, has a bandwidth of at most a third of them (sequences: an image couples
     only with its neighbours along the path, and the loop closures), S is solved as a bordered
     band matrix (`_bordered_banded_solve`: LAPACK's banded Cholesky of the poses, the other columns
-    by their Schur complement); else by CHOLMOD, SuperLU, or block-Jacobi PCG above PCG_LIMIT."""
+    by their Schur complement); else by CHOLMOD, SuperLU, or block-Jacobi PCG above PCG_LIMIT.
+    plans: a dict the caller keeps across solves of one sparsity pattern (BandPlan)."""
     import scipy.sparse.linalg as spla
 
     if not np.all(np.isfinite(S.data)) or not np.all(np.isfinite(b)):
         raise np.linalg.LinAlgError("non-finite reduced system")
     n = S.shape[0]
     if n_pose >= 12:
-        x = _bordered_banded_solve(S, b, n_pose)
+        x = _bordered_banded_solve(S, b, n_pose, plans)
         if x is not None:
             return x
     if n > PCG_LIMIT:
@@ -439,35 +441,73 @@ def sparse_spd_solve(S: sp.csc_matrix, b: np.ndarray, n_pose: int = 0) -> np.nda
 
 
 
-def _bordered_banded_solve(S, b: np.ndarray, n_pose: int):
+class BandPlan:
+    """The symbolic part of `_bordered_banded_solve` for one sparsity pattern of S (CSR, sorted):
+    the reverse Cuthill-McKee order of the poses' 6x6 block graph, the bandwidth and where each
+    stored entry of S goes (band, border B, border C). Reused while the pattern is unchanged (the
+    iterations of one round)."""
+
+    def __init__(self, S: sp.csr_matrix, n_pose: int):
+        from scipy.sparse.csgraph import reverse_cuthill_mckee
+
+        self.indptr, self.indices, self.n_pose = S.indptr.copy(), S.indices.copy(), n_pose
+        n = S.shape[0]
+        rows = np.repeat(np.arange(n), np.diff(S.indptr))
+        cols = S.indices
+        in_a = (rows < n_pose) & (cols < n_pose)
+        nblk = n_pose // 6
+        ra, ca = rows[in_a], cols[in_a]
+        graph = sp.csr_matrix((np.ones(len(ra)), (ra // 6, ca // 6)), shape=(nblk, nblk))
+        order = reverse_cuthill_mckee(graph, symmetric_mode=True)
+        rank = np.empty(nblk, int)
+        rank[order] = np.arange(nblk)
+        r = 6 * rank[ra // 6] + ra % 6
+        c = 6 * rank[ca // 6] + ca % 6
+        upper = r <= c
+        self.bw = int(np.max(c[upper] - r[upper])) if upper.any() else 0
+        self.banded = 3 * self.bw <= n_pose
+        self.perm = (6 * order[:, None] + np.arange(6)).ravel()  # banded index -> column
+        a_idx = np.flatnonzero(in_a)
+        self.a_data = a_idx[upper]
+        self.a_pos = (self.bw + r[upper] - c[upper]) * n_pose + c[upper]
+        nb = n - n_pose
+        in_b = (rows < n_pose) & (cols >= n_pose)
+        self.b_data = np.flatnonzero(in_b)
+        self.b_pos = rows[in_b] * nb + (cols[in_b] - n_pose)
+        in_c = (rows >= n_pose) & (cols >= n_pose)
+        self.c_data = np.flatnonzero(in_c)
+        self.c_pos = (rows[in_c] - n_pose) * nb + (cols[in_c] - n_pose)
+
+    def matches(self, S: sp.csr_matrix, n_pose: int) -> bool:
+        return (n_pose == self.n_pose and np.array_equal(S.indptr, self.indptr)
+                and np.array_equal(S.indices, self.indices))
+
+
+def _bordered_banded_solve(S, b: np.ndarray, n_pose: int, plans: dict | None = None):
     """S x = b with S = [[A, B], [B^T, C]], A the n_pose pose columns: A in reverse Cuthill-McKee
     order of its 6x6 block graph as a band matrix (scipy.linalg.cholesky_banded), then the
     border's Schur complement C - B^T A^-1 B by dense Cholesky (George and Liu 1981, Ch. 4).
     Returns None when the band is wider than a third of n_pose (no gain over the general solvers);
-    raises LinAlgError when S is not positive definite."""
-    from scipy.sparse.csgraph import reverse_cuthill_mckee
-
+    raises LinAlgError when S is not positive definite. plans: a dict kept by the caller across
+    solves with the same pattern (BandPlan under the key "band")."""
     S = sp.csr_matrix(S)
     S.sum_duplicates()
-    A = S[:n_pose, :n_pose].tocoo()
-    nblk = n_pose // 6
-    graph = sp.csr_matrix((np.ones(len(A.row)), (A.row // 6, A.col // 6)), shape=(nblk, nblk))
-    order = reverse_cuthill_mckee(graph, symmetric_mode=True)
-    rank = np.empty(nblk, int)
-    rank[order] = np.arange(nblk)
-    r = 6 * rank[A.row // 6] + A.row % 6
-    c = 6 * rank[A.col // 6] + A.col % 6
-    upper = r <= c
-    bw = int(np.max(c[upper] - r[upper])) if upper.any() else 0
-    if 3 * bw > n_pose:
+    S.sort_indices()
+    plan = None if plans is None else plans.get("band")
+    if plan is None or not plan.matches(S, n_pose):
+        plan = BandPlan(S, n_pose)
+        if plans is not None:
+            plans["band"] = plan
+    if not plan.banded:
         return None
-    ab = np.zeros((bw + 1, n_pose))
-    ab[bw + r[upper] - c[upper], c[upper]] = A.data[upper]
+    bw, n = plan.bw, S.shape[0]
+    ab = np.zeros((bw + 1) * n_pose)
+    ab[plan.a_pos] = S.data[plan.a_data]
     try:
-        factor = scipy.linalg.cholesky_banded(ab, lower=False, check_finite=False)
+        factor = scipy.linalg.cholesky_banded(ab.reshape(bw + 1, n_pose), lower=False, check_finite=False)
     except np.linalg.LinAlgError as exc:
         raise np.linalg.LinAlgError(f"reduced system not positive definite: {exc}") from None
-    perm = (6 * order[:, None] + np.arange(6)).ravel()  # banded index -> column
+    perm = plan.perm
 
     def solve_a(y):
         z = np.empty_like(y)
@@ -475,11 +515,16 @@ def _bordered_banded_solve(S, b: np.ndarray, n_pose: int):
         return z
 
     b = np.asarray(b, float)
-    if n_pose == S.shape[0]:
+    if n_pose == n:
         x = solve_a(b)
     else:
-        Bm = S[:n_pose, n_pose:].toarray()
-        Cm = S[n_pose:, n_pose:].toarray()
+        nb = n - n_pose
+        Bm = np.zeros(n_pose * nb)
+        Bm[plan.b_pos] = S.data[plan.b_data]
+        Bm = Bm.reshape(n_pose, nb)
+        Cm = np.zeros(nb * nb)
+        Cm[plan.c_pos] = S.data[plan.c_data]
+        Cm = Cm.reshape(nb, nb)
         AiB, Aib = solve_a(Bm), solve_a(b[:n_pose])
         xc = scipy.linalg.cho_solve(scipy.linalg.cho_factor(Cm - Bm.T @ AiB, check_finite=True),
                                     b[n_pose:] - Bm.T @ Aib)
