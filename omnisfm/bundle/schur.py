@@ -329,7 +329,8 @@ class NormalEquations:
         return 0.5 * (S + S.T), rhs, Hinv, V, u
 
     def reduce_sparse(self, lam: float, diag_c=None, diag_x=None):
-        """`reduce` with S as a scipy.sparse CSC matrix (the sparse path: no D x D array)."""
+        """`reduce` with S as a scipy.sparse CSC matrix (the sparse path: no D x D array) and V an
+        operator (V @ d only)."""
         D, Pe = self.cols.D, self.Pe
         Hd = self.Hxx
         S = self.Hcc_sparse
@@ -343,7 +344,7 @@ class NormalEquations:
         rhs = self.gc - W.T @ u.ravel()
         if not Pe:
             return sp.csc_matrix(S), rhs, Hinv, sp.csr_matrix((0, D)), u
-        P, V = _schur_product(W, Hinv, D)
+        P, V = _schur_product(W, Hinv, D, v_operator=True)
         return (S - P).tocsc(), rhs, Hinv, V, u
 
     def solve(self, lam: float, diag_c=None, diag_x=None):
@@ -376,19 +377,32 @@ class NormalEquations:
         return 0.5 * float(np.sum(r * r)) + float(quad) + 0.5 * self.f_o
 
 
-def _schur_product(W: sp.csr_matrix, Hinv: np.ndarray, D: int):
+def _schur_product(W: sp.csr_matrix, Hinv: np.ndarray, D: int, v_operator: bool = False):
     """(W^T Hxx_d^-1 W (D, D) CSR, V = Hxx_d^-1 W) for the sparse coupling W (3 Pe, D) whose rows
     3j..3j+2 are point j's: the product with 3 x 6 blocks (one per point and pose; the other
     columns padded to a multiple of 6), as block sparse products are several times faster than
-    scalar ones."""
+    scalar ones. V is a CSR matrix, or with v_operator an operator that only multiplies (V @ d)."""
     Pe = len(Hinv)
     Dp = 6 * -(-D // 6)
     Wb = sp.csr_matrix((W.data, W.indices, W.indptr), shape=(3 * Pe, Dp)).tobsr(blocksize=(3, 6))
     block_row = np.repeat(np.arange(Pe), np.diff(Wb.indptr))
     Vb = sp.bsr_matrix((np.matmul(Hinv[block_row], Wb.data), Wb.indices, Wb.indptr), shape=Wb.shape)
     P = (Wb.T @ Vb).tocsr()
-    V = Vb.tocsr()
-    return (P[:D, :D], V[:, :D]) if Dp != D else (P, V)
+    if Dp != D:
+        P = P[:D, :D]
+    if v_operator:
+        return P, _PaddedProduct(Vb, D)
+    return P, (Vb.tocsr()[:, :D] if Dp != D else Vb.tocsr())
+
+
+class _PaddedProduct:
+    """V @ d for V held with padded columns (3 Pe, Dp): d (D,) is padded with zeros."""
+
+    def __init__(self, Vb: sp.bsr_matrix, D: int):
+        self.Vb, self.D = Vb, D
+
+    def __matmul__(self, d: np.ndarray) -> np.ndarray:
+        return self.Vb @ np.concatenate([d, np.zeros(self.Vb.shape[1] - self.D)])
 
 
 def sparse_spd_solve(S: sp.csc_matrix, b: np.ndarray, n_pose: int = 0, plans: dict | None = None) -> np.ndarray:
