@@ -24,9 +24,12 @@ Part 3 (`python scripts/bench_refine.py [REPEATS] --sizes 10 100 400`): sequence
 (omnisfm.sim.sequences.corridor_loop, seed 2; each image sees the points within 5 m, so the
 reduced camera system is block-sparse), a fifth of part 1's perturbation of poses and points (the
 points are 1-5 m away), fx, fy, cx, cy free on both sides.
-"without z < 0": only the observations in front of the image planes (points seen twice or more
-kept): the same problem for both, and both reach the same optimum (the relative cost difference
-is printed). "with z < 0": all observations (about 40 % behind the image planes); pycolmap gets
+"without z < 0": only the observations whose rays are at least FRONT_MARGIN_DEG (5 deg) in front
+of the image planes (points seen twice or more kept), so that none crosses z = 0 while the
+optimisation moves it: pycolmap's EUCM drops the residual of an observation that does (at 400
+images, 42 of 64836 with a margin of 0 made its problem a different one, and its optimum worse
+by 1.4e-3 relative); the same problem for both, and both reach the same optimum (the relative
+cost difference is printed). "with z < 0": all observations (about 40 % behind the image planes); pycolmap gets
 the same problem but its EUCM cannot project z < 0 (it reports those residuals as failures), so
 its optimum is not ours: the line reports both costs.
 """
@@ -43,6 +46,7 @@ from calib.camera.sphere import SphereCamera, project_in_cam
 from omnisfm.bundle import adjust as bundle
 
 SEED = 7
+FRONT_MARGIN_DEG = 5.0
 XI, F = 0.9, 300.0
 
 
@@ -235,8 +239,13 @@ def corridor_problem(n_images: int, behind: bool, seed: int = 2):
     op = sc.obs_point.copy()
     R = np.array([p[0] for p in poses])
     t = np.array([p[1] for p in poses])
-    z = (np.einsum("mij,mj->mi", R[oi], sc.points_in_world[op]) + t[oi])[:, 2]
-    keep = np.ones(len(oi), bool) if behind else z > 0
+    xc = np.einsum("mij,mj->mi", R[oi], sc.points_in_world[op]) + t[oi]
+    z = xc[:, 2]
+    # without z < 0: rays at least FRONT_MARGIN_DEG in front of the image plane, so that no
+    # observation crosses z = 0 during the optimisation (pycolmap's EUCM drops those residuals,
+    # which would make its problem a different one)
+    front = z > np.sin(np.radians(FRONT_MARGIN_DEG)) * np.linalg.norm(xc, axis=1)
+    keep = np.ones(len(oi), bool) if behind else front
     cnt = np.bincount(op[keep], minlength=len(sc.points_in_world))
     keep &= cnt[op] >= 2
     remap = -np.ones(len(sc.points_in_world), int)

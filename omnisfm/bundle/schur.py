@@ -18,9 +18,11 @@ to [1e-6, 1e32] as GTSAM's LM does, or I),
 (Triggs et al. 2000, Sect. 6.1). The 3x3 blocks are inverted in one batched numpy call. S is
 block-sparse: two images couple only when they see a common point. Up to SPARSE_REDUCED_LIMIT
 columns it is solved by dense Cholesky; above, it is assembled sparse (scipy.sparse, never a dense
-D x D array) and solved by sparse Cholesky (CHOLMOD through scikit-sparse when it is installed,
-else SuperLU with a minimum-degree ordering of S), and above PCG_LIMIT columns by conjugate
-gradients preconditioned with the inverse 6x6 / 3x3 diagonal blocks (Agarwal et al. 2010, "Bundle
+D x D array) and solved as a bordered band matrix when the poses, in reverse Cuthill-McKee order,
+form a narrow band (sequences: banded Cholesky of the poses, the intrinsics by their Schur
+complement), else by sparse Cholesky (CHOLMOD through scikit-sparse when it is installed, else
+SuperLU with a minimum-degree ordering of S), and above PCG_LIMIT columns by conjugate gradients
+preconditioned with the inverse 6x6 / 3x3 diagonal blocks (Agarwal et al. 2010, "Bundle
 adjustment in the large", Sect. 4). The same reduction without damping gives the covariances
 (omnisfm.bundle.covariance) and the intrinsics' marginal information
 (omnisfm.bundle.determinability).
@@ -35,7 +37,7 @@ import scipy.sparse as sp
 from omnisfm.bundle.factor import FactorLayout, SphereObservationCache, intrinsics_key, point_key, pose_key
 
 __all__ = ["DENSE_COUPLING_LIMIT", "SPARSE_REDUCED_LIMIT", "PCG_LIMIT", "Columns", "NormalEquations",
-           "normal_equations", "other_hessian"]
+           "normal_equations", "other_hessian", "sparse_spd_solve"]
 
 #: Above this many entries of the dense point-camera coupling W (3 P x D) it is kept sparse.
 DENSE_COUPLING_LIMIT = 4_000_000
@@ -76,6 +78,7 @@ class Columns:
             self.keys.append(pose_key(i))
             self.dims.append(6)
             off += 6
+        self.D_pose = off  # columns [0, D_pose): the free poses, 6 each
         for c, idx in enumerate(layout.free_index):
             if len(idx):
                 self.intr_col[c] = off
@@ -131,6 +134,7 @@ class Columns:
             if len(rows) and np.any(C[rows[0]] < D):
                 self.image_groups.append((rows, C[rows[0]]))
         self.sparse_reduced = D > SPARSE_REDUCED_LIMIT
+        self.solver_plans: dict = {}  # symbolic factorisation data reused across the round's solves
         self.dense = 3 * len(self.elim_points) * (D + 1) <= DENSE_COUPLING_LIMIT and not self.sparse_reduced
         self.pose_free_row = (pc >= 0).astype(float)
         self.all_poses_free = bool(np.all(pc >= 0))
@@ -298,12 +302,6 @@ class NormalEquations:
             self._Hcc_dense = self.Hcc_sparse.toarray()
         return self._Hcc_dense
 
-    def _block_diag(self, B: np.ndarray):
-        Pe = len(B)
-        indptr = np.arange(0, 9 * Pe + 1, 3)
-        indices = (np.repeat(3 * np.arange(Pe), 9) + np.tile(np.arange(3), 3 * Pe))
-        return sp.csr_matrix((B.reshape(-1), indices, indptr), shape=(3 * Pe, 3 * Pe))
-
     def reduce(self, lam: float, diag_c=None, diag_x=None):
         """Damped reduced system: (S (D, D), rhs (D,), Hinv (Pe, 3, 3), V, u) with
         S = H_cc + lam diag_c - W^T Hxx_d^-1 W, rhs = g_c - W^T Hxx_d^-1 g_x, V = Hxx_d^-1 W,
@@ -322,14 +320,17 @@ class NormalEquations:
             V = (Hinv @ self.W.reshape(Pe, 3, D)).reshape(3 * Pe, D)
             S -= self.W.T @ V
             rhs -= self.W.T @ u.ravel()
-        else:
-            V = (self._block_diag(Hinv) @ self.W).tocsr()
-            S -= (self.W.T @ V).toarray()
+        elif Pe:
+            P, V = _schur_product(self.W, Hinv, D)
+            S -= P.toarray()
             rhs -= self.W.T @ u.ravel()
+        else:
+            V = sp.csr_matrix((0, D))
         return 0.5 * (S + S.T), rhs, Hinv, V, u
 
     def reduce_sparse(self, lam: float, diag_c=None, diag_x=None):
-        """`reduce` with S as a scipy.sparse CSC matrix (the sparse path: no D x D array)."""
+        """`reduce` with S as a scipy.sparse CSC matrix (the sparse path: no D x D array) and V an
+        operator (V @ d only)."""
         D, Pe = self.cols.D, self.Pe
         Hd = self.Hxx
         S = self.Hcc_sparse
@@ -340,11 +341,11 @@ class NormalEquations:
         Hinv = np.linalg.inv(Hd) if Pe else Hd
         u = np.einsum("pij,pj->pi", Hinv, self.gx)
         W = sp.csr_matrix(self.W) if not sp.issparse(self.W) else self.W
-        V = (self._block_diag(Hinv) @ W).tocsr()
-        S = (S - W.T @ V).tocsc()
-        S = 0.5 * (S + S.T)
         rhs = self.gc - W.T @ u.ravel()
-        return S.tocsc(), rhs, Hinv, V, u
+        if not Pe:
+            return sp.csc_matrix(S), rhs, Hinv, sp.csr_matrix((0, D)), u
+        P, V = _schur_product(W, Hinv, D, v_operator=True)
+        return (S - P).tocsc(), rhs, Hinv, V, u
 
     def solve(self, lam: float, diag_c=None, diag_x=None):
         """The damped Gauss-Newton step (d_c (D,), d_x (Pe, 3)); raises LinAlgError when the
@@ -354,7 +355,7 @@ class NormalEquations:
             dc = np.zeros(0)
         elif self.cols.sparse_reduced:
             S, rhs, Hinv, V, u = self.reduce_sparse(lam, diag_c, diag_x)
-            dc = -_sparse_spd_solve(S, rhs)
+            dc = -sparse_spd_solve(S, rhs, self.cols.D_pose, self.cols.solver_plans)
         else:
             S, rhs, Hinv, V, u = self.reduce(lam, diag_c, diag_x)
             dc = -scipy.linalg.cho_solve(scipy.linalg.cho_factor(S, check_finite=True), rhs)
@@ -376,34 +377,175 @@ class NormalEquations:
         return 0.5 * float(np.sum(r * r)) + float(quad) + 0.5 * self.f_o
 
 
-def _sparse_spd_solve(S: sp.csc_matrix, b: np.ndarray) -> np.ndarray:
-    """Solve S x = b for a sparse symmetric positive definite S (module docstring: CHOLMOD,
-    SuperLU, or block-Jacobi PCG above PCG_LIMIT columns)."""
+def _schur_product(W: sp.csr_matrix, Hinv: np.ndarray, D: int, v_operator: bool = False):
+    """(W^T Hxx_d^-1 W (D, D) CSR, V = Hxx_d^-1 W) for the sparse coupling W (3 Pe, D) whose rows
+    3j..3j+2 are point j's: the product with 3 x 6 blocks (one per point and pose; the other
+    columns padded to a multiple of 6), as block sparse products are several times faster than
+    scalar ones. V is a CSR matrix, or with v_operator an operator that only multiplies (V @ d)."""
+    Pe = len(Hinv)
+    Dp = 6 * -(-D // 6)
+    Wb = sp.csr_matrix((W.data, W.indices, W.indptr), shape=(3 * Pe, Dp)).tobsr(blocksize=(3, 6))
+    block_row = np.repeat(np.arange(Pe), np.diff(Wb.indptr))
+    Vb = sp.bsr_matrix((np.matmul(Hinv[block_row], Wb.data), Wb.indices, Wb.indptr), shape=Wb.shape)
+    P = (Wb.T @ Vb).tocsr()
+    if Dp != D:
+        P = P[:D, :D]
+    if v_operator:
+        return P, _PaddedProduct(Vb, D)
+    return P, (Vb.tocsr()[:, :D] if Dp != D else Vb.tocsr())
+
+
+class _PaddedProduct:
+    """V @ d for V held with padded columns (3 Pe, Dp): d (D,) is padded with zeros."""
+
+    def __init__(self, Vb: sp.bsr_matrix, D: int):
+        self.Vb, self.D = Vb, D
+
+    def __matmul__(self, d: np.ndarray) -> np.ndarray:
+        return self.Vb @ np.concatenate([d, np.zeros(self.Vb.shape[1] - self.D)])
+
+
+def sparse_spd_solve(S: sp.csc_matrix, b: np.ndarray, n_pose: int = 0, plans: dict | None = None) -> np.ndarray:
+    """Solve S x = b, b (n,) or (n, k), for a sparse symmetric positive definite S (module
+    docstring), one factorisation for all k right-hand sides; raises LinAlgError when S is not
+    finite, not positive definite or singular, or the solution is not finite.
+
+    n_pose: the first n_pose columns are poses (6 each). When their 6x6 block graph, in reverse
+    Cuthill-McKee order, has a bandwidth of at most a third of them (sequences: an image couples
+    only with its neighbours along the path, and the loop closures), S is solved as a bordered
+    band matrix (`_bordered_banded_solve`: LAPACK's banded Cholesky of the poses, the other columns
+    by their Schur complement); else by CHOLMOD, SuperLU, or block-Jacobi PCG above PCG_LIMIT.
+    plans: a dict the caller keeps across solves of one sparsity pattern (BandPlan)."""
     import scipy.sparse.linalg as spla
 
     if not np.all(np.isfinite(S.data)) or not np.all(np.isfinite(b)):
         raise np.linalg.LinAlgError("non-finite reduced system")
     n = S.shape[0]
+    if n_pose >= 12:
+        x = _bordered_banded_solve(S, b, n_pose, plans)
+        if x is not None:
+            return x
     if n > PCG_LIMIT:
         blocks = []
         for o in range(0, n, 6):
             k = min(6, n - o)
             blocks.append(np.linalg.pinv(S[o:o + k, o:o + k].toarray()))
         Minv = sp.block_diag(blocks, format="csr")
-        x, info = spla.cg(S, b, M=Minv, rtol=1e-10, maxiter=2000)
-        if info < 0:
-            raise np.linalg.LinAlgError(f"conjugate gradients failed ({info})")
-        return x
-    if _cholmod is not None:
+        cols = []
+        for rhs in (b.T if b.ndim == 2 else [b]):
+            x, info = spla.cg(S, rhs, M=Minv, rtol=1e-10, maxiter=2000)
+            if info < 0:
+                raise np.linalg.LinAlgError(f"conjugate gradients failed ({info})")
+            cols.append(x)
+        x = np.column_stack(cols) if b.ndim == 2 else cols[0]
+    elif _cholmod is not None:
         try:
-            return _cholmod(S)(b)
+            x = _cholmod(S)(b)
         except Exception as exc:  # CholmodNotPositiveDefiniteError and friends
             raise np.linalg.LinAlgError(str(exc)) from None
+    else:
+        try:
+            x = spla.splu(S, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                          options={"SymmetricMode": True}).solve(b)
+        except RuntimeError as exc:  # "Factor is exactly singular"
+            raise np.linalg.LinAlgError(str(exc)) from None
+    if not np.all(np.isfinite(x)):
+        raise np.linalg.LinAlgError("singular reduced system")
+    return x
+
+
+
+class BandPlan:
+    """The symbolic part of `_bordered_banded_solve` for one sparsity pattern of S (CSR, sorted):
+    the reverse Cuthill-McKee order of the poses' 6x6 block graph, the bandwidth and where each
+    stored entry of S goes (band, border B, border C). Reused while the pattern is unchanged (the
+    iterations of one round)."""
+
+    def __init__(self, S: sp.csr_matrix, n_pose: int):
+        from scipy.sparse.csgraph import reverse_cuthill_mckee
+
+        self.indptr, self.indices, self.n_pose = S.indptr.copy(), S.indices.copy(), n_pose
+        n = S.shape[0]
+        rows = np.repeat(np.arange(n), np.diff(S.indptr))
+        cols = S.indices
+        in_a = (rows < n_pose) & (cols < n_pose)
+        nblk = n_pose // 6
+        ra, ca = rows[in_a], cols[in_a]
+        graph = sp.csr_matrix((np.ones(len(ra)), (ra // 6, ca // 6)), shape=(nblk, nblk))
+        order = reverse_cuthill_mckee(graph, symmetric_mode=True)
+        rank = np.empty(nblk, int)
+        rank[order] = np.arange(nblk)
+        r = 6 * rank[ra // 6] + ra % 6
+        c = 6 * rank[ca // 6] + ca % 6
+        upper = r <= c
+        self.bw = int(np.max(c[upper] - r[upper])) if upper.any() else 0
+        self.banded = 3 * self.bw <= n_pose
+        self.perm = (6 * order[:, None] + np.arange(6)).ravel()  # banded index -> column
+        a_idx = np.flatnonzero(in_a)
+        self.a_data = a_idx[upper]
+        self.a_pos = (self.bw + r[upper] - c[upper]) * n_pose + c[upper]
+        nb = n - n_pose
+        in_b = (rows < n_pose) & (cols >= n_pose)
+        self.b_data = np.flatnonzero(in_b)
+        self.b_pos = rows[in_b] * nb + (cols[in_b] - n_pose)
+        in_c = (rows >= n_pose) & (cols >= n_pose)
+        self.c_data = np.flatnonzero(in_c)
+        self.c_pos = (rows[in_c] - n_pose) * nb + (cols[in_c] - n_pose)
+
+    def matches(self, S: sp.csr_matrix, n_pose: int) -> bool:
+        return (n_pose == self.n_pose and np.array_equal(S.indptr, self.indptr)
+                and np.array_equal(S.indices, self.indices))
+
+
+def _bordered_banded_solve(S, b: np.ndarray, n_pose: int, plans: dict | None = None):
+    """S x = b with S = [[A, B], [B^T, C]], A the n_pose pose columns: A in reverse Cuthill-McKee
+    order of its 6x6 block graph as a band matrix (scipy.linalg.cholesky_banded), then the
+    border's Schur complement C - B^T A^-1 B by dense Cholesky (George and Liu 1981, Ch. 4).
+    Returns None when the band is wider than a third of n_pose (no gain over the general solvers);
+    raises LinAlgError when S is not positive definite. plans: a dict kept by the caller across
+    solves with the same pattern (BandPlan under the key "band")."""
+    S = sp.csr_matrix(S)
+    S.sum_duplicates()
+    S.sort_indices()
+    plan = None if plans is None else plans.get("band")
+    if plan is None or not plan.matches(S, n_pose):
+        plan = BandPlan(S, n_pose)
+        if plans is not None:
+            plans["band"] = plan
+    if not plan.banded:
+        return None
+    bw, n = plan.bw, S.shape[0]
+    ab = np.zeros((bw + 1) * n_pose)
+    ab[plan.a_pos] = S.data[plan.a_data]
     try:
-        return spla.splu(S, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                         options={"SymmetricMode": True}).solve(b)
-    except RuntimeError as exc:  # "Factor is exactly singular"
-        raise np.linalg.LinAlgError(str(exc)) from None
+        factor = scipy.linalg.cholesky_banded(ab.reshape(bw + 1, n_pose), lower=False, check_finite=False)
+    except np.linalg.LinAlgError as exc:
+        raise np.linalg.LinAlgError(f"reduced system not positive definite: {exc}") from None
+    perm = plan.perm
+
+    def solve_a(y):
+        z = np.empty_like(y)
+        z[perm] = scipy.linalg.cho_solve_banded((factor, False), y[perm], check_finite=False)
+        return z
+
+    b = np.asarray(b, float)
+    if n_pose == n:
+        x = solve_a(b)
+    else:
+        nb = n - n_pose
+        Bm = np.zeros(n_pose * nb)
+        Bm[plan.b_pos] = S.data[plan.b_data]
+        Bm = Bm.reshape(n_pose, nb)
+        Cm = np.zeros(nb * nb)
+        Cm[plan.c_pos] = S.data[plan.c_data]
+        Cm = Cm.reshape(nb, nb)
+        AiB, Aib = solve_a(Bm), solve_a(b[:n_pose])
+        xc = scipy.linalg.cho_solve(scipy.linalg.cho_factor(Cm - Bm.T @ AiB, check_finite=True),
+                                    b[n_pose:] - Bm.T @ Aib)
+        x = np.concatenate([Aib - AiB @ xc, xc])
+    if not np.all(np.isfinite(x)):
+        raise np.linalg.LinAlgError("singular reduced system")
+    return x
 
 
 def normal_equations(cache: SphereObservationCache, cols: Columns, other: tuple,
