@@ -102,16 +102,14 @@ def run_jy(engines: list[str]) -> None:
     (the COLMAP engine with the rigs as COLMAP rigs and frames, then the GTSAM refinement with the
     rig constraints, intrinsics held at the calibrations as the native mapper holds them)."""
     from rig_reconstruction import RIG_HEADER, rig_inputs, rig_row, rig_tracks
-    from stereo_rig_check import JY_DIR, calibrate_rig, mean_rotation
+    from stereo_rig_check import calibrate_jy, calibration_rig_pose
 
     from omnisfm.sfm import incremental as RC
 
-    if not JY_DIR.is_dir():
-        print(f"{JY_DIR} not found")
+    rig = calibrate_jy()
+    if rig is None:
         return
-    rig = calibrate_rig()
-    boards = [rig.board_rig(n) for n in rig.pairs]
-    R_cal, t_cal = mean_rotation([b[0] for b in boards]), np.mean([b[1] for b in boards], axis=0)
+    R_cal, t_cal = calibration_rig_pose(rig)
     tracks, image_camera, image_frame = rig_tracks(rig)
     cameras = {0: rig.left, 1: rig.right}
     n_images = len(set(tracks.image))

@@ -35,7 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from rig_reconstruction import reprojection_rms, rig_inputs  # noqa: E402
-from stereo_rig_check import JY_DIR, calibrate_rig, mean_rotation  # noqa: E402
+from stereo_rig_check import JY_DIR, calibrate_jy, calibration_rig_pose, mean_rotation  # noqa: E402
 
 from omnisfm.sfm import incremental as RC  # noqa: E402
 from omnisfm.sfm import pipeline as P  # noqa: E402
@@ -49,14 +49,11 @@ def main(argv=None) -> int:
                                                            "quadratic in the images)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.ERROR)
-    if not JY_DIR.is_dir():
-        print(f"{JY_DIR} not found")
-        return 1
     t0 = time.perf_counter()
-    rig = calibrate_rig()
-    boards = [rig.board_rig(n) for n in rig.pairs]
-    R_cal = mean_rotation([b[0] for b in boards])
-    t_cal = np.mean([b[1] for b in boards], axis=0)
+    rig = calibrate_jy()
+    if rig is None:
+        return 1
+    R_cal, t_cal = calibration_rig_pose(rig)
     base_cal = 1000 * np.linalg.norm(t_cal)
     print(f"# JY stereo pairs through the image path as one rig (calibration {time.perf_counter() - t0:.1f} s; "
           f"calibration's rig: baseline {base_cal:.2f} mm, rotation "

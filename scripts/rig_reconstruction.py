@@ -34,7 +34,7 @@ from scipy.spatial.transform import Rotation
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from stereo_rig_check import JY_DIR, SQUARE_MM, board_metrics, calibrate_rig, mean_rotation  # noqa: E402
+from stereo_rig_check import SQUARE_MM, board_metrics, calibrate_jy, calibration_rig_pose  # noqa: E402
 
 from omnisfm.io.reconstruction import Rig, RigCamera  # noqa: E402
 from omnisfm.sfm import incremental as RC  # noqa: E402
@@ -102,16 +102,13 @@ def rig_inputs(mode: str, R_cal, t_cal) -> dict:
 
 def main() -> int:
     logging.basicConfig(level=logging.ERROR)
-    if not JY_DIR.is_dir():
-        print(f"{JY_DIR} not found")
-        return 1
     t0 = time.perf_counter()
-    rig = calibrate_rig()
+    rig = calibrate_jy()
+    if rig is None:
+        return 1
     print(f"# JY fisheye stereo pairs as one rig ({len(rig.pairs)} pairs with the board in both images; "
           f"calibration {time.perf_counter() - t0:.1f} s)\n")
-    boards = [rig.board_rig(n) for n in rig.pairs]
-    R_cal = mean_rotation([b[0] for b in boards])
-    t_cal = np.mean([b[1] for b in boards], axis=0)
+    R_cal, t_cal = calibration_rig_pose(rig)
     print(f"calibration's rig (mean over the pairs of the board poses): baseline {1000 * np.linalg.norm(t_cal):.2f} mm, "
           f"rotation {np.degrees(Rotation.from_matrix(R_cal).magnitude()):.3f} deg\n")
     tracks, image_camera, image_frame = rig_tracks(rig)

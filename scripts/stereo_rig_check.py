@@ -238,6 +238,20 @@ def mean_rotation(Rs) -> np.ndarray:
     return Rotation.from_matrix(np.asarray(Rs)).mean().as_matrix()
 
 
+def calibration_rig_pose(rig: Rig) -> tuple[np.ndarray, np.ndarray]:
+    """The calibrations' right_from_left (R, t metres): the mean over the pairs of the board poses."""
+    boards = [rig.board_rig(n) for n in rig.pairs]
+    return mean_rotation([b[0] for b in boards]), np.mean([b[1] for b in boards], axis=0)
+
+
+def calibrate_jy() -> Rig | None:
+    """The JY rig calibrated (calibrate_rig), or None (with a line saying so) when the set is absent."""
+    if not JY_DIR.is_dir():
+        print(f"{JY_DIR} not found")
+        return None
+    return calibrate_rig()
+
+
 def summary_stats(v) -> str:
     v = np.asarray(v, float)
     return f"median {np.median(v):.4g}, mean {v.mean():.4g}, std {v.std():.3g}, min {v.min():.4g}, max {v.max():.4g}"
