@@ -34,6 +34,10 @@ rigs=None, image_frame=None) -> omnisfm.sfm.incremental.ReconstructResult`, so t
    twice as many (ColmapOptions.relocalise; `_relocalise`): a repetitive pattern, e.g. a
    checkerboard seen in every image, gives pairs whose inliers all lie on it and agree on one
    wrong relative rotation, which then outvote the right ones.
+   Above 1000 images the incremental mapper is COLMAP's pipeline driven from Python
+   (`_incremental_mapping`), the same steps, so that its global bundle adjustments keep the
+   direct sparse Schur solver up to ColmapOptions.ba_direct_max_images images (COLMAP's own
+   pipeline switches to iterative Schur at 1000 and does not expose the threshold).
 
 6. Several cameras and rigs: one virtual camera per sphere camera, each with its own pole
    rotation; the project's rigs become COLMAP rigs (the reference sensor the rig's reference
@@ -132,6 +136,9 @@ class ColmapOptions:
     max_reprojection_px: float = 4.0  # COLMAP's filter threshold, in virtual equirectangular pixels
     init_min_tri_angle_deg: float = 8.0  # COLMAP's initial pair (its default 16 suits perspective sets)
     relocalise: bool = True  # global mapper: re-pose images that disagree with their matches (module docstring, 5)
+    # incremental mapper: its global bundle adjustments use the direct sparse Schur solver up to this
+    # many registered images (COLMAP's pipeline switches to iterative Schur above 1000; _incremental_mapping)
+    ba_direct_max_images: int = 5000
     num_threads: int = 2
     seed: int = 0
 
@@ -683,7 +690,14 @@ def _map(db_path, ws: Path, model_dir: Path, options: ColmapOptions, n_images: i
             if progress:
                 progress("mapping", min(count[0], n_images), n_images)
 
-        models = pycolmap.incremental_mapping(str(db_path), str(ws), str(out), inc, next_image_callback=next_image)
+        if n_images > _PIPELINE_DIRECT_MAX_IMAGES and options.ba_direct_max_images > _PIPELINE_DIRECT_MAX_IMAGES:
+            models = _incremental_mapping(db_path, inc, options.ba_direct_max_images, next_image)
+            for i, m in models.items():  # as pycolmap.incremental_mapping writes them
+                (out / str(i)).mkdir(exist_ok=True)
+                m.write(str(out / str(i)))
+        else:
+            models = pycolmap.incremental_mapping(str(db_path), str(ws), str(out), inc,
+                                                  next_image_callback=next_image)
     elif options.mapper is Mapper.GLOBAL:
         g = pycolmap.GlobalPipelineOptions()
         g.min_num_matches = options.min_matches
@@ -714,6 +728,124 @@ def _map(db_path, ws: Path, model_dir: Path, options: ColmapOptions, n_images: i
     best.write(str(model_dir))
     stamp.write_text(inputs)
     return best
+
+
+# COLMAP's own max_num_images_direct_sparse_cpu_solver, which IncrementalPipelineOptions cannot change
+_PIPELINE_DIRECT_MAX_IMAGES = 1000
+
+
+def _incremental_mapping(db_path, inc, max_direct_images: int, next_image) -> dict:
+    """COLMAP's incremental pipeline (IncrementalPipeline::Run, ReconstructSubModel and Reconstruct
+    of COLMAP 4.2, controllers/incremental_pipeline.cc) driven from Python through
+    pycolmap.IncrementalMapper, the same steps in the same order with the same options `inc`, but
+    for one thing: its global bundle adjustments solve the reduced camera system with Ceres's
+    direct sparse Schur solver (sparse Cholesky) up to `max_direct_images` registered images.
+    COLMAP's pipeline builds its global options internally and switches at 1000 images to
+    ITERATIVE_SCHUR (conjugate gradients with the Schur-Jacobi preconditioner, Agarwal et al.
+    2010), whose iterations grow with the length of a sequence: a loop of thousands of images
+    is a poorly conditioned chain. The sensor_from_rig of the database's rigs must be known
+    (the engine writes them so, module docstring 6). Returns {index: pycolmap.Reconstruction}
+    as pycolmap.incremental_mapping; next_image() is called after each registered image."""
+    import pycolmap
+
+    S = pycolmap.IncrementalPipelineStatus
+    ba_global = inc.get_global_bundle_adjustment()
+    ba_global.ceres.max_num_images_direct_sparse_cpu_solver = max_direct_images
+    ba_local, tri = inc.get_local_bundle_adjustment(), inc.get_triangulation()
+    manager = pycolmap.ReconstructionManager()
+    with pycolmap.Database.open(str(db_path)) as db:
+        pipe = pycolmap.IncrementalPipeline(inc, db, manager)
+    cache = pipe.database_cache
+    if cache.num_images() == 0:
+        return {}
+    mapper = pycolmap.IncrementalMapper(cache)
+    mopts = inc.get_mapper()
+    flags = ([True] if inc.structure_less_registration_only
+             else [False, True] if inc.structure_less_registration_fallback else [False])
+
+    def refine_globally():
+        mapper.iterative_global_refinement(inc.ba_global_max_refinements, inc.ba_global_max_refinement_change,
+                                           mopts, ba_global, tri)
+        mapper.filter_frames(mopts)
+
+    def register_next(rec) -> int | None:
+        for structure_less in flags:
+            for trial, image_id in enumerate(mapper.find_next_images(mopts, structure_less=structure_less)):
+                if (mapper.register_next_structure_less_image(mopts, image_id) if structure_less
+                        else mapper.register_next_image(mopts, image_id)):
+                    return image_id
+                if trial >= 30 and rec.num_reg_images() < inc.min_model_size:  # COLMAP's kMinNumInitialRegTrials
+                    break
+        return None
+
+    def sub_model(rec):
+        mapper.begin_reconstruction(rec)
+        if rec.num_reg_frames() == 0:
+            status = pipe.initialize_reconstruction(mapper, mopts, rec)
+            if status != S.SUCCESS:
+                return status
+        ba_frames, ba_points = rec.num_reg_frames(), rec.num_points3D()
+        ok = prev_ok = True
+        while ok or prev_ok:
+            prev_ok = ok
+            image_id = register_next(rec)
+            ok = image_id is not None
+            if ok:
+                for data_id in rec.images[image_id].frame.image_ids:
+                    mapper.triangulate_image(tri, data_id.id)
+                mapper.iterative_local_refinement(inc.ba_local_max_refinements, inc.ba_local_max_refinement_change,
+                                                  mopts, ba_local, tri, image_id)
+                if pipe.check_run_global_refinement(rec, ba_frames, ba_points):
+                    refine_globally()
+                    ba_frames, ba_points = rec.num_reg_frames(), rec.num_points3D()
+                next_image()
+            if mapper.num_shared_reg_images() >= inc.max_model_overlap:
+                break
+            if not ok and prev_ok:
+                refine_globally()
+        if rec.num_reg_frames() > 0 and rec.num_reg_frames() != ba_frames and rec.num_points3D() != ba_points:
+            refine_globally()
+        return S.SUCCESS
+
+    def reconstruct() -> bool:  # True: stop
+        for _ in range(inc.init_num_trials):
+            idx = manager.add()
+            rec = manager.get(idx)
+            status = sub_model(rec)
+            if status in (S.NO_INITIAL_PAIR, S.BAD_INITIAL_PAIR):
+                mapper.end_reconstruction(True)
+                manager.delete(idx)
+                if status == S.NO_INITIAL_PAIR:
+                    return False
+                continue
+            total = mapper.num_total_reg_images()
+            n_reg = rec.num_reg_images()
+            if (inc.multiple_models and manager.size() > 1 and n_reg < inc.min_model_size) or n_reg == 0:
+                mapper.end_reconstruction(True)
+                manager.delete(idx)
+            else:
+                rec.update_point_3d_errors()
+                mapper.end_reconstruction(False)
+                pycolmap.align_reconstruction_to_orig_rig_scales(cache.rigs, rec)
+            if (not inc.multiple_models or manager.size() >= inc.max_num_models
+                    or total >= cache.num_images() - 1):
+                return True
+        return False
+
+    n = cache.num_images()
+    if not reconstruct():
+        for _ in range(2):  # COLMAP's two relaxations of the initial pair's constraints
+            if mapper.num_total_reg_images() == n:
+                break
+            mopts.init_min_num_inliers = int(mopts.init_min_num_inliers / 2)
+            mapper.reset_initialization_stats()
+            if reconstruct() or mapper.num_total_reg_images() == n:
+                break
+            mopts.init_min_tri_angle /= 2
+            mapper.reset_initialization_stats()
+            if reconstruct():
+                break
+    return {i: manager.get(i) for i in range(manager.size())}
 
 
 def _relocalise(recon: Reconstruction, obs_kp: np.ndarray, db_path, ids: dict[str, int], rays: dict[str, np.ndarray],

@@ -13,6 +13,15 @@ from omnisfm.sfm import colmap_engine as CE  # noqa: E402
 from omnisfm.sim.sequences import corridor_loop  # noqa: E402
 
 
+def _trajectory_rms(rec, poses) -> float:
+    """RMS of the camera centres (metres) after the similarity that best aligns them to the truth."""
+    names = list(rec.images)
+    est = np.array([rec.images[n].center_in_world for n in names])
+    true = np.array([-R.T @ t for R, t in (poses[n] for n in names)])
+    s, R, t = similarity_align(est, true)
+    return np.sqrt(np.mean(np.sum((s * est @ R.T + t - true) ** 2, axis=1)))
+
+
 def test_database_written_and_read_back(tmp_path):
     rng = np.random.default_rng(0)
     eq = EquirectMap(width=992, height=496, R_eq_from_cam=pole_rotation(2))
@@ -58,11 +67,7 @@ def test_incremental_on_corridor_loop_tracks(tmp_path):
     assert res.success, res.message
     rec = res.reconstruction
     assert set(rec.images) == set(scene.poses)
-    names = list(rec.images)
-    est = np.array([rec.images[n].center_in_world for n in names])
-    true = np.array([-R.T @ t for R, t in (scene.poses[n] for n in names)])
-    s, R, t = similarity_align(est, true)
-    rms = np.sqrt(np.mean(np.sum((s * est @ R.T + t - true) ** 2, axis=1)))
+    rms = _trajectory_rms(rec, scene.poses)
     assert 0 < rms < 0.01  # metres, on a 12 m loop at 0.5 px noise
     # observations are the ORIGINAL pixels of the input tracks, and COLMAP dropped the outliers
     clean = {(i, tuple(uv)) for i, uv, uv_in in zip(scene.obs_image, scene.obs_pixels, tracks.pixels)
@@ -76,6 +81,24 @@ def test_incremental_on_corridor_loop_tracks(tmp_path):
     assert again.success and again.reconstruction.summary["verified_pairs"] == rec.summary["verified_pairs"]
     assert again.reconstruction.summary["timings"]["mapping_s"] < 0.2 * rec.summary["timings"]["mapping_s"]
     assert np.allclose(again.reconstruction.points_in_world, rec.points_in_world)
+
+
+def test_python_driven_incremental_pipeline_on_corridor_loop_tracks(tmp_path, monkeypatch):
+    """Above COLMAP's 1000 images the engine drives COLMAP's incremental pipeline from Python
+    (_incremental_mapping, direct sparse solver in the global bundle adjustments): forced here on 16."""
+    scene = corridor_loop(16, seed=1)
+    tracks = scene.tracks(0.05, np.random.default_rng(1))
+    calls = []
+    driver = CE._incremental_mapping
+    monkeypatch.setattr(CE, "_PIPELINE_DIRECT_MAX_IMAGES", 8)
+    monkeypatch.setattr(CE, "_incremental_mapping", lambda *a: calls.append(a[2]) or driver(*a))
+    res = CE.run(CE.ColmapOptions(mapper=CE.Mapper.INCREMENTAL), scene.camera, tmp_path, tracks=tracks)
+    assert res.success, res.message
+    assert calls == [CE.ColmapOptions().ba_direct_max_images]
+    rec = res.reconstruction
+    assert set(rec.images) == set(scene.poses)
+    rms = _trajectory_rms(rec, scene.poses)
+    assert 0 < rms < 0.01  # metres, on a 12 m loop at 0.5 px noise, as COLMAP's own pipeline
 
 
 def test_rendered_sequence_end_to_end_through_cli(tmp_path):
