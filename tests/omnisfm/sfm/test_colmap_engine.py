@@ -190,6 +190,17 @@ def test_two_camera_rig_through_cli_colmap_incremental(tmp_path):
     assert 0 < np.linalg.norm(s * rc.t_cam_from_rig - t_true) < 0.002  # metres, of a 30 cm baseline
 
 
+def test_two_camera_rig_through_python_driven_incremental_pipeline(tmp_path, monkeypatch):
+    """The rig test above with the Python-driven pipeline forced (both runs: without the rigs, then
+    with cam_from_rig refined and the known rigs held)."""
+    calls = []
+    driver = CE._incremental_mapping
+    monkeypatch.setattr(CE, "_PIPELINE_DIRECT_MAX_IMAGES", 4)
+    monkeypatch.setattr(CE, "_incremental_mapping", lambda *a: calls.append(a[2]) or driver(*a))
+    test_two_camera_rig_through_cli_colmap_incremental(tmp_path)
+    assert len(calls) == 2
+
+
 def test_engine_choice_by_number_of_images():
     from omnisfm.sfm.pipeline import COLMAP_GLOBAL_FROM, Engine, colmap_mapper
 
