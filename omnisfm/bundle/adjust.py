@@ -333,9 +333,10 @@ def _run(options: BundleOptions, problem: BundleProblem, progress, free_image, c
         try:
             cov_int, cov_pose, cov_pt, tr_other, joint = covariances(ref.rnd, ref.values, options, n_cams, n_img, P)
         except (RuntimeError, np.linalg.LinAlgError) as exc:
-            success = False
-            message = f"covariances unavailable (indeterminate system): {exc}"
-            warn(message)
+            # the refinement itself converged; only its uncertainty is not available
+            warn(f"covariances unavailable (the reduced system at the optimum is not positive definite: {exc})")
+            message += "; covariances unavailable"
+            cov_int = cov_pose = cov_pt = tr_other = joint = None
     sigma0, redundancy = variance_factor(ref.rnd, ref.values, tr_other)
     scale = 1.0 if options.sigma_known or not np.isfinite(sigma0) else sigma0 ** 2
     if scale != 1.0:

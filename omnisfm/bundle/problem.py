@@ -191,7 +191,9 @@ class BundleResult:
     observations used in the last round, sqrt(mean |r_k|^2) in pixels. residuals (M, 2) are for
     every input observation at the refined state (NaN where not projectable); used (M,) marks
     those in the final refinement. cost_history holds one tuple of costs per round (initial cost
-    first). fixed_intrinsics[c]: names held for camera c because the data cannot determine them."""
+    first). fixed_intrinsics[c]: names held for camera c because the data cannot determine them.
+    With compute_covariances, the covariances are None when the reduced system at the optimum is
+    not positive definite (the refinement still succeeds; a warning and the message say so)."""
 
     success: bool
     message: str
