@@ -72,6 +72,7 @@ from calib.camera.rays import lift_pixels, ray_covariances
 from calib.camera.so3 import project_to_rotation
 from calib.camera.sphere import SphereCamera
 from calib.errors import InputError
+from calib.io.atomic import atomic_write_text
 from omnisfm.geometry.equirect import EquirectMap, equirect_for_camera
 from omnisfm.geometry.ransac import RansacOptions
 from omnisfm.geometry.relative_pose import RelativePoseOptions, estimate_relative_pose
@@ -79,6 +80,7 @@ from omnisfm.io.reconstruction import Frame, ImagePose, Reconstruction, Rig, Rig
 from omnisfm.sfm import colmap_db as DB
 from omnisfm.sfm.features import FeatureOptions, detect_features
 from omnisfm.sfm.incremental import ReconstructResult
+from omnisfm.sfm.retrieval import RetrievalOptions, retrieval_pairs
 from omnisfm.sfm.refine import angular_rms_deg
 from omnisfm.sfm.tracks import Tracks
 
@@ -112,13 +114,16 @@ class Verification(enum.Enum):
 
 class Matcher(enum.Enum):
     """Which image pairs are matched: all (EXHAUSTIVE), each image with the next
-    `sequential_overlap` ones (SEQUENTIAL), or AUTO: with images, exhaustive up to
-    `exhaustive_max_images` images and sequential above; with tracks, every pair that shares at
-    least `min_matches` tracks (the tracks already say which images see the same points, loop
-    closures included)."""
+    `sequential_overlap` ones (SEQUENTIAL), each image with its `retrieval.neighbours` most
+    similar ones by a bag of visual words (RETRIEVAL, omnisfm.sfm.retrieval: for unordered sets),
+    or AUTO: with images, exhaustive up to `exhaustive_max_images` images and above sequential
+    together with retrieval (which finds the loop closures of a video, the part COLMAP's loop
+    detection would); with tracks, every pair that shares at least `min_matches` tracks (the
+    tracks already say which images see the same points, loop closures included)."""
     AUTO = "auto"
     EXHAUSTIVE = "exhaustive"
     SEQUENTIAL = "sequential"
+    RETRIEVAL = "retrieval"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -129,6 +134,7 @@ class ColmapOptions:
     extractor: Extractor = Extractor.COLMAP
     exhaustive_max_images: int = 30  # AUTO: exhaustive up to this many images, else sequential
     sequential_overlap: int = 10
+    retrieval: RetrievalOptions = RetrievalOptions()
     features: FeatureOptions = FeatureOptions()
     sigma_px: float = 1.0  # pixel noise; the verification threshold is 3 sigma on the sphere
     max_angular_error_deg: float | None = None  # verification threshold (None: from sigma_px)
@@ -224,9 +230,10 @@ def _pairs(names: list[str], matcher: Matcher, options: ColmapOptions) -> list[t
 
 
 def _matcher(options: ColmapOptions, n_images: int) -> Matcher:
+    """The matcher for images (AUTO above exhaustive_max_images stays AUTO: sequential and retrieval)."""
     if options.matcher is not Matcher.AUTO:
         return options.matcher
-    return Matcher.EXHAUSTIVE if n_images <= options.exhaustive_max_images else Matcher.SEQUENTIAL
+    return Matcher.EXHAUSTIVE if n_images <= options.exhaustive_max_images else Matcher.AUTO
 
 
 # -- the stage ---------------------------------------------------------------------------------
@@ -314,11 +321,11 @@ def run(options: ColmapOptions, camera: SphereCamera | dict[int, SphereCamera], 
     # 3. matches
     t0 = time.perf_counter()
     if tracks is not None:
-        pairs = (_covisible_pairs(names, tracks, options.min_matches) if matcher is Matcher.AUTO
+        pairs = (_covisible_pairs(names, tracks, options.min_matches) if matcher in (Matcher.AUTO, Matcher.RETRIEVAL)
                  else _pairs(names, matcher, options))
         _matches_from_tracks(db_path, names, ids, sidecar, pairs, options, progress)
     else:
-        _colmap_match(db_path, matcher, options)
+        _colmap_match(db_path, matcher, options, names, ids, ws)
     timings["matching_s"] = time.perf_counter() - t0
 
     # 4. verification on rays
@@ -561,8 +568,11 @@ def _matches_from_tracks(db_path, names, ids, sidecar, pairs, options: ColmapOpt
                 progress("matching", k + 1, len(pairs))
 
 
-def _colmap_match(db_path, matcher: Matcher, options: ColmapOptions) -> None:
-    """COLMAP's matcher on the stored descriptors, its own verification skipped (done on rays)."""
+def _colmap_match(db_path, matcher: Matcher, options: ColmapOptions, names: list[str], ids: dict[str, int],
+                  ws: Path) -> None:
+    """COLMAP's matcher on the stored descriptors, its own verification skipped (done on rays).
+    RETRIEVAL and AUTO (above exhaustive_max_images): the pairs of omnisfm.sfm.retrieval (with AUTO
+    also the sequential ones) matched by COLMAP's matcher from a pair list (`<workspace>/pairs.txt`)."""
     import pycolmap
 
     mopts = pycolmap.FeatureMatchingOptions()
@@ -572,6 +582,20 @@ def _colmap_match(db_path, matcher: Matcher, options: ColmapOptions) -> None:
     mopts.sift.cross_check = options.features.mutual
     if matcher is Matcher.EXHAUSTIVE:
         pycolmap.match_exhaustive(str(db_path), matching_options=mopts, device=pycolmap.Device.cpu)
+    elif matcher in (Matcher.RETRIEVAL, Matcher.AUTO):
+        with DB.open_database(db_path) as db:
+            desc = [np.asarray(db.read_descriptors(ids[n]).data) if db.exists_descriptors(ids[n]) else np.zeros((0, 128))
+                    for n in names]
+        pairs = {(names[i], names[j]) for i, j in retrieval_pairs(desc, options.retrieval)}
+        if matcher is Matcher.AUTO:
+            pairs |= set(_pairs(names, Matcher.SEQUENTIAL, options))
+        log.info("retrieval: %d image pairs to match", len(pairs))
+        pair_file = ws / "pairs.txt"
+        atomic_write_text(pair_file, "".join(f"{a} {b}\n" for a, b in sorted(pairs)))
+        popts = pycolmap.ImportedPairingOptions()
+        popts.match_list_path = str(pair_file)
+        pycolmap.match_image_pairs(str(db_path), matching_options=mopts, pairing_options=popts,
+                                   device=pycolmap.Device.cpu)
     else:
         popts = pycolmap.SequentialPairingOptions()
         popts.overlap = options.sequential_overlap

@@ -108,18 +108,11 @@ def test_rendered_sequence_end_to_end_through_cli(tmp_path):
     import cv2
     import yaml
 
-    from calib.camera.sphere import SphereCamera
     from calib.io.calibration import camera_to_dict
-    from calib.sim.textured_scene import catadioptric_sequence, make_room
     from omnisfm.cli import main
     from omnisfm.io import reconstruction as recon_io
 
-    S = 400
-    cam = SphereCamera(width=S, height=S, xi=0.9, fx=S / 3.2, fy=S / 3.2, cx=S / 2, cy=S / 2)
-    vv, uu = np.mgrid[0:S, 0:S]
-    r = np.hypot(uu - S / 2, vv - S / 2)
-    mask = (r < 0.48 * S) & (r > 0.08 * S)  # mirror rim and the central blind spot
-    images, poses = catadioptric_sequence(cam, make_room(length=6.0, width=3.0, height=2.5, seed=0), 8, mask=mask)
+    cam, mask, images, poses = _rendered_sequence(8)
     (tmp_path / "imgs").mkdir()
     for name, im in images.items():
         cv2.imwrite(str(tmp_path / "imgs" / name), im)
@@ -141,6 +134,40 @@ def test_rendered_sequence_end_to_end_through_cli(tmp_path):
     assert main(args) == 0  # resumes from the workspace
     again = recon_io.read(tmp_path / "rec")
     assert set(again.images) == set(poses) and len(again.track_ids) == pytest.approx(len(rec.track_ids), rel=0.02)
+
+
+def _rendered_sequence(n_frames: int):
+    """(camera, mask, images, poses) of a rendered catadioptric sequence of a textured room (seed 0)."""
+    from calib.camera.sphere import SphereCamera
+    from calib.sim.textured_scene import catadioptric_sequence, make_room
+
+    S = 400
+    cam = SphereCamera(width=S, height=S, xi=0.9, fx=S / 3.2, fy=S / 3.2, cx=S / 2, cy=S / 2)
+    vv, uu = np.mgrid[0:S, 0:S]
+    r = np.hypot(uu - S / 2, vv - S / 2)
+    mask = (r < 0.48 * S) & (r > 0.08 * S)  # mirror rim and the central blind spot
+    images, poses = catadioptric_sequence(cam, make_room(length=6.0, width=3.0, height=2.5, seed=0), n_frames,
+                                          mask=mask)
+    return cam, mask, images, poses
+
+
+def test_retrieval_matching_reconstructs_a_shuffled_sequence(tmp_path):
+    """The rendered sequence in shuffled order (seed 5: sequential pairs would be meaningless),
+    pairs chosen by the bag of words: every frame registered, the trajectory against the truth."""
+    from omnisfm.sfm.retrieval import RetrievalOptions
+
+    cam, mask, images, poses = _rendered_sequence(10)
+    names = list(images)
+    order = np.random.default_rng(5).permutation(len(names))
+    shuffled = {names[k]: images[names[k]] for k in order}
+    opts = CE.ColmapOptions(matcher=CE.Matcher.RETRIEVAL, sigma_px=1.0,
+                            retrieval=RetrievalOptions(neighbours=4, n_words=256, train_descriptors=20_000))
+    res = CE.run(opts, cam, tmp_path / "ws", images=shuffled, mask=mask)
+    assert res.success, res.message
+    pairs = (tmp_path / "ws" / "pairs.txt").read_text().split("\n")
+    assert 10 <= len([p for p in pairs if p]) < 45  # fewer than all 45 pairs
+    assert set(res.reconstruction.images) == set(poses)
+    assert 0 < _trajectory_rms(res.reconstruction, poses) < 0.01  # metres, on a 3 m path
 
 
 def test_two_camera_rig_through_cli_colmap_incremental(tmp_path):
