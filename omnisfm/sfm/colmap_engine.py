@@ -12,10 +12,11 @@ rigs=None, image_frame=None) -> omnisfm.sfm.incremental.ReconstructResult`, so t
    of the original omnidirectional image: COLMAP's (pycolmap.FeatureExtractor, the default) or OpenCV's
    (Extractor.OPENCV: omnisfm.sfm.features.detect_features), descriptors in COLMAP's RootSIFT
    uint8 form.
-3. Matches: with tracks, the pairs sharing enough tracks; with images, COLMAP's matchers on the stored
-   descriptors (exhaustive for small sets, sequential for video; COLMAP's loop detection and
-   vocabulary-tree matcher need a vocabulary file, which is not available offline, so they are
-   not used), their own geometric verification skipped.
+3. Matches: with tracks, the pairs sharing enough tracks; with images, COLMAP's matcher on the stored
+   descriptors (exhaustive for small sets; above, the sequential pairs together with those of an
+   image retrieval, omnisfm.sfm.retrieval, or the retrieval's alone for an unordered set: COLMAP's
+   loop detection and vocabulary-tree matcher need a vocabulary file that COLMAP downloads at run
+   time, so they are not used), its own geometric verification skipped.
 4. Geometric verification: COLMAP's own on the virtual camera (Verification.COLMAP, the
    default), its pixel threshold the angle of 3 sigma; or the project's relative pose on the rays
    (Verification.RAYS: omnisfm.geometry.relative_pose, RANSAC with an angular inlier test,
