@@ -29,6 +29,7 @@ from typing import Callable
 import numpy as np
 
 from calib import calibrate as C
+from calib.camera.so3 import project_to_rotation
 from calib.io.correspondences import Correspondences
 from calib.errors import InputError
 from calib.dlt.lifted_dlt import MIN_POINTS
@@ -155,8 +156,7 @@ def board_turn(target) -> BoardTurn | None:
 
 def _rotation_mean(Rs: np.ndarray) -> np.ndarray:
     """Chordal mean of rotations (n, 3, 3): the rotation nearest to their sum."""
-    U, _, Vt = np.linalg.svd(Rs.sum(axis=0))
-    return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+    return project_to_rotation(Rs.sum(axis=0))
 
 
 def _angle_deg(R: np.ndarray) -> np.ndarray:

@@ -67,6 +67,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from calib.camera.so3 import project_to_rotation
 from calib.errors import InputError
 from calib.optim.blas import single_threaded_blas
 from calib.generic.axial import AxialOptions, axial_planar_two_view, axial_rank, calibrate_axial
@@ -317,11 +318,6 @@ def _linear_planar(P3, rel_tol):
             "non-central": (nc, nc_fits)}
 
 
-def _nearest_rotation(A: np.ndarray) -> np.ndarray:
-    U, _, Vt = np.linalg.svd(A)
-    return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
-
-
 def view_pose(points_in_obj: np.ndarray, origins: np.ndarray, directions: np.ndarray, planar: bool):
     """Pose (R_obj_from_ref (3, 3), t_obj_from_ref (3,)) of one more view from its points (n, 3)
     (object frame) and known rays (reference frame): x_ref = R' x_obj + t' must lie on ray i,
@@ -343,7 +339,7 @@ def view_pose(points_in_obj: np.ndarray, origins: np.ndarray, directions: np.nda
     if planar:
         s = np.sqrt(0.5 * (M[:, 0] @ M[:, 0] + M[:, 1] @ M[:, 1]))
         M = np.column_stack([M[:, 0], M[:, 1], np.cross(M[:, 0], M[:, 1]) / max(s, 1e-300)])
-    R = _nearest_rotation(M)
+    R = project_to_rotation(M)
     t, *_ = np.linalg.lstsq(Pu.reshape(3 * n, 3), (b - np.einsum("nij,nj->ni", Pu, X @ R.T)).ravel(), rcond=None)
     return R.T, -R.T @ t
 

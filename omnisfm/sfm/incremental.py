@@ -63,6 +63,7 @@ from scipy.spatial import cKDTree
 
 from calib.camera.rays import lift_pixels, ray_covariances
 from calib.camera.sphere import SphereCamera
+from calib.camera.so3 import project_to_rotation
 from calib.optim.robust import Loss
 from omnisfm.bundle import adjust as BA
 from omnisfm.bundle.covariance import reconstruction_sigma0
@@ -581,8 +582,7 @@ class _Rigs:
                     Rs.append(R)
                     ts.append(m.t[j] - R @ m.t[r])
             if len(Rs) >= 2:
-                U, _, Vt = np.linalg.svd(np.mean(Rs, axis=0))
-                self.R[c] = U @ np.diag([1, 1, np.linalg.det(U @ Vt)]) @ Vt
+                self.R[c] = project_to_rotation(np.mean(Rs, axis=0))
                 self.t[c] = np.mean(ts, axis=0)
                 self.known[c] = True
 
@@ -1061,7 +1061,6 @@ def run(options: ReconstructOptions, camera: SphereCamera | dict, tracks: Tracks
     m.set_pose(a, np.eye(3), np.zeros(3))
     m.set_pose(b, R_ba, t_ba)
     mp.gauge = (a, b)
-    oa = m.image_obs(a)
     order = [names[a], names[b]]
     for i0 in (a, b):
         for j in (mp.rigs.propagate(m, i0) if mp.rigs is not None else []):
