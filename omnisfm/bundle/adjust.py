@@ -325,7 +325,7 @@ def _run(options: BundleOptions, problem: BundleProblem, progress, free_image, c
     used_final = ref.setup.used
     final_rms = float(np.sqrt(np.mean(np.sum(res_all[used_final] ** 2, axis=1)))) if used_final.any() else np.nan
     cov_int = cov_pose = cov_pt = None
-    success, message = True, "converged"
+    message = "converged"
     if ref.histories and len(ref.histories[-1]) - 1 >= options.max_iterations:
         message = f"stopped after max_iterations = {options.max_iterations}"
     tr_other = joint = None
@@ -344,7 +344,7 @@ def _run(options: BundleOptions, problem: BundleProblem, progress, free_image, c
         cov_pose = None if cov_pose is None else scale * cov_pose
         cov_pt = None if cov_pt is None else scale * cov_pt
         joint = None if joint is None else joint.scaled(scale)
-    return BundleResult(success, message, [problem.cameras[c].with_params(params[c]) for c in range(n_cams)],
+    return BundleResult(True, message, [problem.cameras[c].with_params(params[c]) for c in range(n_cams)],
                         [(R[i].copy(), t[i].copy()) for i in range(n_img)], X, tuple(ref.histories),
                         ref.histories[0][0], ref.histories[-1][-1], ref.initial_rms, final_rms, res_all, used_final,
                         cov_int, cov_pose, cov_pt, tuple(warnings), ref.n_removed,

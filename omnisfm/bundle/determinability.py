@@ -61,10 +61,10 @@ def intrinsics_marginal_information(cache: SphereObservationCache, cols: Columns
     icols = np.array(icols)
     ocols = np.setdiff1d(np.arange(cols.D), icols)
     if cols.sparse_reduced:
-        S = ne.reduce_sparse(0.0)[0].tocsc()
+        S = ne.reduce_sparse(0.0)[0]
         direct = ne.Hcc_sparse.diagonal()[icols].copy()
         S_ii, S_oi = S[icols][:, icols].toarray(), S[ocols][:, icols].toarray()
-        S_oo = S[ocols][:, ocols].tocsc()
+        S_oo = S[ocols][:, ocols]
     else:
         S = ne.reduce(0.0)[0]
         direct = np.diag(ne.Hcc)[icols].copy()
@@ -75,8 +75,9 @@ def intrinsics_marginal_information(cache: SphereObservationCache, cols: Columns
 
 def _solve_psd(S, B: np.ndarray, n_pose: int) -> np.ndarray:
     """S^+ B for the symmetric positive semi-definite S (dense or scipy.sparse): Cholesky (dense)
-    or the sparse solver of omnisfm.bundle.schur (its first n_pose columns poses) when S is positive definite, else the minimum-norm
-    least-squares solution (rank-deficient S: the gauge or poses the data leave free)."""
+    or the sparse solver of omnisfm.bundle.schur (its first n_pose columns poses) when S is
+    positive definite, else the minimum-norm least-squares solution (rank-deficient S: the gauge
+    or poses the data leave free)."""
     try:
         if sp.issparse(S):
             return sparse_spd_solve(S, B, n_pose)

@@ -329,7 +329,7 @@ class NormalEquations:
         return 0.5 * (S + S.T), rhs, Hinv, V, u
 
     def reduce_sparse(self, lam: float, diag_c=None, diag_x=None):
-        """`reduce` with S as a scipy.sparse CSC matrix (the sparse path: no D x D array) and V an
+        """`reduce` with S as a scipy.sparse CSR matrix (the sparse path: no D x D array) and V an
         operator (V @ d only)."""
         D, Pe = self.cols.D, self.Pe
         Hd = self.Hxx
@@ -340,12 +340,12 @@ class NormalEquations:
             Hd[:, np.arange(3), np.arange(3)] += lam * (self.diag_x if diag_x is None else diag_x)
         Hinv = np.linalg.inv(Hd) if Pe else Hd
         u = np.einsum("pij,pj->pi", Hinv, self.gx)
-        W = sp.csr_matrix(self.W) if not sp.issparse(self.W) else self.W
+        W = self.W  # sparse on this path (Columns.dense excludes sparse_reduced)
         rhs = self.gc - W.T @ u.ravel()
         if not Pe:
-            return sp.csc_matrix(S), rhs, Hinv, sp.csr_matrix((0, D)), u
+            return sp.csr_matrix(S), rhs, Hinv, sp.csr_matrix((0, D)), u
         P, V = _schur_product(W, Hinv, D, v_operator=True)
-        return (S - P).tocsc(), rhs, Hinv, V, u
+        return (S - P).tocsr(), rhs, Hinv, V, u
 
     def solve(self, lam: float, diag_c=None, diag_x=None):
         """The damped Gauss-Newton step (d_c (D,), d_x (Pe, 3)); raises LinAlgError when the
@@ -405,7 +405,7 @@ class _PaddedProduct:
         return self.Vb @ np.concatenate([d, np.zeros(self.Vb.shape[1] - self.D)])
 
 
-def sparse_spd_solve(S: sp.csc_matrix, b: np.ndarray, n_pose: int = 0, plans: dict | None = None) -> np.ndarray:
+def sparse_spd_solve(S: sp.spmatrix, b: np.ndarray, n_pose: int = 0, plans: dict | None = None) -> np.ndarray:
     """Solve S x = b, b (n,) or (n, k), for a sparse symmetric positive definite S (module
     docstring), one factorisation for all k right-hand sides; raises LinAlgError when S is not
     finite, not positive definite or singular, or the solution is not finite.
@@ -440,19 +440,18 @@ def sparse_spd_solve(S: sp.csc_matrix, b: np.ndarray, n_pose: int = 0, plans: di
         x = np.column_stack(cols) if b.ndim == 2 else cols[0]
     elif _cholmod is not None:
         try:
-            x = _cholmod(S)(b)
+            x = _cholmod(sp.csc_matrix(S))(b)
         except Exception as exc:  # CholmodNotPositiveDefiniteError and friends
             raise np.linalg.LinAlgError(str(exc)) from None
     else:
         try:
-            x = spla.splu(S, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+            x = spla.splu(sp.csc_matrix(S), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                           options={"SymmetricMode": True}).solve(b)
         except RuntimeError as exc:  # "Factor is exactly singular"
             raise np.linalg.LinAlgError(str(exc)) from None
     if not np.all(np.isfinite(x)):
         raise np.linalg.LinAlgError("singular reduced system")
     return x
-
 
 
 class BandPlan:
