@@ -34,9 +34,10 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
+from calib.camera.so3 import project_to_rotation
 from omnisfm.bundle.factor import cam_from_world_from_pose3, pose3_from_cam_from_world, pose_key
 
-__all__ = ["relative_pose", "rig_key", "cam_from_rig_of", "frame_pair_error", "frame_pair_factor",
+__all__ = ["relative_pose", "mean_cam_from_rig", "rig_key", "cam_from_rig_of", "frame_pair_error", "frame_pair_factor",
            "RigConstraints", "rig_constraints"]
 
 
@@ -62,6 +63,18 @@ def relative_pose(cam_a_from_rig, cam_j_from_rig) -> tuple[np.ndarray, np.ndarra
     Rj, tj = (np.asarray(v, float) for v in cam_j_from_rig)
     R = Ra @ Rj.T
     return R, ta - R @ tj
+
+
+def mean_cam_from_rig(pairs) -> tuple[np.ndarray, np.ndarray]:
+    """cam_from_rig (R, t) estimated from frames: pairs [((R_cam, t_cam), (R_ref, t_ref)), ...] of
+    the camera's and the rig reference camera's cam_from_world in one frame each; the rotation
+    nearest to the mean of R_cam R_ref^T and the mean of t_cam - R_cam R_ref^T t_ref."""
+    Rs, ts = [], []
+    for (Rc, tc), (Rr, tr) in pairs:
+        R = np.asarray(Rc) @ np.asarray(Rr).T
+        Rs.append(R)
+        ts.append(np.asarray(tc) - R @ np.asarray(tr))
+    return project_to_rotation(np.mean(Rs, axis=0)), np.mean(ts, axis=0)
 
 
 def frame_pair_error(T_a: gtsam.Pose3, T_j: gtsam.Pose3, Q_a: gtsam.Pose3, Q_j: gtsam.Pose3):

@@ -70,12 +70,11 @@ from typing import Callable
 import numpy as np
 
 from calib.camera.rays import lift_pixels, ray_covariances
-from calib.camera.so3 import project_to_rotation
 from calib.camera.sphere import SphereCamera
 from calib.errors import InputError
 from calib.io.atomic import atomic_write_text
 from omnisfm.geometry.equirect import EquirectMap, equirect_for_camera
-from omnisfm.geometry.ransac import RansacOptions
+from omnisfm.bundle.rig import mean_cam_from_rig
 from omnisfm.geometry.relative_pose import RelativePoseOptions, estimate_relative_pose
 from omnisfm.io.reconstruction import Frame, ImagePose, Reconstruction, Rig, RigCamera
 from omnisfm.sfm import colmap_db as DB
@@ -484,17 +483,15 @@ class _RigLayout:
         out = {}
         for c in self.unknown:
             ref = self.rigs[self.rig_of[c]].ref_camera
-            Rs, ts = [], []
+            pairs = []
             for members in self.frames.values():
                 a, b = recon.images.get(members.get(c, "")), recon.images.get(members.get(ref, ""))
                 if a is not None and b is not None:
-                    R = a.R_cam_from_world @ b.R_cam_from_world.T
-                    Rs.append(R)
-                    ts.append(a.t_cam_from_world - R @ b.t_cam_from_world)
-            if not Rs:
+                    pairs.append(((a.R_cam_from_world, a.t_cam_from_world), (b.R_cam_from_world, b.t_cam_from_world)))
+            if not pairs:
                 return {}, (f"camera {c}: no frame with its image and the reference camera {ref}'s registered "
                             "(needed to estimate its cam_from_rig)")
-            out[c] = (project_to_rotation(np.mean(Rs, axis=0)), np.mean(ts, axis=0))
+            out[c] = mean_cam_from_rig(pairs)
         return out, ""
 
     def attach(self, recon: Reconstruction, model, colmap_cam, eqs) -> Reconstruction:

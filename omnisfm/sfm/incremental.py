@@ -63,7 +63,6 @@ from scipy.spatial import cKDTree
 
 from calib.camera.rays import lift_pixels, ray_covariances
 from calib.camera.sphere import SphereCamera
-from calib.camera.so3 import project_to_rotation
 from calib.optim.robust import Loss
 from omnisfm.bundle import adjust as BA
 from omnisfm.bundle.covariance import reconstruction_sigma0
@@ -570,20 +569,19 @@ class _Rigs:
         """cam_from_rig of the cameras to be refined and not yet estimated: the mean over the frames with the reference
         image and the camera's image registered of cam_from_world o (ref_from_world)^-1 (rotation:
         the nearest rotation to the mean matrix, translation: the mean)."""
+        from omnisfm.bundle.rig import mean_cam_from_rig
+
         for c in np.flatnonzero(self.refine & ~self.known):
-            Rs, ts = [], []
+            pairs = []
             for members in self.frames:
                 cams = m.image_camera[members]
                 if c not in cams or self.ref[c] not in cams:
                     continue
                 j, r = members[cams == c][0], members[cams == self.ref[c]][0]
                 if m.reg[j] and m.reg[r]:
-                    R = m.R[j] @ m.R[r].T
-                    Rs.append(R)
-                    ts.append(m.t[j] - R @ m.t[r])
-            if len(Rs) >= 2:
-                self.R[c] = project_to_rotation(np.mean(Rs, axis=0))
-                self.t[c] = np.mean(ts, axis=0)
+                    pairs.append(((m.R[j], m.t[j]), (m.R[r], m.t[r])))
+            if len(pairs) >= 2:
+                self.R[c], self.t[c] = mean_cam_from_rig(pairs)
                 self.known[c] = True
 
     def make_consistent(self, m: _Map) -> dict:
