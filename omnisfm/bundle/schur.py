@@ -34,6 +34,7 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
 
+from omnisfm.bundle.banded import BandedSystem, BandLayout, banded_cholesky_solve
 from omnisfm.bundle.factor import FactorLayout, SphereObservationCache, intrinsics_key, point_key, pose_key
 
 __all__ = ["DENSE_COUPLING_LIMIT", "SPARSE_REDUCED_LIMIT", "PCG_LIMIT", "Columns", "NormalEquations",
@@ -206,11 +207,10 @@ class NormalEquations:
 
     def __init__(self, cache: SphereObservationCache, cols: Columns, s: np.ndarray, rw: np.ndarray,
                  other: tuple):
-        D, wc = cols.D, cols.wc
+        wc = cols.wc
         self.cols, self.s, self.rw = cols, s, rw
         M = cache.M
         # camera-side Jacobian rows A (M, 2, wc) in columns cols.C
-        sparse_S = cols.sparse_reduced
         A = np.empty((M, 2, wc))
         if cols.all_poses_free:
             np.multiply(cache.J_pose, s[:, None, None], out=A[:, :, :6])
@@ -226,6 +226,37 @@ class NormalEquations:
                     else:
                         A[rows, :, 6:6 + len(idx)] = cache.J_intr_full[rows][:, :, idx] * s[rows, None, None]
         self.A = A
+        # rows of the gauge points: their point columns are camera-side too
+        xr = cols.extra_rows
+        self._Jx_extra = cache.J_point[xr] * s[xr, None, None]
+        self._extra_point_cols = cols.extra_col[cache.obs_point[xr]][:, None] + np.arange(3)
+        self.H_o, self.eta_o, self.f_o = other
+        # eliminated points (the cache is sorted by point: their rows are contiguous segments)
+        er = cols.elim_rows
+        self.Pe = Pe = len(cols.elim_points)
+        Jx = cache.J_point[er] * s[er, None, None] if not cols.all_rows_elim else cache.J_point * s[:, None, None]
+        self.Jx = Jx
+        rwe = rw[er] if not cols.all_rows_elim else rw
+        J0, J1 = Jx[:, 0], Jx[:, 1]
+        seg = cols.elim_seg
+        if Pe:
+            self.Hxx = np.add.reduceat(J0[:, :, None] * J0[:, None, :] + J1[:, :, None] * J1[:, None, :], seg, axis=0)
+            self.gx = np.add.reduceat(J0 * rwe[:, 0:1] + J1 * rwe[:, 1:2], seg, axis=0)
+        else:
+            self.Hxx, self.gx = np.zeros((0, 3, 3)), np.zeros((0, 3))
+        self.diag_x = np.clip(np.diagonal(self.Hxx, axis1=1, axis2=2), 1e-6, 1e32)
+        self.L0 = 0.5 * float(np.sum(rw * rw)) + 0.5 * self.f_o
+        self._assembled = False
+        self._banded = None
+
+    def _assemble(self) -> None:
+        """The camera-side block H_cc, g_c and the coupling W as matrices (the dense and general
+        sparse paths, the covariances and the determinability)."""
+        if self._assembled:
+            return
+        cols, A, rw = self.cols, self.A, self.rw
+        D, wc = cols.D, cols.wc
+        sparse_S = cols.sparse_reduced
         if sparse_S:
             blocks, bc = [], []
             for rows, cc in cols.image_groups:
@@ -247,9 +278,9 @@ class NormalEquations:
         # rows of the gauge points: their point columns are camera-side too
         xr = cols.extra_rows
         if len(xr):
-            Jx = cache.J_point[xr] * s[xr, None, None]
+            Jx = self._Jx_extra
             Ax = np.concatenate([A[xr], Jx], axis=2)
-            Cx = np.concatenate([cols.C[xr], cols.extra_col[cache.obs_point[xr]][:, None] + np.arange(3)], axis=1)
+            Cx = np.concatenate([cols.C[xr], self._extra_point_cols], axis=1)
             Hx = np.einsum("mri,mrj->mij", Ax, Ax)
             if sparse_S:
                 ent_r = np.r_[ent_r, np.broadcast_to(Cx[:, :, None], Hx.shape).ravel()]
@@ -258,55 +289,71 @@ class NormalEquations:
             else:
                 np.add.at(Hcc, (Cx[:, :, None], Cx[:, None, :]), Hx)
             gc += np.bincount(Cx[:, wc:].ravel(), np.einsum("mri,mr->mi", Jx, rw[xr]).ravel(), minlength=D + 1)
-        H_o, eta_o, f_o = other
-        self.H_o, self.eta_o, self.f_o = H_o, eta_o, f_o
+        H_o, eta_o = self.H_o, self.eta_o
         if sparse_S:
             keep = (ent_r < D) & (ent_c < D)
             Hs = sp.csr_matrix((ent_v[keep], (ent_r[keep], ent_c[keep])), shape=(D, D))
-            self.diag_c = np.clip(Hs.diagonal(), 1e-6, 1e32)
+            self._diag_c = np.clip(Hs.diagonal(), 1e-6, 1e32)
             self.Hcc_sparse = (Hs + sp.csr_matrix(H_o)).tocsr()
             self._Hcc_dense = None
         else:
-            self.diag_c = np.clip(np.diag(Hcc)[:D], 1e-6, 1e32)
+            self._diag_c = np.clip(np.diag(Hcc)[:D], 1e-6, 1e32)
             self._Hcc_dense = Hcc[:D, :D] + H_o
         self.gc = gc[:D] - eta_o
-        # eliminated points (the cache is sorted by point: their rows are contiguous segments)
-        er = cols.elim_rows
-        Pe = len(cols.elim_points)
-        self.Pe = Pe
-        Jx = cache.J_point[er] * s[er, None, None] if not cols.all_rows_elim else cache.J_point * s[:, None, None]
-        self.Jx = Jx
-        Ae = A[er] if not cols.all_rows_elim else A
-        rwe = rw[er] if not cols.all_rows_elim else rw
+        Pe = self.Pe
+        Jx, Ae = self.Jx, (A[cols.elim_rows] if not cols.all_rows_elim else A)
         J0, J1 = Jx[:, 0], Jx[:, 1]
-        seg = cols.elim_seg
-        if Pe:
-            self.Hxx = np.add.reduceat(J0[:, :, None] * J0[:, None, :] + J1[:, :, None] * J1[:, None, :], seg, axis=0)
-            self.gx = np.add.reduceat(J0 * rwe[:, 0:1] + J1 * rwe[:, 1:2], seg, axis=0)
-        else:
-            self.Hxx, self.gx = np.zeros((0, 3, 3)), np.zeros((0, 3))
-        self.diag_x = np.clip(np.diagonal(self.Hxx, axis1=1, axis2=2), 1e-6, 1e32)
         G = J0[:, :, None] * Ae[:, 0, None, :] + J1[:, :, None] * Ae[:, 1, None, :]  # (n_e, 3, wc)
         if cols.dense:
             W = np.bincount(cols.W_flat, G.ravel(), minlength=3 * Pe * (D + 1)).reshape(3 * Pe, D + 1)
-            self.W = np.ascontiguousarray(W[:, :D])
+            self._W = np.ascontiguousarray(W[:, :D])
         else:
             keep = cols.W_keep
-            self.W = sp.csr_matrix((G.ravel()[keep], (cols.W_rows, cols.W_cols)), shape=(3 * Pe, D))
-        self.L0 = 0.5 * float(np.sum(rw * rw)) + 0.5 * f_o
+            self._W = sp.csr_matrix((G.ravel()[keep], (cols.W_rows, cols.W_cols)), shape=(3 * Pe, D))
+        self._assembled = True
+
+    @property
+    def W(self):
+        """The point-camera coupling W (3 Pe, D), dense or scipy.sparse CSR (Columns.dense)."""
+        self._assemble()
+        return self._W
+
+    @property
+    def diag_c(self) -> np.ndarray:
+        """The damping diagonal of the camera-side columns: the observation factors' information's
+        diagonal clamped to [1e-6, 1e32]."""
+        if self._banded is not None:
+            return self._banded.diag_columns()
+        self._assemble()
+        return self._diag_c
 
     @property
     def Hcc(self) -> np.ndarray:
         """The camera-side block H_cc (D, D), dense (assembled from the sparse one on demand)."""
+        self._assemble()
         if self._Hcc_dense is None:
             self._Hcc_dense = self.Hcc_sparse.toarray()
         return self._Hcc_dense
+
+    def banded(self):
+        """The linearisation in bordered band storage (omnisfm.bundle.banded.BandedSystem), or None
+        when the round's layout does not use it (BandLayout.usable)."""
+        plans = self.cols.solver_plans
+        layout = plans.get("layout")
+        if layout is None:
+            layout = plans["layout"] = BandLayout(self.cols, self.H_o, SPARSE_REDUCED_LIMIT)
+        if not layout.usable:
+            return None
+        if self._banded is None:
+            self._banded = BandedSystem(layout, self)
+        return self._banded
 
     def reduce(self, lam: float, diag_c=None, diag_x=None):
         """Damped reduced system: (S (D, D), rhs (D,), Hinv (Pe, 3, 3), V, u) with
         S = H_cc + lam diag_c - W^T Hxx_d^-1 W, rhs = g_c - W^T Hxx_d^-1 g_x, V = Hxx_d^-1 W,
         u = Hxx_d^-1 g_x (Hxx_d = Hxx + lam diag_x)."""
         D, Pe = self.cols.D, self.Pe
+        self._assemble()
         S = self.Hcc.copy()
         Hd = self.Hxx
         if lam:
@@ -332,6 +379,7 @@ class NormalEquations:
         """`reduce` with S as a scipy.sparse CSR matrix (the sparse path: no D x D array) and V an
         operator (V @ d only)."""
         D, Pe = self.cols.D, self.Pe
+        self._assemble()
         Hd = self.Hxx
         S = self.Hcc_sparse
         if lam:
@@ -353,6 +401,8 @@ class NormalEquations:
         if not self.cols.D:
             S, rhs, Hinv, V, u = self.reduce(lam, diag_c, diag_x)
             dc = np.zeros(0)
+        elif self.banded() is not None:
+            return self._banded.solve(lam, diag_c, diag_x)
         elif self.cols.sparse_reduced:
             S, rhs, Hinv, V, u = self.reduce_sparse(lam, diag_c, diag_x)
             dc = -sparse_spd_solve(S, rhs, self.cols.D_pose, self.cols.solver_plans)
@@ -516,34 +566,17 @@ def _bordered_banded_solve(S, b: np.ndarray, n_pose: int, plans: dict | None = N
     bw, n = plan.bw, S.shape[0]
     ab = np.zeros((bw + 1) * n_pose)
     ab[plan.a_pos] = S.data[plan.a_data]
-    try:
-        factor = scipy.linalg.cholesky_banded(ab.reshape(bw + 1, n_pose), lower=False, check_finite=False)
-    except np.linalg.LinAlgError as exc:
-        raise np.linalg.LinAlgError(f"reduced system not positive definite: {exc}") from None
-    perm = plan.perm
-
-    def solve_a(y):
-        z = np.empty_like(y)
-        z[perm] = scipy.linalg.cho_solve_banded((factor, False), y[perm], check_finite=False)
-        return z
-
+    perm, nb = plan.perm, n - n_pose
+    Bm = np.zeros(n_pose * nb)
+    Bm[plan.b_pos] = S.data[plan.b_data]
+    Cm = np.zeros(nb * nb)
+    Cm[plan.c_pos] = S.data[plan.c_data]
     b = np.asarray(b, float)
-    if n_pose == n:
-        x = solve_a(b)
-    else:
-        nb = n - n_pose
-        Bm = np.zeros(n_pose * nb)
-        Bm[plan.b_pos] = S.data[plan.b_data]
-        Bm = Bm.reshape(n_pose, nb)
-        Cm = np.zeros(nb * nb)
-        Cm[plan.c_pos] = S.data[plan.c_data]
-        Cm = Cm.reshape(nb, nb)
-        AiB, Aib = solve_a(Bm), solve_a(b[:n_pose])
-        xc = scipy.linalg.cho_solve(scipy.linalg.cho_factor(Cm - Bm.T @ AiB, check_finite=True),
-                                    b[n_pose:] - Bm.T @ Aib)
-        x = np.concatenate([Aib - AiB @ xc, xc])
-    if not np.all(np.isfinite(x)):
-        raise np.linalg.LinAlgError("singular reduced system")
+    xb = banded_cholesky_solve(ab.reshape(bw + 1, n_pose), Bm.reshape(n_pose, nb)[perm], Cm.reshape(nb, nb),
+                               np.concatenate([b[:n_pose][perm], b[n_pose:]]))
+    x = np.empty_like(xb)
+    x[perm] = xb[:n_pose]
+    x[n_pose:] = xb[n_pose:]
     return x
 
 
@@ -556,8 +589,4 @@ def normal_equations(cache: SphereObservationCache, cols: Columns, other: tuple,
         rw = np.zeros((cache.M, 2))
     else:
         s, rw = cache.whitened()
-    ne = NormalEquations(cache, cols, s, rw, other)
-    xr = cols.extra_rows
-    ne._Jx_extra = cache.J_point[xr] * s[xr, None, None]
-    ne._extra_point_cols = cols.extra_col[cache.obs_point[xr]][:, None] + np.arange(3)
-    return ne
+    return NormalEquations(cache, cols, s, rw, other)

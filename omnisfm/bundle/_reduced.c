@@ -1,0 +1,576 @@
+/* Compiled kernels of the reduced camera system in bordered band storage (omnisfm.bundle.banded).
+ *
+ * The reduced system S (D x D) of the bundle adjustment is held as
+ *   ab (bw + 1, n_pose): the pose block in LAPACK's upper band storage, ab[bw + r - c][c] = S[r][c]
+ *                        for r <= c <= r + bw (pose columns in band order),
+ *   B  (n_pose, nb):     the pose-border block S[r][n_pose + j],
+ *   C  (nb, nb):         the border block (both triangles),
+ *   g  (n_pose + nb):    the right-hand side.
+ * Observation row m has the whitened camera-side Jacobian A[m] (2 x wc): columns 0..5 the pose,
+ * at positions pos[m] .. pos[m] + 5 (pos[m] < 0: the pose is held), columns 6 .. 6 + nq[m] - 1
+ * the intrinsics at positions q[m] .. (q[m] >= n_pose: border positions, q[m] < 0: none).
+ * Eliminated point p owns the rows rows[seg[p] .. seg[p + 1] - 1], whose whitened point
+ * Jacobians are Jx[seg[p] ..] (2 x 3 each, in the order of rows).
+ *
+ * The equations are those of omnisfm/bundle/schur.py (Triggs et al. 2000, Sect. 6.1):
+ *   G_a = Jx_a^T A_a (3 x wc),  Hinv_p = (Hxx_p + lam diag_x_p)^-1,  u_p = Hinv_p gx_p,
+ *   S  -= sum_p sum_{a, b in p} G_a^T Hinv_p G_b,   g -= sum_p sum_{a in p} G_a^T u_p,
+ *   dx_p = -(u_p + Hinv_p sum_{a in p} G_a d_a).
+ * Only plain C; the arrays come through the buffer protocol (C-contiguous, float64 / int64) and
+ * their sizes are checked here against the dimensions passed.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define MAX_BORDER_BLOCKS 32
+
+typedef struct {
+    Py_buffer v[24];
+    int n;
+} Bufs;
+
+static void release(Bufs *b)
+{
+    for (int i = 0; i < b->n; i++)
+        PyBuffer_Release(&b->v[i]);
+    b->n = 0;
+}
+
+/* A C-contiguous buffer of exactly n items of `itemsize` bytes. */
+static void *buf(Bufs *b, PyObject *obj, Py_ssize_t n, Py_ssize_t itemsize, int writable, const char *name)
+{
+    Py_buffer *view = &b->v[b->n];
+    int flags = PyBUF_C_CONTIGUOUS | (writable ? PyBUF_WRITABLE : 0);
+    if (PyObject_GetBuffer(obj, view, flags) < 0)
+        return NULL;
+    b->n++;
+    if (view->itemsize != itemsize || view->len != n * itemsize) {
+        PyErr_Format(PyExc_ValueError, "%s: expected %zd items of %zd bytes, got %zd bytes", name, n, itemsize,
+                     view->len);
+        return NULL;
+    }
+    return view->buf;
+}
+
+typedef struct {
+    double *ab, *B, *C;
+    int64_t n_pose, nb, bw;
+    int overflow;
+} Band;
+
+/* S[r][c] += v for r, c positions of the reduced system; the lower pose triangle and the
+ * border-pose block are the transposes of stored entries and are skipped. */
+static inline void band_add(Band *s, int64_t r, int64_t c, double v)
+{
+    int64_t np = s->n_pose;
+    if (r < np) {
+        if (c < np) {
+            if (r <= c) {
+                if (c - r > s->bw) {
+                    s->overflow = 1;
+                    return;
+                }
+                s->ab[(s->bw + r - c) * np + c] += v;
+            }
+        } else {
+            s->B[r * s->nb + (c - np)] += v;
+        }
+    } else if (c >= np) {
+        s->C[(r - np) * s->nb + (c - np)] += v;
+    }
+}
+
+/* positions of the wc local columns of row m (-1: none) */
+static inline int row_columns(int64_t m, int64_t wc, const int64_t *pos, const int64_t *q, const int64_t *nq,
+                              int64_t *gi)
+{
+    int k;
+    for (k = 0; k < 6; k++)
+        gi[k] = pos[m] >= 0 ? pos[m] + k : -1;
+    for (k = 6; k < wc; k++)
+        gi[k] = (q[m] >= 0 && k - 6 < nq[m]) ? q[m] + k - 6 : -1;
+    return 0;
+}
+
+/* every row's positions inside the system (pose block within the band's columns, intrinsics
+ * within the border); 0 when valid */
+static int check_rows(const int64_t *rows, Py_ssize_t R, Py_ssize_t M, const int64_t *pos, const int64_t *q,
+                      const int64_t *nq, int64_t n_pose, int64_t nb, const char *name)
+{
+    for (Py_ssize_t t = 0; t < R; t++) {
+        int64_t m = rows[t];
+        if (m < 0 || m >= M || pos[m] < -1 || pos[m] + 6 > n_pose ||
+            (q[m] >= 0 && (q[m] < n_pose || nq[m] < 0 || q[m] + nq[m] > n_pose + nb))) {
+            PyErr_Format(PyExc_ValueError, "%s: row %zd has positions outside the system", name, t);
+            return -1;
+        }
+    }
+    return 0;
+}
+
+/* camera_hessian(A, rw, rows, pos, q, nq, wc, n_pose, nb, bw, ab, B, C, g):
+ * S += sum_m A_m^T A_m, g += sum_m A_m^T rw_m over rows m. Returns 0, or 2 when an entry falls
+ * outside the band. */
+static PyObject *camera_hessian(PyObject *self, PyObject *args)
+{
+    PyObject *oA, *orw, *orows, *opos, *oq, *onq, *oab, *oB, *oC, *og;
+    Py_ssize_t wc, n_pose, nb, bw;
+    Bufs b = {.n = 0};
+    if (!PyArg_ParseTuple(args, "OOOOOOnnnnOOOO", &oA, &orw, &orows, &opos, &oq, &onq, &wc, &n_pose, &nb, &bw, &oab,
+                          &oB, &oC, &og))
+        return NULL;
+    if (wc < 6 || wc > 64 || n_pose < 0 || nb < 0 || bw < 0) {
+        PyErr_SetString(PyExc_ValueError, "camera_hessian: bad dimensions");
+        return NULL;
+    }
+    Py_buffer probe;
+    if (PyObject_GetBuffer(orw, &probe, PyBUF_C_CONTIGUOUS) < 0)
+        return NULL;
+    Py_ssize_t M = probe.len / (2 * (Py_ssize_t)sizeof(double));
+    PyBuffer_Release(&probe);
+    if (PyObject_GetBuffer(orows, &probe, PyBUF_C_CONTIGUOUS) < 0)
+        return NULL;
+    Py_ssize_t R = probe.len / (Py_ssize_t)sizeof(int64_t);
+    PyBuffer_Release(&probe);
+    const double *A = buf(&b, oA, M * 2 * wc, 8, 0, "A");
+    const double *rw = A ? buf(&b, orw, M * 2, 8, 0, "rw") : NULL;
+    const int64_t *rows = rw ? buf(&b, orows, R, 8, 0, "rows") : NULL;
+    const int64_t *pos = rows ? buf(&b, opos, M, 8, 0, "pos") : NULL;
+    const int64_t *q = pos ? buf(&b, oq, M, 8, 0, "q") : NULL;
+    const int64_t *nq = q ? buf(&b, onq, M, 8, 0, "nq") : NULL;
+    double *ab = nq ? buf(&b, oab, (bw + 1) * n_pose, 8, 1, "ab") : NULL;
+    double *Bm = ab ? buf(&b, oB, n_pose * nb, 8, 1, "B") : NULL;
+    double *Cm = Bm ? buf(&b, oC, nb * nb, 8, 1, "C") : NULL;
+    double *g = Cm ? buf(&b, og, n_pose + nb, 8, 1, "g") : NULL;
+    if (!g) {
+        release(&b);
+        return NULL;
+    }
+    if (check_rows(rows, R, M, pos, q, nq, n_pose, nb, "camera_hessian")) {
+        release(&b);
+        return NULL;
+    }
+    Band s = {ab, Bm, Cm, n_pose, nb, bw, 0};
+    Py_BEGIN_ALLOW_THREADS
+    int64_t gi[64];
+    for (Py_ssize_t t = 0; t < R; t++) {
+        int64_t m = rows[t];
+        const double *a0 = A + m * 2 * wc, *a1 = a0 + wc;
+        row_columns(m, wc, pos, q, nq, gi);
+        double r0 = rw[2 * m], r1 = rw[2 * m + 1];
+        for (int k1 = 0; k1 < wc; k1++) {
+            if (gi[k1] < 0)
+                continue;
+            g[gi[k1]] += a0[k1] * r0 + a1[k1] * r1;
+            for (int k2 = 0; k2 < wc; k2++)
+                if (gi[k2] >= 0)
+                    band_add(&s, gi[k1], gi[k2], a0[k1] * a0[k2] + a1[k1] * a1[k2]);
+        }
+    }
+    Py_END_ALLOW_THREADS
+    release(&b);
+    return PyLong_FromLong(s.overflow ? 2 : 0);
+}
+
+/* The inverse of the damped 3x3 point block (row-major); 0 on success, 1 when it is not
+ * positive definite (a leading minor <= 0) or not finite. */
+static inline int inverse3(const double *H, const double *d, double lam, double *Hi)
+{
+    double a = H[0] + lam * d[0], b = H[1], c = H[2];
+    double e = H[4] + lam * d[1], f = H[5];
+    double i = H[8] + lam * d[2];
+    double b2 = 0.5 * (b + H[3]), c2 = 0.5 * (c + H[6]), f2 = 0.5 * (f + H[7]);
+    b = b2, c = c2, f = f2;
+    double m1 = a, m2 = a * e - b * b;
+    double A00 = e * i - f * f, A01 = c * f - b * i, A02 = b * f - c * e;
+    double det = a * A00 + b * A01 + c * A02;
+    if (!(m1 > 0.0) || !(m2 > 0.0) || !(det > 0.0) || !isfinite(det))
+        return 1;
+    double A11 = a * i - c * c, A12 = b * c - a * f, A22 = a * e - b * b;
+    double s = 1.0 / det;
+    Hi[0] = A00 * s, Hi[1] = A01 * s, Hi[2] = A02 * s;
+    Hi[3] = A01 * s, Hi[4] = A11 * s, Hi[5] = A12 * s;
+    Hi[6] = A02 * s, Hi[7] = A12 * s, Hi[8] = A22 * s;
+    return 0;
+}
+
+typedef struct {
+    int64_t q, n;
+    double T[3 * 64]; /* sum of Y_b's border columns (3 x n) */
+    double U[3 * 64]; /* sum of G_a's border columns (3 x n) */
+} BorderBlock;
+
+/* schur(A, Jx, rows, seg, Hxx, diag_x, lam, gx, pos, q, nq, wc, n_pose, nb, bw, p0, p1, ab, B, C, g,
+ *       Hinv, u):
+ * for the eliminated points p0 <= p < p1: Hinv_p, u_p, and S -= G^T Hinv G, g -= G^T u (module
+ * comment). Returns 0; 1 when a damped point block is not positive definite; 2 when an entry
+ * falls outside the band; 3 when a point is seen through more than MAX_BORDER_BLOCKS cameras. */
+static PyObject *schur(PyObject *self, PyObject *args)
+{
+    PyObject *oA, *oJ, *orows, *oseg, *oH, *od, *ogx, *opos, *oq, *onq, *oab, *oB, *oC, *og, *oHi, *ou;
+    double lam;
+    Py_ssize_t wc, n_pose, nb, bw, p0, p1;
+    Bufs b = {.n = 0};
+    if (!PyArg_ParseTuple(args, "OOOOOOdOOOOnnnnnnOOOOOO", &oA, &oJ, &orows, &oseg, &oH, &od, &lam, &ogx, &opos, &oq,
+                          &onq, &wc, &n_pose, &nb, &bw, &p0, &p1, &oab, &oB, &oC, &og, &oHi, &ou))
+        return NULL;
+    if (wc < 6 || wc > 64 || n_pose < 0 || nb < 0 || bw < 0) {
+        PyErr_SetString(PyExc_ValueError, "schur: bad dimensions");
+        return NULL;
+    }
+    Py_buffer probe;
+    if (PyObject_GetBuffer(opos, &probe, PyBUF_C_CONTIGUOUS) < 0)
+        return NULL;
+    Py_ssize_t M = probe.len / 8;
+    PyBuffer_Release(&probe);
+    if (PyObject_GetBuffer(oseg, &probe, PyBUF_C_CONTIGUOUS) < 0)
+        return NULL;
+    Py_ssize_t Pe = probe.len / 8 - 1;
+    PyBuffer_Release(&probe);
+    if (PyObject_GetBuffer(orows, &probe, PyBUF_C_CONTIGUOUS) < 0)
+        return NULL;
+    Py_ssize_t Me = probe.len / 8;
+    PyBuffer_Release(&probe);
+    if (Pe < 0 || p0 < 0 || p1 > Pe || p0 > p1) {
+        PyErr_SetString(PyExc_ValueError, "schur: bad point range");
+        return NULL;
+    }
+    const double *A = buf(&b, oA, M * 2 * wc, 8, 0, "A");
+    const double *Jx = A ? buf(&b, oJ, Me * 6, 8, 0, "Jx") : NULL;
+    const int64_t *rows = Jx ? buf(&b, orows, Me, 8, 0, "rows") : NULL;
+    const int64_t *seg = rows ? buf(&b, oseg, Pe + 1, 8, 0, "seg") : NULL;
+    const double *Hxx = seg ? buf(&b, oH, Pe * 9, 8, 0, "Hxx") : NULL;
+    const double *dx = Hxx ? buf(&b, od, Pe * 3, 8, 0, "diag_x") : NULL;
+    const double *gx = dx ? buf(&b, ogx, Pe * 3, 8, 0, "gx") : NULL;
+    const int64_t *pos = gx ? buf(&b, opos, M, 8, 0, "pos") : NULL;
+    const int64_t *q = pos ? buf(&b, oq, M, 8, 0, "q") : NULL;
+    const int64_t *nq = q ? buf(&b, onq, M, 8, 0, "nq") : NULL;
+    double *ab = nq ? buf(&b, oab, (bw + 1) * n_pose, 8, 1, "ab") : NULL;
+    double *Bm = ab ? buf(&b, oB, n_pose * nb, 8, 1, "B") : NULL;
+    double *Cm = Bm ? buf(&b, oC, nb * nb, 8, 1, "C") : NULL;
+    double *g = Cm ? buf(&b, og, n_pose + nb, 8, 1, "g") : NULL;
+    double *Hinv = g ? buf(&b, oHi, Pe * 9, 8, 1, "Hinv") : NULL;
+    double *u = Hinv ? buf(&b, ou, Pe * 3, 8, 1, "u") : NULL;
+    if (!u) {
+        release(&b);
+        return NULL;
+    }
+    if (seg[0] != 0 || seg[Pe] != Me) {
+        release(&b);
+        PyErr_SetString(PyExc_ValueError, "schur: segments do not cover the rows");
+        return NULL;
+    }
+    int64_t Lmax = 0;
+    for (Py_ssize_t p = 0; p < Pe; p++) {
+        if (seg[p + 1] < seg[p]) {
+            release(&b);
+            PyErr_SetString(PyExc_ValueError, "schur: segments not increasing");
+            return NULL;
+        }
+        if (seg[p + 1] - seg[p] > Lmax)
+            Lmax = seg[p + 1] - seg[p];
+    }
+    if (check_rows(rows, Me, M, pos, q, nq, n_pose, nb, "schur")) {
+        release(&b);
+        return NULL;
+    }
+    double *G = malloc(sizeof(double) * (size_t)(Lmax > 0 ? Lmax : 1) * 3 * wc * 2);
+    BorderBlock *bb = malloc(sizeof(BorderBlock) * MAX_BORDER_BLOCKS);
+    if (!G || !bb) {
+        free(G), free(bb);
+        release(&b);
+        return PyErr_NoMemory();
+    }
+    double *Y = G + (Lmax > 0 ? Lmax : 1) * 3 * wc;
+    Band s = {ab, Bm, Cm, n_pose, nb, bw, 0};
+    int status = 0;
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t p = p0; p < p1 && !status; p++) {
+        double *Hi = Hinv + 9 * p, *up = u + 3 * p;
+        if (inverse3(Hxx + 9 * p, dx + 3 * p, lam, Hi)) {
+            status = 1;
+            break;
+        }
+        const double *gp = gx + 3 * p;
+        for (int i = 0; i < 3; i++)
+            up[i] = Hi[3 * i] * gp[0] + Hi[3 * i + 1] * gp[1] + Hi[3 * i + 2] * gp[2];
+        int64_t L = seg[p + 1] - seg[p];
+        int nbb = 0;
+        /* G_a, Y_a = Hinv G_a, the right-hand side, the border sums */
+        for (int64_t a = 0; a < L; a++) {
+            int64_t t = seg[p] + a, m = rows[t];
+            const double *J = Jx + 6 * t, *a0 = A + m * 2 * wc, *a1 = a0 + wc;
+            double *Ga = G + a * 3 * wc, *Ya = Y + a * 3 * wc;
+            for (int i = 0; i < 3; i++)
+                for (int k = 0; k < wc; k++)
+                    Ga[i * wc + k] = J[i] * a0[k] + J[3 + i] * a1[k];
+            for (int i = 0; i < 3; i++)
+                for (int k = 0; k < wc; k++)
+                    Ya[i * wc + k] = Hi[3 * i] * Ga[k] + Hi[3 * i + 1] * Ga[wc + k] + Hi[3 * i + 2] * Ga[2 * wc + k];
+            if (pos[m] >= 0)
+                for (int k = 0; k < 6; k++)
+                    g[pos[m] + k] -= Ga[k] * up[0] + Ga[wc + k] * up[1] + Ga[2 * wc + k] * up[2];
+            if (q[m] >= 0 && nq[m] > 0) {
+                int64_t n = nq[m] < wc - 6 ? nq[m] : wc - 6;
+                for (int k = 0; k < n; k++)
+                    g[q[m] + k] -= Ga[6 + k] * up[0] + Ga[wc + 6 + k] * up[1] + Ga[2 * wc + 6 + k] * up[2];
+                int j;
+                for (j = 0; j < nbb; j++)
+                    if (bb[j].q == q[m])
+                        break;
+                if (j == nbb) {
+                    if (nbb == MAX_BORDER_BLOCKS) {
+                        status = 3;
+                        break;
+                    }
+                    bb[j].q = q[m], bb[j].n = n;
+                    memset(bb[j].T, 0, sizeof(double) * 3 * n);
+                    memset(bb[j].U, 0, sizeof(double) * 3 * n);
+                    nbb++;
+                }
+                for (int i = 0; i < 3; i++)
+                    for (int k = 0; k < n; k++) {
+                        bb[j].T[i * n + k] += Ya[i * wc + 6 + k];
+                        bb[j].U[i * n + k] += Ga[i * wc + 6 + k];
+                    }
+            }
+        }
+        if (status)
+            break;
+        /* pose-pose blocks: ordered pairs with pos_a <= pos_b; on the diagonal block the upper
+         * triangle only (the pair (a, b) and (b, a) both count) */
+        for (int64_t a = 0; a < L; a++) {
+            int64_t ma = rows[seg[p] + a], pa = pos[ma];
+            if (pa < 0)
+                continue;
+            const double *Ga = G + a * 3 * wc;
+            for (int64_t c = 0; c < L; c++) {
+                int64_t mb = rows[seg[p] + c], pb = pos[mb];
+                if (pb < pa)
+                    continue;
+                if (pb - pa + 5 > bw && pb != pa) {
+                    s.overflow = 1;
+                    continue;
+                }
+                const double *Yb = Y + c * 3 * wc;
+                for (int i = 0; i < 6; i++) {
+                    double g0 = Ga[i], g1 = Ga[wc + i], g2 = Ga[2 * wc + i];
+                    int64_t r = pa + i;
+                    int j0 = pb == pa ? i : 0;
+                    double *row = ab + (bw + r - pb) * n_pose + pb; /* entry (r, pb + j) at row + j * (1 - n_pose) */
+                    for (int j = j0; j < 6; j++)
+                        row[j * (1 - n_pose)] -= g0 * Yb[j] + g1 * Yb[wc + j] + g2 * Yb[2 * wc + j];
+                }
+            }
+            /* pose-border: G_a(pose)^T T_q */
+            for (int j = 0; j < nbb; j++) {
+                int64_t n = bb[j].n, cq = bb[j].q - n_pose;
+                for (int i = 0; i < 6; i++) {
+                    double g0 = Ga[i], g1 = Ga[wc + i], g2 = Ga[2 * wc + i];
+                    double *row = Bm + (pa + i) * nb + cq;
+                    for (int k = 0; k < n; k++)
+                        row[k] -= g0 * bb[j].T[k] + g1 * bb[j].T[n + k] + g2 * bb[j].T[2 * n + k];
+                }
+            }
+        }
+        /* border-border: U_q1^T T_q2 */
+        for (int j1 = 0; j1 < nbb; j1++)
+            for (int j2 = 0; j2 < nbb; j2++) {
+                int64_t n1 = bb[j1].n, n2 = bb[j2].n;
+                for (int i = 0; i < n1; i++) {
+                    double *row = Cm + (bb[j1].q - n_pose + i) * nb + (bb[j2].q - n_pose);
+                    for (int k = 0; k < n2; k++)
+                        row[k] -= bb[j1].U[i] * bb[j2].T[k] + bb[j1].U[n1 + i] * bb[j2].T[n2 + k] +
+                                  bb[j1].U[2 * n1 + i] * bb[j2].T[2 * n2 + k];
+                }
+            }
+    }
+    Py_END_ALLOW_THREADS
+    free(G), free(bb);
+    release(&b);
+    if (!status && s.overflow)
+        status = 2;
+    return PyLong_FromLong(status);
+}
+
+/* back_substitute(A, Jx, rows, seg, Hinv, u, pos, q, nq, wc, z, dx):
+ * dx_p = -(u_p + Hinv_p sum_{a in p} G_a z_a) for every eliminated point (z: the camera-side
+ * step in band order, n_pose + nb). */
+static PyObject *back_substitute(PyObject *self, PyObject *args)
+{
+    PyObject *oA, *oJ, *orows, *oseg, *oHi, *ou, *opos, *oq, *onq, *oz, *odx;
+    Py_ssize_t wc;
+    Bufs b = {.n = 0};
+    if (!PyArg_ParseTuple(args, "OOOOOOOOOnOO", &oA, &oJ, &orows, &oseg, &oHi, &ou, &opos, &oq, &onq, &wc, &oz, &odx))
+        return NULL;
+    if (wc < 6 || wc > 64) {
+        PyErr_SetString(PyExc_ValueError, "back_substitute: bad dimensions");
+        return NULL;
+    }
+    Py_buffer probe;
+    if (PyObject_GetBuffer(opos, &probe, PyBUF_C_CONTIGUOUS) < 0)
+        return NULL;
+    Py_ssize_t M = probe.len / 8;
+    PyBuffer_Release(&probe);
+    if (PyObject_GetBuffer(oseg, &probe, PyBUF_C_CONTIGUOUS) < 0)
+        return NULL;
+    Py_ssize_t Pe = probe.len / 8 - 1;
+    PyBuffer_Release(&probe);
+    if (PyObject_GetBuffer(orows, &probe, PyBUF_C_CONTIGUOUS) < 0)
+        return NULL;
+    Py_ssize_t Me = probe.len / 8;
+    PyBuffer_Release(&probe);
+    if (PyObject_GetBuffer(oz, &probe, PyBUF_C_CONTIGUOUS) < 0)
+        return NULL;
+    Py_ssize_t Dz = probe.len / 8;
+    PyBuffer_Release(&probe);
+    const double *A = buf(&b, oA, M * 2 * wc, 8, 0, "A");
+    const double *Jx = A ? buf(&b, oJ, Me * 6, 8, 0, "Jx") : NULL;
+    const int64_t *rows = Jx ? buf(&b, orows, Me, 8, 0, "rows") : NULL;
+    const int64_t *seg = rows ? buf(&b, oseg, Pe + 1, 8, 0, "seg") : NULL;
+    const double *Hinv = seg ? buf(&b, oHi, Pe * 9, 8, 0, "Hinv") : NULL;
+    const double *u = Hinv ? buf(&b, ou, Pe * 3, 8, 0, "u") : NULL;
+    const int64_t *pos = u ? buf(&b, opos, M, 8, 0, "pos") : NULL;
+    const int64_t *q = pos ? buf(&b, oq, M, 8, 0, "q") : NULL;
+    const int64_t *nq = q ? buf(&b, onq, M, 8, 0, "nq") : NULL;
+    const double *z = nq ? buf(&b, oz, Dz, 8, 0, "z") : NULL;
+    double *dx = z ? buf(&b, odx, Pe * 3, 8, 1, "dx") : NULL;
+    if (!dx) {
+        release(&b);
+        return NULL;
+    }
+    if (Pe < 0 || seg[0] != 0 || seg[Pe] != Me) {
+        release(&b);
+        PyErr_SetString(PyExc_ValueError, "back_substitute: segments do not cover the rows");
+        return NULL;
+    }
+    for (Py_ssize_t t = 0; t < Me; t++) {
+        int64_t m = rows[t];
+        if (m < 0 || m >= M || pos[m] + 6 > Dz || (q[m] >= 0 && q[m] + nq[m] > Dz)) {
+            release(&b);
+            PyErr_SetString(PyExc_ValueError, "back_substitute: index out of range");
+            return NULL;
+        }
+    }
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t p = 0; p < Pe; p++) {
+        double w[3] = {0.0, 0.0, 0.0};
+        for (int64_t t = seg[p]; t < seg[p + 1]; t++) {
+            int64_t m = rows[t];
+            const double *a0 = A + m * 2 * wc, *a1 = a0 + wc, *J = Jx + 6 * t;
+            double t0 = 0.0, t1 = 0.0;
+            if (pos[m] >= 0)
+                for (int k = 0; k < 6; k++)
+                    t0 += a0[k] * z[pos[m] + k], t1 += a1[k] * z[pos[m] + k];
+            if (q[m] >= 0) {
+                int64_t n = nq[m] < wc - 6 ? nq[m] : wc - 6;
+                for (int k = 0; k < n; k++)
+                    t0 += a0[6 + k] * z[q[m] + k], t1 += a1[6 + k] * z[q[m] + k];
+            }
+            for (int i = 0; i < 3; i++)
+                w[i] += J[i] * t0 + J[3 + i] * t1;
+        }
+        const double *Hi = Hinv + 9 * p;
+        for (int i = 0; i < 3; i++)
+            dx[3 * p + i] = -(u[3 * p + i] + Hi[3 * i] * w[0] + Hi[3 * i + 1] * w[1] + Hi[3 * i + 2] * w[2]);
+    }
+    Py_END_ALLOW_THREADS
+    release(&b);
+    Py_RETURN_NONE;
+}
+
+/* pose_pairs(blk, seg, n_blk): the distinct pairs (i < j) of pose blocks that observe a common
+ * eliminated point (blk: the pose block of each eliminated row in point order, -1 for a held
+ * pose; seg: the points' row segments), as bytes of int64 pairs. */
+static PyObject *pose_pairs(PyObject *self, PyObject *args)
+{
+    PyObject *oblk, *oseg;
+    Py_ssize_t n_blk;
+    Bufs b = {.n = 0};
+    if (!PyArg_ParseTuple(args, "OOn", &oblk, &oseg, &n_blk))
+        return NULL;
+    Py_buffer probe;
+    if (PyObject_GetBuffer(oblk, &probe, PyBUF_C_CONTIGUOUS) < 0)
+        return NULL;
+    Py_ssize_t Me = probe.len / 8;
+    PyBuffer_Release(&probe);
+    if (PyObject_GetBuffer(oseg, &probe, PyBUF_C_CONTIGUOUS) < 0)
+        return NULL;
+    Py_ssize_t Pe = probe.len / 8 - 1;
+    PyBuffer_Release(&probe);
+    if (n_blk < 0 || n_blk > 20000 || Pe < 0) {
+        PyErr_SetString(PyExc_ValueError, "pose_pairs: bad dimensions");
+        return NULL;
+    }
+    const int64_t *blk = buf(&b, oblk, Me, 8, 0, "blk");
+    const int64_t *seg = blk ? buf(&b, oseg, Pe + 1, 8, 0, "seg") : NULL;
+    if (!seg) {
+        release(&b);
+        return NULL;
+    }
+    if (seg[0] != 0 || seg[Pe] != Me) {
+        release(&b);
+        PyErr_SetString(PyExc_ValueError, "pose_pairs: segments do not cover the rows");
+        return NULL;
+    }
+    for (Py_ssize_t t = 0; t < Me; t++)
+        if (blk[t] >= n_blk) {
+            release(&b);
+            PyErr_SetString(PyExc_ValueError, "pose_pairs: block index out of range");
+            return NULL;
+        }
+    size_t nbits = (size_t)n_blk * (size_t)n_blk;
+    uint8_t *bits = calloc(nbits / 8 + 1, 1);
+    if (!bits) {
+        release(&b);
+        return PyErr_NoMemory();
+    }
+    size_t count = 0;
+    for (Py_ssize_t p = 0; p < Pe; p++)
+        for (int64_t s1 = seg[p]; s1 < seg[p + 1]; s1++)
+            for (int64_t s2 = s1 + 1; s2 < seg[p + 1]; s2++) {
+                int64_t i = blk[s1], j = blk[s2];
+                if (i < 0 || j < 0 || i == j)
+                    continue;
+                if (i > j) {
+                    int64_t tmp = i;
+                    i = j, j = tmp;
+                }
+                size_t k = (size_t)i * n_blk + j;
+                if (!(bits[k >> 3] & (1u << (k & 7)))) {
+                    bits[k >> 3] |= (uint8_t)(1u << (k & 7));
+                    count++;
+                }
+            }
+    PyObject *out = PyBytes_FromStringAndSize(NULL, (Py_ssize_t)(count * 2 * sizeof(int64_t)));
+    if (out) {
+        int64_t *o = (int64_t *)PyBytes_AS_STRING(out);
+        size_t w = 0;
+        for (int64_t i = 0; i < n_blk; i++)
+            for (int64_t j = i + 1; j < n_blk; j++) {
+                size_t k = (size_t)i * n_blk + j;
+                if (bits[k >> 3] & (1u << (k & 7)))
+                    o[w++] = i, o[w++] = j;
+            }
+    }
+    free(bits);
+    release(&b);
+    return out;
+}
+
+static PyMethodDef methods[] = {
+    {"camera_hessian", camera_hessian, METH_VARARGS, "S += A^T A, g += A^T r over observation rows (band storage)."},
+    {"schur", schur, METH_VARARGS, "S -= W^T Hxx^-1 W, g -= W^T Hxx^-1 gx for a range of points (band storage)."},
+    {"back_substitute", back_substitute, METH_VARARGS, "dx = -(u + Hxx^-1 W d) for every eliminated point."},
+    {"pose_pairs", pose_pairs, METH_VARARGS, "Distinct pose-block pairs that share an eliminated point."},
+    {NULL, NULL, 0, NULL}};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_reduced",
+                                    "Compiled kernels of the reduced camera system (omnisfm.bundle.banded).", -1,
+                                    methods};
+
+PyMODINIT_FUNC PyInit__reduced(void) { return PyModule_Create(&module); }

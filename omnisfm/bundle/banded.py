@@ -1,0 +1,230 @@
+"""The reduced camera system in bordered band storage, assembled by compiled kernels.
+
+With the poses' 6x6 blocks in reverse Cuthill-McKee order of their coupling graph (two images
+couple when they see a common point, or through a gauge or prior factor), the reduced system of
+omnisfm.bundle.schur is
+
+    S = [[A, B], [B^T, C]]     A (n_pose, n_pose) banded, half-bandwidth bw (scalar columns),
+                               B (n_pose, nb), C (nb, nb) the border (intrinsics, rig variables,
+                               gauge points)
+
+and is factored by LAPACK's banded Cholesky of A and the dense Cholesky of the border's Schur
+complement C - B^T A^-1 B (George and Liu 1981, Ch. 4). A sequence's band is narrow (an image
+couples with its neighbours along the path and the loop closures); a small problem (at most
+schur.SPARSE_REDUCED_LIMIT columns) is held with a full band.
+
+`BandLayout` is the symbolic part of one round: the order, the band and where each observation
+row's columns go. `BandedSystem` is one linearisation: S and g assembled straight into band
+storage by omnisfm/bundle/_reduced.c (the camera side sum A_m^T A_m over the observation rows,
+then per damping lambda the Schur complement of the points,
+S = H_cc + lambda D_c - sum_p W_p^T (H_pp + lambda D_p)^-1 W_p, Triggs et al. 2000, Sect. 6.1),
+never a scalar sparse matrix; the step of the points by back-substitution in the same kernels.
+The equations are schur.NormalEquations' and are tested against its dense reduction.
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse as sp
+
+from omnisfm.bundle import _reduced
+
+__all__ = ["BandLayout", "BandedSystem", "banded_cholesky_solve", "band_order"]
+
+#: At most this many pose blocks: the pair bitmap of the layout has n^2 bits.
+MAX_POSE_BLOCKS = 20_000
+#: At most this many cameras with free intrinsics (the kernel sums a point's border per camera).
+MAX_BORDER_BLOCKS = 32
+
+
+def band_order(rows: np.ndarray, cols: np.ndarray, n_blk: int):
+    """Reverse Cuthill-McKee order of the symmetric block graph with edges (rows[k], cols[k]):
+    (order (n_blk,) block of each band rank, rank (n_blk,) inverse, bw the scalar half-bandwidth
+    of 6x6 blocks in that order)."""
+    from scipy.sparse.csgraph import reverse_cuthill_mckee
+
+    graph = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(n_blk, n_blk))
+    graph = graph + graph.T + sp.identity(n_blk, format="csr")
+    order = reverse_cuthill_mckee(graph.tocsr(), symmetric_mode=True)
+    rank = np.empty(n_blk, int)
+    rank[order] = np.arange(n_blk)
+    d = np.abs(rank[rows] - rank[cols]) if len(rows) else np.zeros(0, int)
+    bw = 6 * int(d.max()) + 5 if len(d) and d.max() > 0 else 5
+    return order, rank, bw
+
+
+class BandLayout:
+    """The symbolic part of one round (module docstring), or `usable` False with `reason` when the
+    band would not pay (wider than a third of the pose columns of a large problem) or the
+    problem is outside the kernels' limits.
+
+    Band vector positions: pose column c (< n_pose) goes to 6 rank[c // 6] + c % 6, border column c
+    (>= n_pose) stays at c. Per observation row m: pos[m] its pose block's first position (-1:
+    held), q[m] its intrinsics' first position (-1: none) and nq[m] their number.
+    """
+
+    def __init__(self, cols, H_other, small_limit: int):
+        self.usable, self.reason = False, ""
+        D, n_pose = cols.D, cols.D_pose
+        self.D, self.n_pose, self.nb = D, n_pose, D - n_pose
+        n_blk = n_pose // 6
+        cams = len([c for c, _ in cols.cam_groups if len(cols.free_index[c])])
+        if n_blk < 2:
+            self.reason = "fewer than two free poses"
+            return
+        if n_blk > MAX_POSE_BLOCKS or cams > MAX_BORDER_BLOCKS:
+            self.reason = "outside the kernels' limits"
+            return
+        C = cols.C
+        pc = C[:, 0]
+        blk = np.where(pc < D, pc // 6, -1)
+        er = cols.elim_rows
+        seg = np.r_[cols.elim_seg, len(er)].astype(np.int64)
+        pairs = np.frombuffer(_reduced.pose_pairs(np.ascontiguousarray(blk[er], dtype=np.int64), seg, n_blk),
+                              dtype=np.int64).reshape(-1, 2)
+        r, c = pairs[:, 0], pairs[:, 1]
+        ro, co = _pose_pattern(H_other, n_pose)
+        r, c = np.r_[r, ro], np.r_[c, co]
+        self.order, self.rank, self.bw = band_order(r, c, n_blk)
+        if 3 * self.bw > n_pose and D > small_limit:
+            self.reason = f"band {self.bw} wider than a third of {n_pose} pose columns"
+            return
+        self.bw = min(self.bw, n_pose - 1)
+        self.perm = (6 * self.order[:, None] + np.arange(6)).ravel()  # band position -> column
+        self.bpos = np.r_[(6 * self.rank[:, None] + np.arange(6)).ravel(), np.arange(n_pose, D)]  # column -> position
+        self.pos = np.where(blk >= 0, 6 * self.rank[np.maximum(blk, 0)], -1).astype(np.int64)
+        qc = C[:, 6] if cols.wc > 6 else np.full(len(C), D)
+        self.q = np.where(qc < D, qc, -1).astype(np.int64)
+        self.nq = np.sum(C[:, 6:] < D, axis=1).astype(np.int64)
+        self.hcc_rows = np.setdiff1d(np.arange(len(C)), cols.extra_rows).astype(np.int64)
+        self.elim_rows = er.astype(np.int64)
+        self.seg = seg
+        self.usable = True
+
+    def scatter(self, ab, B, Cm, r, c, v) -> None:
+        """Add the entries S[r_k, c_k] += v_k (columns) of a symmetric contribution given with both
+        triangles: the stored ones (upper pose band, B, C) are kept."""
+        n, bw, nb = self.n_pose, self.bw, self.nb
+        rb, cb = self.bpos[r], self.bpos[c]
+        m = (rb < n) & (cb < n) & (rb <= cb)
+        if np.any(cb[m] - rb[m] > bw):
+            raise RuntimeError("entry outside the band layout")
+        np.add.at(ab, (bw + rb[m] - cb[m]) * n + cb[m], v[m])
+        m = (rb < n) & (cb >= n)
+        np.add.at(B, rb[m] * nb + (cb[m] - n), v[m])
+        m = (rb >= n) & (cb >= n)
+        np.add.at(Cm, (rb[m] - n) * nb + (cb[m] - n), v[m])
+
+
+def _pose_pattern(H, n_pose: int):
+    """The pose-block pairs (i < j) coupled by the other factors' Hessian H (dense or sparse)."""
+    if sp.issparse(H):
+        Hc = sp.coo_matrix(H)
+        r, c = Hc.row, Hc.col
+    else:
+        r, c = np.nonzero(H)
+    m = (r < n_pose) & (c < n_pose) & (r // 6 != c // 6)
+    return (r[m] // 6).astype(np.int64), (c[m] // 6).astype(np.int64)
+
+
+class BandedSystem:
+    """One linearisation in band storage (module docstring): the undamped camera side
+    (ab0, B0, C0, g0, in band positions) and the points' blocks, from schur.NormalEquations' rows."""
+
+    def __init__(self, layout: BandLayout, ne):
+        cols = ne.cols
+        self.layout, self.ne = layout, ne
+        n, nb, bw, wc = layout.n_pose, layout.nb, layout.bw, cols.wc
+        ab, B, Cm, g = np.zeros((bw + 1) * n), np.zeros(n * nb), np.zeros(nb * nb), np.zeros(n + nb)
+        self.A = np.ascontiguousarray(ne.A)
+        self.rw = np.ascontiguousarray(ne.rw, dtype=float)
+        status = _reduced.camera_hessian(self.A, self.rw, layout.hcc_rows, layout.pos, layout.q, layout.nq, wc, n, nb,
+                                         bw, ab, B, Cm, g)
+        if status:
+            raise RuntimeError("observation outside the band layout")
+        xr = cols.extra_rows
+        if len(xr):  # the gauge points' rows: their point columns are camera-side
+            Jx = ne._Jx_extra
+            Ax = np.concatenate([ne.A[xr], Jx], axis=2)
+            Cx = np.concatenate([cols.C[xr], ne._extra_point_cols], axis=1)
+            Hx = np.einsum("mri,mrj->mij", Ax, Ax)
+            keep = (np.broadcast_to(Cx[:, :, None], Hx.shape) < cols.D) & (np.broadcast_to(Cx[:, None, :], Hx.shape) < cols.D)
+            layout.scatter(ab, B, Cm, np.broadcast_to(Cx[:, :, None], Hx.shape)[keep],
+                           np.broadcast_to(Cx[:, None, :], Hx.shape)[keep], Hx[keep])
+            gx = np.einsum("mri,mr->mi", Ax, ne.rw[xr])
+            k = Cx < cols.D
+            np.add.at(g, layout.bpos[Cx[k]], gx[k])
+        Cm2 = Cm.reshape(nb, nb)
+        self.diag = np.clip(np.r_[ab[bw * n:], np.diag(Cm2)], 1e-6, 1e32)  # band positions
+        H_o = ne.H_o
+        if sp.issparse(H_o):
+            Hc = sp.coo_matrix(H_o)
+            r, c, v = Hc.row, Hc.col, Hc.data
+        else:
+            r, c = np.nonzero(H_o)
+            v = H_o[r, c]
+        if len(r):
+            layout.scatter(ab, B, Cm, r, c, v)
+        g[layout.bpos] -= ne.eta_o
+        self.ab0, self.B0, self.C0, self.g0 = ab, B, Cm, g
+        self.Jx = np.ascontiguousarray(ne.Jx)
+        self.Hxx = np.ascontiguousarray(ne.Hxx)
+        self.gx = np.ascontiguousarray(ne.gx)
+
+    def diag_columns(self) -> np.ndarray:
+        """The damping diagonal (clamped diagonal of the observation factors' information) in
+        column order."""
+        return self.diag[self.layout.bpos]
+
+    def solve(self, lam: float, diag_c=None, diag_x=None):
+        """The damped step (d_c (D,) in column order, d_x (Pe, 3)); raises LinAlgError when a
+        damped point block or the reduced system is not positive definite."""
+        lay, ne = self.layout, self.ne
+        n, nb, bw, wc = lay.n_pose, lay.nb, lay.bw, ne.cols.wc
+        if diag_c is None:
+            d = self.diag
+        else:
+            d = np.empty(lay.D)
+            d[lay.bpos] = diag_c
+        dx_diag = ne.diag_x if diag_x is None else diag_x
+        ab, B, Cm, g = self.ab0.copy(), self.B0.copy(), self.C0.copy(), self.g0.copy()
+        if lam:
+            ab[bw * n:] += lam * d[:n]
+            Cm[::nb + 1] += lam * d[n:]
+        Pe = ne.Pe
+        Hinv, u = np.empty(9 * Pe), np.empty(3 * Pe)
+        status = _reduced.schur(self.A, self.Jx, lay.elim_rows, lay.seg, self.Hxx, np.ascontiguousarray(dx_diag, float),
+                                float(lam), self.gx, lay.pos, lay.q, lay.nq, wc, n, nb, bw, 0, Pe, ab, B, Cm, g, Hinv, u)
+        if status == 1:
+            raise np.linalg.LinAlgError("a damped point block is not positive definite")
+        if status:
+            raise RuntimeError(f"reduced-system kernel failed ({status})")
+        z = -banded_cholesky_solve(ab.reshape(bw + 1, n), B.reshape(n, nb), Cm.reshape(nb, nb), g)
+        dx = np.empty(3 * Pe)
+        _reduced.back_substitute(self.A, self.Jx, lay.elim_rows, lay.seg, Hinv, u, lay.pos, lay.q, lay.nq, wc, z, dx)
+        return z[lay.bpos], dx.reshape(Pe, 3)
+
+
+def banded_cholesky_solve(ab: np.ndarray, B: np.ndarray, Cm: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """x of [[A, B], [B^T, C]] x = b, A (n, n) in LAPACK's upper band storage ab (bw + 1, n), B (n,
+    nb), C (nb, nb), b (n + nb,) or (n + nb, k), all in band order; raises LinAlgError when the
+    system is not positive definite or the solution is not finite."""
+    n = ab.shape[1]
+    try:
+        factor = scipy.linalg.cholesky_banded(ab, lower=False, check_finite=False)
+    except np.linalg.LinAlgError as exc:
+        raise np.linalg.LinAlgError(f"reduced system not positive definite: {exc}") from None
+
+    def solve_a(y):
+        return scipy.linalg.cho_solve_banded((factor, False), y, check_finite=False)
+
+    b = np.asarray(b, float)
+    if B.shape[1] == 0:
+        x = solve_a(b)
+    else:
+        AiB, Aib = solve_a(B), solve_a(b[:n])
+        xc = scipy.linalg.cho_solve(scipy.linalg.cho_factor(Cm - B.T @ AiB, check_finite=True), b[n:] - B.T @ Aib)
+        x = np.concatenate([Aib - AiB @ xc, xc])
+    if not np.all(np.isfinite(x)):
+        raise np.linalg.LinAlgError("singular reduced system")
+    return x

@@ -1,0 +1,175 @@
+"""The reduced camera system in bordered band storage (omnisfm.bundle.banded, compiled kernels)
+against the dense reduction of omnisfm.bundle.schur on the linearisations the Schur stepper
+builds: full and partial bands, free intrinsics of one and two cameras, rig variables, held poses,
+gauge points in the border, diagonal and unit damping; the kernels' failure reports."""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from omnisfm.bundle import _reduced, banded, optimise
+from omnisfm.bundle import adjust as bundle
+from omnisfm.bundle.problem import BundleProblem, ScaleGauge
+from omnisfm.bundle.rig import rig_constraints
+from omnisfm.sim.scenes import observed_scene
+from omnisfm.sim.sequences import catadioptric_camera, corridor_loop, corridor_rig, perturbed_rig_problem
+
+
+def _linearisation(monkeypatch, prob, opts, run=bundle.run, **kw):
+    """The NormalEquations of the first linearisation of a run."""
+    seen = []
+    orig = optimise.SchurStepper.linearise
+
+    def linearise(self, values, which=None):
+        out = orig(self, values, which)
+        seen.append(self.ne)
+        return out
+
+    monkeypatch.setattr(optimise.SchurStepper, "linearise", linearise)
+    run(replace(opts, max_iterations=1, compute_covariances=False), prob, **kw)
+    return seen[0]
+
+
+def _dense_step(ne, lam, diag_c=None, diag_x=None):
+    S, rhs, Hinv, V, u = ne.reduce(lam, diag_c, diag_x)
+    dc = -np.linalg.solve(S, rhs)
+    return dc, -(u + (V @ dc).reshape(ne.Pe, 3))
+
+
+def _check(ne, unit_damping=False):
+    """The band step against the dense one: the backward error of d_c in the dense reduced system
+    at rounding level, the forward errors of d_c and d_x within what the condition number allows."""
+    bs = ne.banded()
+    assert bs is not None, ne.cols.solver_plans["layout"].reason
+    for lam in (1e-4, 3.0):
+        args = (np.ones(ne.cols.D), np.ones((ne.Pe, 3))) if unit_damping else ()
+        dc, dx = bs.solve(lam, *args)
+        dc0, dx0 = _dense_step(ne, lam, *args)
+        S, rhs = ne.reduce(lam, *args)[:2]
+        assert np.abs(dc0).max() > 1e-6 and np.abs(dx0).max() > 1e-6
+        backward = np.linalg.norm(S @ dc + rhs) / (np.linalg.norm(S, 2) * np.linalg.norm(dc) + np.linalg.norm(rhs))
+        assert backward < 1e-13
+        allowed = max(1e-9, 1e-14 * np.linalg.cond(S))
+        assert np.linalg.norm(dc - dc0) <= allowed * np.linalg.norm(dc0)
+        assert np.linalg.norm(dx - dx0) <= allowed * np.linalg.norm(dx0)
+    ne._assemble()  # the general path's damping diagonal
+    np.testing.assert_allclose(bs.diag_columns(), ne._diag_c, rtol=1e-12)
+    return bs
+
+
+def _scene_problem(seed, n_images=6, n_points=150):
+    cam, poses, X, oi, op, uv, _ = observed_scene(seed, n_images=n_images, n_points=n_points)
+    rng = np.random.default_rng(seed)
+    poses0 = [poses[0]] + [(R, t + rng.normal(0, 0.01, 3)) for R, t in poses[1:]]
+    return BundleProblem(cameras=[cam], poses=poses0, image_camera=np.zeros(n_images, int),
+                         points_in_world=X + rng.normal(0, 0.02, X.shape), obs_image=oi, obs_point=op,
+                         obs_pixels=uv + rng.normal(0, 0.5, uv.shape))
+
+
+def _corridor_problem(seed, n_images, shuffle, step=0.6):
+    """A corridor loop, its images in a random order (the band order is then not the input's)."""
+    sc = corridor_loop(n_images, seed=seed, noise_px=0.5, step=step)
+    names = list(sc.poses)
+    rng = np.random.default_rng(seed)
+    if shuffle:
+        names = [names[i] for i in rng.permutation(len(names))]
+    index = {n: i for i, n in enumerate(names)}
+    oi = np.array([index[n] for n in sc.obs_image], int)
+    poses0 = [sc.poses[names[0]]] + [(R, t + rng.normal(0, 0.005, 3)) for R, t in (sc.poses[n] for n in names[1:])]
+    X = sc.points_in_world + rng.normal(0, 0.01, sc.points_in_world.shape)
+    return BundleProblem(cameras=[sc.camera], poses=poses0, image_camera=np.zeros(len(names), int),
+                         points_in_world=X, obs_image=oi, obs_point=sc.obs_point, obs_pixels=sc.obs_pixels)
+
+
+@pytest.mark.parametrize("unit_damping", [False, True])
+def test_full_band_with_free_intrinsics_matches_the_dense_step(monkeypatch, unit_damping):
+    # seed 11: 6 images, 150 points, about 40 % of the observations behind the image planes,
+    # every intrinsic free, Huber weights
+    opts = bundle.BundleOptions(free_intrinsics=("xi", "fx", "fy", "cx", "cy"), loss=bundle.Loss.HUBER,
+                                loss_scale_px=1.5)
+    ne = _linearisation(monkeypatch, _scene_problem(11), opts)
+    bs = _check(ne, unit_damping)
+    assert bs.layout.bw == bs.layout.n_pose - 1 and bs.layout.nb == 5
+
+
+def test_partial_band_of_a_shuffled_sequence_matches_the_dense_step(monkeypatch):
+    # seed 3: a 100-image corridor loop (60 m) in a shuffled image order: the band (reverse
+    # Cuthill-McKee order) is narrower than the pose columns
+    ne = _linearisation(monkeypatch, _corridor_problem(3, 100, shuffle=True),
+                        bundle.BundleOptions(free_intrinsics=("fx", "fy", "cx", "cy")))
+    bs = _check(ne)
+    lay = bs.layout
+    assert 6 <= lay.bw < lay.n_pose // 2
+    assert not np.array_equal(lay.order, np.sort(lay.order))
+
+
+def test_held_poses_and_a_point_gauge_match_the_dense_step(monkeypatch):
+    # seed 13: images 0-2 held (run_local), the scale by two points' distance: those two points
+    # stay in the reduced system (border columns, their rows outside the kernels)
+    prob = _scene_problem(13)
+    opts = bundle.BundleOptions(free_intrinsics=("fx", "cx"))
+    free = np.array([False, False, False, True, True, True])
+    ne = _linearisation(monkeypatch, prob, opts, run=bundle.run_local, free_image=free)
+    _check(ne)
+    opts = bundle.BundleOptions(free_intrinsics=("fx", "fy"), scale_gauge=ScaleGauge.POINT_DISTANCE,
+                                scale_points=(3, 40))
+    ne = _linearisation(monkeypatch, prob, opts)
+    assert len(ne.cols.extra_rows) > 0
+    _check(ne)
+
+
+def test_two_cameras_and_a_rig_variable_match_the_dense_step(monkeypatch):
+    # seed 4: a stereo rig of two cameras (each its free intrinsics: two border blocks) with
+    # cam_from_rig a joint variable (border) and the frame-pair factors coupling the poses
+    cam = catadioptric_camera()
+    truth = {0: (np.eye(3), np.zeros(3)), 1: (np.eye(3), np.array([-0.3, 0.0, 0.01]))}
+    rs = corridor_rig(8, {0: cam, 1: cam.replace(fx=cam.fx * 1.02)}, truth, seed=4)
+    prob, names, frames = perturbed_rig_problem(rs, 104)
+    members = [[(a, (np.eye(3), np.zeros(3))), (b, truth[1], 1)] for a, b in frames.values()]
+    cons = rig_constraints(members, prob.poses, 1e-5, 1e-5)
+    ne = _linearisation(monkeypatch, prob, bundle.BundleOptions(free_intrinsics=("fx", "fy", "cx", "cy")),
+                        constraints=cons)
+    bs = _check(ne)
+    assert bs.layout.nb == 4 + 4 + 6
+
+
+def test_pose_pairs_are_the_distinct_covisible_pairs():
+    # seed 5: 40 points seen by random subsets of 12 pose blocks (some held: -1)
+    rng = np.random.default_rng(5)
+    blk, seg, truth = [], [0], set()
+    for _ in range(40):
+        b = rng.choice(np.r_[np.arange(12), -1], size=rng.integers(1, 7), replace=True)
+        blk.extend(b)
+        seg.append(len(blk))
+        v = [int(x) for x in b if x >= 0]
+        truth |= {(min(i, j), max(i, j)) for i in v for j in v if i != j}
+    out = np.frombuffer(_reduced.pose_pairs(np.array(blk, np.int64), np.array(seg, np.int64), 12), np.int64)
+    assert set(map(tuple, out.reshape(-1, 2).tolist())) == truth and len(out) == 2 * len(truth)
+
+
+def test_kernel_failures_are_reported(monkeypatch):
+    ne = _linearisation(monkeypatch, _scene_problem(11), bundle.BundleOptions(free_intrinsics=("fx",)))
+    bs = ne.banded()
+    bs.Hxx[0] = -1e30 * np.eye(3)  # a point block that is not positive definite
+    with pytest.raises(np.linalg.LinAlgError, match="point block"):
+        bs.solve(1e-3)
+    lay = bs.layout
+    with pytest.raises(ValueError, match="expected"):  # a wrongly sized output
+        _reduced.camera_hessian(bs.A, bs.rw, lay.hcc_rows, lay.pos, lay.q, lay.nq, ne.cols.wc, lay.n_pose, lay.nb,
+                                lay.bw, np.zeros(3), np.zeros(lay.n_pose * lay.nb), np.zeros(lay.nb ** 2),
+                                np.zeros(lay.D))
+    bad = lay.pos.copy()
+    bad[0] = lay.n_pose  # a pose outside the system
+    with pytest.raises(ValueError, match="outside the system"):
+        _reduced.camera_hessian(bs.A, bs.rw, lay.hcc_rows, bad, lay.q, lay.nq, ne.cols.wc, lay.n_pose, lay.nb,
+                                lay.bw, np.zeros((lay.bw + 1) * lay.n_pose), np.zeros(lay.n_pose * lay.nb),
+                                np.zeros(lay.nb ** 2), np.zeros(lay.D))
+
+
+def test_wide_bands_of_large_problems_are_declined(monkeypatch):
+    # the same full band as above, counted as a large problem: the general sparse solvers take it
+    ne = _linearisation(monkeypatch, _scene_problem(11), bundle.BundleOptions(free_intrinsics=("fx",)))
+    lay = banded.BandLayout(ne.cols, ne.H_o, small_limit=0)
+    assert not lay.usable and "wider than a third" in lay.reason
