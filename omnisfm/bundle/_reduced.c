@@ -2,7 +2,8 @@
  *
  * The reduced system S (D x D) of the bundle adjustment is held as
  *   ab (bw + 1, n_pose): the pose block in LAPACK's upper band storage, ab[bw + r - c][c] = S[r][c]
- *                        for r <= c <= r + bw (pose columns in band order),
+ *                        for r <= c <= r + bw (pose columns in band order), column-major as
+ *                        LAPACK holds it: element (k, c) at c (bw + 1) + k,
  *   B  (n_pose, nb):     the pose-border block S[r][n_pose + j],
  *   C  (nb, nb):         the border block (both triangles),
  *   g  (n_pose + nb):    the right-hand side.
@@ -22,11 +23,20 @@
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <math.h>
+#include <pthread.h>
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
 
 #define MAX_BORDER_BLOCKS 32
+
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__)
+/* AVX2 / FMA where the CPU has them (GCC's function multi-versioning, chosen at load time) */
+#define MULTIVERSION __attribute__((target_clones("arch=x86-64-v3", "default")))
+#else
+#define MULTIVERSION
+#endif
+
 
 typedef struct {
     Py_buffer v[24];
@@ -56,46 +66,6 @@ static void *buf(Bufs *b, PyObject *obj, Py_ssize_t n, Py_ssize_t itemsize, int 
     return view->buf;
 }
 
-typedef struct {
-    double *ab, *B, *C;
-    int64_t n_pose, nb, bw;
-    int overflow;
-} Band;
-
-/* S[r][c] += v for r, c positions of the reduced system; the lower pose triangle and the
- * border-pose block are the transposes of stored entries and are skipped. */
-static inline void band_add(Band *s, int64_t r, int64_t c, double v)
-{
-    int64_t np = s->n_pose;
-    if (r < np) {
-        if (c < np) {
-            if (r <= c) {
-                if (c - r > s->bw) {
-                    s->overflow = 1;
-                    return;
-                }
-                s->ab[(s->bw + r - c) * np + c] += v;
-            }
-        } else {
-            s->B[r * s->nb + (c - np)] += v;
-        }
-    } else if (c >= np) {
-        s->C[(r - np) * s->nb + (c - np)] += v;
-    }
-}
-
-/* positions of the wc local columns of row m (-1: none) */
-static inline int row_columns(int64_t m, int64_t wc, const int64_t *pos, const int64_t *q, const int64_t *nq,
-                              int64_t *gi)
-{
-    int k;
-    for (k = 0; k < 6; k++)
-        gi[k] = pos[m] >= 0 ? pos[m] + k : -1;
-    for (k = 6; k < wc; k++)
-        gi[k] = (q[m] >= 0 && k - 6 < nq[m]) ? q[m] + k - 6 : -1;
-    return 0;
-}
-
 /* every row's positions inside the system (pose block within the band's columns, intrinsics
  * within the border); 0 when valid */
 static int check_rows(const int64_t *rows, Py_ssize_t R, Py_ssize_t M, const int64_t *pos, const int64_t *q,
@@ -112,9 +82,41 @@ static int check_rows(const int64_t *rows, Py_ssize_t R, Py_ssize_t M, const int
     return 0;
 }
 
+MULTIVERSION static void camera_rows(const double *A, const double *rw, const int64_t *rows, Py_ssize_t R,
+                                     const int64_t *pos, const int64_t *q, const int64_t *nq, int64_t wc, int64_t n_pose,
+                                     int64_t nb, int64_t bw, double *ab, double *Bm, double *Cm, double *g)
+{
+    for (Py_ssize_t t = 0; t < R; t++) {
+        int64_t m = rows[t], p = pos[m], qq = q[m], n = nq[m] < wc - 6 ? nq[m] : wc - 6;
+        const double *a0 = A + m * 2 * wc, *a1 = a0 + wc;
+        double r0 = rw[2 * m], r1 = rw[2 * m + 1];
+        if (qq < 0)
+            n = 0;
+        if (p >= 0) {
+            for (int k = 0; k < 6; k++)
+                g[p + k] += a0[k] * r0 + a1[k] * r1;
+            for (int j = 0; j < 6; j++) {
+                double *col = ab + (p + j) * (bw + 1) + bw - (p + j); /* entry (r, p + j) at col[r] */
+                for (int i = 0; i <= j; i++)
+                    col[p + i] += a0[i] * a0[j] + a1[i] * a1[j];
+            }
+            for (int i = 0; i < 6; i++) {
+                double *row = Bm + (p + i) * nb + (qq - n_pose);
+                for (int k = 0; k < n; k++)
+                    row[k] += a0[i] * a0[6 + k] + a1[i] * a1[6 + k];
+            }
+        }
+        for (int i = 0; i < n; i++) {
+            g[qq + i] += a0[6 + i] * r0 + a1[6 + i] * r1;
+            double *row = Cm + (qq - n_pose + i) * nb + (qq - n_pose);
+            for (int k = 0; k < n; k++)
+                row[k] += a0[6 + i] * a0[6 + k] + a1[6 + i] * a1[6 + k];
+        }
+    }
+}
+
 /* camera_hessian(A, rw, rows, pos, q, nq, wc, n_pose, nb, bw, ab, B, C, g):
- * S += sum_m A_m^T A_m, g += sum_m A_m^T rw_m over rows m. Returns 0, or 2 when an entry falls
- * outside the band. */
+ * S += sum_m A_m^T A_m, g += sum_m A_m^T rw_m over rows m (bw + 1 a multiple of 6). Returns 0. */
 static PyObject *camera_hessian(PyObject *self, PyObject *args)
 {
     PyObject *oA, *orw, *orows, *opos, *oq, *onq, *oab, *oB, *oC, *og;
@@ -123,7 +125,7 @@ static PyObject *camera_hessian(PyObject *self, PyObject *args)
     if (!PyArg_ParseTuple(args, "OOOOOOnnnnOOOO", &oA, &orw, &orows, &opos, &oq, &onq, &wc, &n_pose, &nb, &bw, &oab,
                           &oB, &oC, &og))
         return NULL;
-    if (wc < 6 || wc > 64 || n_pose < 0 || nb < 0 || bw < 0) {
+    if (wc < 6 || wc > 64 || n_pose < 0 || nb < 0 || bw < 5 || (bw + 1) % 6 || n_pose % 6) {
         PyErr_SetString(PyExc_ValueError, "camera_hessian: bad dimensions");
         return NULL;
     }
@@ -154,26 +156,11 @@ static PyObject *camera_hessian(PyObject *self, PyObject *args)
         release(&b);
         return NULL;
     }
-    Band s = {ab, Bm, Cm, n_pose, nb, bw, 0};
     Py_BEGIN_ALLOW_THREADS
-    int64_t gi[64];
-    for (Py_ssize_t t = 0; t < R; t++) {
-        int64_t m = rows[t];
-        const double *a0 = A + m * 2 * wc, *a1 = a0 + wc;
-        row_columns(m, wc, pos, q, nq, gi);
-        double r0 = rw[2 * m], r1 = rw[2 * m + 1];
-        for (int k1 = 0; k1 < wc; k1++) {
-            if (gi[k1] < 0)
-                continue;
-            g[gi[k1]] += a0[k1] * r0 + a1[k1] * r1;
-            for (int k2 = 0; k2 < wc; k2++)
-                if (gi[k2] >= 0)
-                    band_add(&s, gi[k1], gi[k2], a0[k1] * a0[k2] + a1[k1] * a1[k2]);
-        }
-    }
+    camera_rows(A, rw, rows, R, pos, q, nq, wc, n_pose, nb, bw, ab, Bm, Cm, g);
     Py_END_ALLOW_THREADS
     release(&b);
-    return PyLong_FromLong(s.overflow ? 2 : 0);
+    return PyLong_FromLong(0);
 }
 
 /* The inverse of the damped 3x3 point block (row-major); 0 on success, 1 when it is not
@@ -204,24 +191,187 @@ typedef struct {
     double U[3 * 64]; /* sum of G_a's border columns (3 x n) */
 } BorderBlock;
 
-/* schur(A, Jx, rows, seg, Hxx, diag_x, lam, gx, pos, q, nq, wc, n_pose, nb, bw, p0, p1, ab, B, C, g,
- *       Hinv, u):
- * for the eliminated points p0 <= p < p1: Hinv_p, u_p, and S -= G^T Hinv G, g -= G^T u (module
- * comment). Returns 0; 1 when a damped point block is not positive definite; 2 when an entry
- * falls outside the band; 3 when a point is seen through more than MAX_BORDER_BLOCKS cameras. */
+/* One thread's share of `schur`: points p0 <= p < p1, the sums G^T Hinv G and G^T u accumulated
+ * (added, not subtracted) into its own buffers: `blocks` the pose-pose 6x6 blocks of block row I
+ * and block offset d = J - I (0 <= d <= nbw) at (I (nbw + 1) + d) 36, row-major, contiguous (the
+ * band storage's rows are n_pose apart, a block of it touches 36 cache lines) and padded to 6 x 8
+ * (two 4-wide vectors a row); Bt, Ct, gt. */
+typedef struct {
+    const double *A, *Jx, *Hxx, *dx, *gx;
+    const int64_t *rows, *seg, *pos, *q, *nq, *order;
+    double lam;
+    int64_t wc, n_pose, nb, nbw, Lmax, p0, p1; /* the points order[p0 .. p1 - 1] */
+    double *blocks, *Bt, *Ct, *gt, *Hinv, *u;
+    int status;
+    Py_ssize_t size; /* of the thread's part of the workspace: blocks, Bt, Ct, gt */
+} SchurWork;
+
+/* items of one thread's workspace of `schur` */
+static Py_ssize_t workspace_size(Py_ssize_t n_pose, Py_ssize_t nb, Py_ssize_t bw)
+{
+    return (n_pose / 6) * ((bw + 1) / 6) * 48 + n_pose * nb + nb * nb + n_pose + nb;
+}
+
+MULTIVERSION static void *schur_work(void *arg)
+{
+    SchurWork *w = arg;
+    memset(w->blocks, 0, sizeof(double) * (size_t)w->size);
+    const int64_t wc = w->wc, n_pose = w->n_pose, nb = w->nb, nbw = w->nbw;
+    const int64_t *rows = w->rows, *seg = w->seg, *pos = w->pos, *q = w->q, *nq = w->nq;
+    size_t Lm = (size_t)(w->Lmax > 0 ? w->Lmax : 1);
+    double *G = malloc(sizeof(double) * Lm * (3 * wc * 2 + 18 + 24));
+    BorderBlock *bb = malloc(sizeof(BorderBlock) * MAX_BORDER_BLOCKS);
+    if (!G || !bb) {
+        free(G), free(bb);
+        w->status = 4;
+        return NULL;
+    }
+    double *Y = G + Lm * 3 * wc;
+    double *GP = Y + Lm * 3 * wc; /* per observation its pose part of G transposed, 6 x 3 */
+    double *YP = GP + Lm * 18;    /* and of Y, 3 x 8 (columns 6, 7 zero) */
+    for (int64_t pi = w->p0; pi < w->p1; pi++) {
+        int64_t p = w->order[pi];
+        double *Hi = w->Hinv + 9 * p, *up = w->u + 3 * p;
+        if (inverse3(w->Hxx + 9 * p, w->dx + 3 * p, w->lam, Hi)) {
+            w->status = 1;
+            break;
+        }
+        const double *gp = w->gx + 3 * p;
+        for (int i = 0; i < 3; i++)
+            up[i] = Hi[3 * i] * gp[0] + Hi[3 * i + 1] * gp[1] + Hi[3 * i + 2] * gp[2];
+        int64_t L = seg[p + 1] - seg[p];
+        int nbb = 0;
+        /* G_a, Y_a = Hinv G_a, the right-hand side, the border sums */
+        for (int64_t a = 0; a < L; a++) {
+            int64_t t = seg[p] + a, m = rows[t];
+            const double *J = w->Jx + 6 * t, *a0 = w->A + m * 2 * wc, *a1 = a0 + wc;
+            double *Ga = G + a * 3 * wc, *Ya = Y + a * 3 * wc;
+            for (int i = 0; i < 3; i++)
+                for (int k = 0; k < wc; k++)
+                    Ga[i * wc + k] = J[i] * a0[k] + J[3 + i] * a1[k];
+            for (int i = 0; i < 3; i++)
+                for (int k = 0; k < wc; k++)
+                    Ya[i * wc + k] = Hi[3 * i] * Ga[k] + Hi[3 * i + 1] * Ga[wc + k] + Hi[3 * i + 2] * Ga[2 * wc + k];
+            for (int i = 0; i < 6; i++)
+                for (int k = 0; k < 3; k++)
+                    GP[a * 18 + 3 * i + k] = Ga[k * wc + i];
+            for (int k = 0; k < 3; k++) {
+                for (int j = 0; j < 6; j++)
+                    YP[a * 24 + 8 * k + j] = Ya[k * wc + j];
+                YP[a * 24 + 8 * k + 6] = YP[a * 24 + 8 * k + 7] = 0.0;
+            }
+            if (pos[m] >= 0)
+                for (int k = 0; k < 6; k++)
+                    w->gt[pos[m] + k] += Ga[k] * up[0] + Ga[wc + k] * up[1] + Ga[2 * wc + k] * up[2];
+            if (q[m] >= 0 && nq[m] > 0) {
+                int64_t n = nq[m] < wc - 6 ? nq[m] : wc - 6;
+                for (int k = 0; k < n; k++)
+                    w->gt[q[m] + k] += Ga[6 + k] * up[0] + Ga[wc + 6 + k] * up[1] + Ga[2 * wc + 6 + k] * up[2];
+                int j;
+                for (j = 0; j < nbb; j++)
+                    if (bb[j].q == q[m])
+                        break;
+                if (j == nbb) {
+                    if (nbb == MAX_BORDER_BLOCKS) {
+                        w->status = 3;
+                        break;
+                    }
+                    bb[j].q = q[m], bb[j].n = n;
+                    memset(bb[j].T, 0, sizeof(double) * 3 * n);
+                    memset(bb[j].U, 0, sizeof(double) * 3 * n);
+                    nbb++;
+                }
+                for (int i = 0; i < 3; i++)
+                    for (int k = 0; k < n; k++) {
+                        bb[j].T[i * n + k] += Ya[i * wc + 6 + k];
+                        bb[j].U[i * n + k] += Ga[i * wc + 6 + k];
+                    }
+            }
+        }
+        if (w->status)
+            break;
+        /* pose-pose blocks: the ordered pairs with pos_a <= pos_b (on a diagonal block both
+         * (a, b) and (b, a) count: the block sum is symmetric, its upper triangle is used) */
+        for (int64_t a = 0; a < L; a++) {
+            int64_t ma = rows[seg[p] + a], pa = pos[ma];
+            if (pa < 0)
+                continue;
+            const double *Ga = G + a * 3 * wc, *restrict gpa = GP + a * 18;
+            double *brow = w->blocks + (pa / 6) * (nbw + 1) * 48;
+            for (int64_t c = 0; c < L; c++) {
+                int64_t pb = pos[rows[seg[p] + c]];
+                if (pb < pa)
+                    continue;
+                int64_t d = (pb - pa) / 6;
+                if (d > nbw) {
+                    w->status = 2;
+                    continue;
+                }
+                const double *restrict y = YP + c * 24;
+                double *restrict blk = brow + d * 48;
+                for (int i = 0; i < 6; i++) {
+                    const double g0 = gpa[3 * i], g1 = gpa[3 * i + 1], g2 = gpa[3 * i + 2];
+                    double *restrict row = blk + 8 * i;
+                    for (int j = 0; j < 8; j++)
+                        row[j] += g0 * y[j] + g1 * y[8 + j] + g2 * y[16 + j];
+                }
+            }
+            /* pose-border: G_a(pose)^T T_q */
+            for (int j = 0; j < nbb; j++) {
+                int64_t n = bb[j].n, cq = bb[j].q - n_pose;
+                for (int i = 0; i < 6; i++) {
+                    double g0 = Ga[i], g1 = Ga[wc + i], g2 = Ga[2 * wc + i];
+                    double *row = w->Bt + (pa + i) * nb + cq;
+                    for (int k = 0; k < n; k++)
+                        row[k] += g0 * bb[j].T[k] + g1 * bb[j].T[n + k] + g2 * bb[j].T[2 * n + k];
+                }
+            }
+        }
+        /* border-border: U_q1^T T_q2 */
+        for (int j1 = 0; j1 < nbb; j1++)
+            for (int j2 = 0; j2 < nbb; j2++) {
+                int64_t n1 = bb[j1].n, n2 = bb[j2].n;
+                for (int i = 0; i < n1; i++) {
+                    double *row = w->Ct + (bb[j1].q - n_pose + i) * nb + (bb[j2].q - n_pose);
+                    for (int k = 0; k < n2; k++)
+                        row[k] += bb[j1].U[i] * bb[j2].T[k] + bb[j1].U[n1 + i] * bb[j2].T[n2 + k] +
+                                  bb[j1].U[2 * n1 + i] * bb[j2].T[2 * n2 + k];
+                }
+            }
+    }
+    free(G), free(bb);
+    return NULL;
+}
+
+#define MAX_THREADS 16
+
+/* schur(A, Jx, rows, seg, order, Hxx, diag_x, lam, gx, pos, q, nq, wc, n_pose, nb, bw, n_threads, ab, B,
+ *       C, g, Hinv, u, work):
+ * for every eliminated point: Hinv_p, u_p, and S -= G^T Hinv G, g -= G^T u (module comment), the
+ * points taken in `order` (a permutation: points seeing nearby poses one after the other keep the
+ * blocks they add to in cache) and split into n_threads contiguous ranges of it (pthreads, the
+ * GIL released). bw + 1 must be a
+ * multiple of 6. work: a float64 workspace of at least n_threads * schur_workspace(n_pose, nb, bw)
+ * items, kept by the caller across calls (fresh pages cost a page fault each). Returns 0; 1 when a damped point block is not positive definite; 2 when an
+ * entry falls outside the band; 3 when a point is seen through more than MAX_BORDER_BLOCKS
+ * cameras; 4 when memory ran out. */
 static PyObject *schur(PyObject *self, PyObject *args)
 {
-    PyObject *oA, *oJ, *orows, *oseg, *oH, *od, *ogx, *opos, *oq, *onq, *oab, *oB, *oC, *og, *oHi, *ou;
+    PyObject *oA, *oJ, *orows, *oseg, *oord, *oH, *od, *ogx, *opos, *oq, *onq, *oab, *oB, *oC, *og, *oHi, *ou, *ow;
     double lam;
-    Py_ssize_t wc, n_pose, nb, bw, p0, p1;
+    Py_ssize_t wc, n_pose, nb, bw, n_threads;
     Bufs b = {.n = 0};
-    if (!PyArg_ParseTuple(args, "OOOOOOdOOOOnnnnnnOOOOOO", &oA, &oJ, &orows, &oseg, &oH, &od, &lam, &ogx, &opos, &oq,
-                          &onq, &wc, &n_pose, &nb, &bw, &p0, &p1, &oab, &oB, &oC, &og, &oHi, &ou))
+    if (!PyArg_ParseTuple(args, "OOOOOOOdOOOOnnnnnOOOOOOO", &oA, &oJ, &orows, &oseg, &oord, &oH, &od, &lam, &ogx, &opos,
+                          &oq, &onq, &wc, &n_pose, &nb, &bw, &n_threads, &oab, &oB, &oC, &og, &oHi, &ou, &ow))
         return NULL;
-    if (wc < 6 || wc > 64 || n_pose < 0 || nb < 0 || bw < 0) {
+    if (wc < 6 || wc > 64 || n_pose < 0 || nb < 0 || bw < 0 || (bw + 1) % 6 || n_pose % 6) {
         PyErr_SetString(PyExc_ValueError, "schur: bad dimensions");
         return NULL;
     }
+    if (n_threads < 1)
+        n_threads = 1;
+    if (n_threads > MAX_THREADS)
+        n_threads = MAX_THREADS;
     Py_buffer probe;
     if (PyObject_GetBuffer(opos, &probe, PyBUF_C_CONTIGUOUS) < 0)
         return NULL;
@@ -235,15 +385,16 @@ static PyObject *schur(PyObject *self, PyObject *args)
         return NULL;
     Py_ssize_t Me = probe.len / 8;
     PyBuffer_Release(&probe);
-    if (Pe < 0 || p0 < 0 || p1 > Pe || p0 > p1) {
-        PyErr_SetString(PyExc_ValueError, "schur: bad point range");
+    if (Pe < 0) {
+        PyErr_SetString(PyExc_ValueError, "schur: no segments");
         return NULL;
     }
     const double *A = buf(&b, oA, M * 2 * wc, 8, 0, "A");
     const double *Jx = A ? buf(&b, oJ, Me * 6, 8, 0, "Jx") : NULL;
     const int64_t *rows = Jx ? buf(&b, orows, Me, 8, 0, "rows") : NULL;
     const int64_t *seg = rows ? buf(&b, oseg, Pe + 1, 8, 0, "seg") : NULL;
-    const double *Hxx = seg ? buf(&b, oH, Pe * 9, 8, 0, "Hxx") : NULL;
+    const int64_t *order = seg ? buf(&b, oord, Pe, 8, 0, "order") : NULL;
+    const double *Hxx = order ? buf(&b, oH, Pe * 9, 8, 0, "Hxx") : NULL;
     const double *dx = Hxx ? buf(&b, od, Pe * 3, 8, 0, "diag_x") : NULL;
     const double *gx = dx ? buf(&b, ogx, Pe * 3, 8, 0, "gx") : NULL;
     const int64_t *pos = gx ? buf(&b, opos, M, 8, 0, "pos") : NULL;
@@ -255,7 +406,21 @@ static PyObject *schur(PyObject *self, PyObject *args)
     double *g = Cm ? buf(&b, og, n_pose + nb, 8, 1, "g") : NULL;
     double *Hinv = g ? buf(&b, oHi, Pe * 9, 8, 1, "Hinv") : NULL;
     double *u = Hinv ? buf(&b, ou, Pe * 3, 8, 1, "u") : NULL;
-    if (!u) {
+    Py_ssize_t per_thread = workspace_size(n_pose, nb, bw);
+    double *ws = NULL;
+    if (u) {
+        if (PyObject_GetBuffer(ow, &probe, PyBUF_C_CONTIGUOUS) < 0) {
+            release(&b);
+            return NULL;
+        }
+        Py_ssize_t have = probe.len / 8;
+        PyBuffer_Release(&probe);
+        if (have < n_threads * per_thread)
+            PyErr_Format(PyExc_ValueError, "work: needs %zd items, got %zd", n_threads * per_thread, have);
+        else
+            ws = buf(&b, ow, have, 8, 1, "work");
+    }
+    if (!ws) {
         release(&b);
         return NULL;
     }
@@ -278,122 +443,85 @@ static PyObject *schur(PyObject *self, PyObject *args)
         release(&b);
         return NULL;
     }
-    double *G = malloc(sizeof(double) * (size_t)(Lmax > 0 ? Lmax : 1) * 3 * wc * 2);
-    BorderBlock *bb = malloc(sizeof(BorderBlock) * MAX_BORDER_BLOCKS);
-    if (!G || !bb) {
-        free(G), free(bb);
-        release(&b);
-        return PyErr_NoMemory();
+    {
+        char *seen = calloc((size_t)Pe + 1, 1);
+        int bad = seen == NULL;
+        for (Py_ssize_t i = 0; i < Pe && !bad; i++) {
+            bad = order[i] < 0 || order[i] >= Pe || seen[order[i]];
+            if (!bad)
+                seen[order[i]] = 1;
+        }
+        free(seen);
+        if (bad) {
+            release(&b);
+            PyErr_SetString(PyExc_ValueError, "schur: order is not a permutation of the points");
+            return NULL;
+        }
     }
-    double *Y = G + (Lmax > 0 ? Lmax : 1) * 3 * wc;
-    Band s = {ab, Bm, Cm, n_pose, nb, bw, 0};
+    int64_t nbw = (bw + 1) / 6 - 1, n_blk = n_pose / 6;
+    if (Pe < 64 * n_threads)
+        n_threads = 1;
+    SchurWork work[MAX_THREADS];
     int status = 0;
     Py_BEGIN_ALLOW_THREADS
-    for (Py_ssize_t p = p0; p < p1 && !status; p++) {
-        double *Hi = Hinv + 9 * p, *up = u + 3 * p;
-        if (inverse3(Hxx + 9 * p, dx + 3 * p, lam, Hi)) {
-            status = 1;
-            break;
+    /* contiguous ranges of the order with about the same number of points each */
+    for (int k = 0; k < n_threads; k++) {
+        int64_t start = Pe * k / n_threads, end = Pe * (k + 1) / n_threads;
+        double *mine = ws + k * per_thread;
+        SchurWork wk = {A, Jx, Hxx, dx, gx, rows, seg, pos, q, nq, order, lam, wc, n_pose, nb, nbw, Lmax, start, end,
+                        mine, mine + n_blk * (nbw + 1) * 48, mine + n_blk * (nbw + 1) * 48 + n_pose * nb,
+                        mine + n_blk * (nbw + 1) * 48 + n_pose * nb + nb * nb, Hinv, u, 0, per_thread};
+        work[k] = wk;
+    }
+    pthread_t tid[MAX_THREADS];
+    int started[MAX_THREADS] = {0};
+    for (int k = 1; k < n_threads; k++)
+        if (!work[k].status)
+            started[k] = pthread_create(&tid[k], NULL, schur_work, &work[k]) == 0;
+    if (!work[0].status)
+        schur_work(&work[0]);
+    for (int k = 1; k < n_threads; k++) {
+        if (started[k])
+            pthread_join(tid[k], NULL);
+        else if (!work[k].status)
+            schur_work(&work[k]);
+    }
+    for (int k = 0; k < n_threads; k++)
+        if (work[k].status && (!status || work[k].status < status))
+            status = work[k].status;
+    if (!status) {
+        /* the threads' sums into the first one's buffers, then subtracted from the system */
+        size_t nblocks = (size_t)n_blk * (nbw + 1) * 48;
+        for (int k = 1; k < n_threads; k++) {
+            for (size_t i = 0; i < nblocks; i++)
+                work[0].blocks[i] += work[k].blocks[i];
+            for (int64_t i = 0; i < n_pose * nb; i++)
+                work[0].Bt[i] += work[k].Bt[i];
+            for (int64_t i = 0; i < nb * nb; i++)
+                work[0].Ct[i] += work[k].Ct[i];
+            for (int64_t i = 0; i < n_pose + nb; i++)
+                work[0].gt[i] += work[k].gt[i];
         }
-        const double *gp = gx + 3 * p;
-        for (int i = 0; i < 3; i++)
-            up[i] = Hi[3 * i] * gp[0] + Hi[3 * i + 1] * gp[1] + Hi[3 * i + 2] * gp[2];
-        int64_t L = seg[p + 1] - seg[p];
-        int nbb = 0;
-        /* G_a, Y_a = Hinv G_a, the right-hand side, the border sums */
-        for (int64_t a = 0; a < L; a++) {
-            int64_t t = seg[p] + a, m = rows[t];
-            const double *J = Jx + 6 * t, *a0 = A + m * 2 * wc, *a1 = a0 + wc;
-            double *Ga = G + a * 3 * wc, *Ya = Y + a * 3 * wc;
-            for (int i = 0; i < 3; i++)
-                for (int k = 0; k < wc; k++)
-                    Ga[i * wc + k] = J[i] * a0[k] + J[3 + i] * a1[k];
-            for (int i = 0; i < 3; i++)
-                for (int k = 0; k < wc; k++)
-                    Ya[i * wc + k] = Hi[3 * i] * Ga[k] + Hi[3 * i + 1] * Ga[wc + k] + Hi[3 * i + 2] * Ga[2 * wc + k];
-            if (pos[m] >= 0)
-                for (int k = 0; k < 6; k++)
-                    g[pos[m] + k] -= Ga[k] * up[0] + Ga[wc + k] * up[1] + Ga[2 * wc + k] * up[2];
-            if (q[m] >= 0 && nq[m] > 0) {
-                int64_t n = nq[m] < wc - 6 ? nq[m] : wc - 6;
-                for (int k = 0; k < n; k++)
-                    g[q[m] + k] -= Ga[6 + k] * up[0] + Ga[wc + 6 + k] * up[1] + Ga[2 * wc + 6 + k] * up[2];
-                int j;
-                for (j = 0; j < nbb; j++)
-                    if (bb[j].q == q[m])
-                        break;
-                if (j == nbb) {
-                    if (nbb == MAX_BORDER_BLOCKS) {
-                        status = 3;
-                        break;
-                    }
-                    bb[j].q = q[m], bb[j].n = n;
-                    memset(bb[j].T, 0, sizeof(double) * 3 * n);
-                    memset(bb[j].U, 0, sizeof(double) * 3 * n);
-                    nbb++;
-                }
-                for (int i = 0; i < 3; i++)
-                    for (int k = 0; k < n; k++) {
-                        bb[j].T[i * n + k] += Ya[i * wc + 6 + k];
-                        bb[j].U[i * n + k] += Ga[i * wc + 6 + k];
-                    }
-            }
-        }
-        if (status)
-            break;
-        /* pose-pose blocks: ordered pairs with pos_a <= pos_b; on the diagonal block the upper
-         * triangle only (the pair (a, b) and (b, a) both count) */
-        for (int64_t a = 0; a < L; a++) {
-            int64_t ma = rows[seg[p] + a], pa = pos[ma];
-            if (pa < 0)
-                continue;
-            const double *Ga = G + a * 3 * wc;
-            for (int64_t c = 0; c < L; c++) {
-                int64_t mb = rows[seg[p] + c], pb = pos[mb];
-                if (pb < pa)
-                    continue;
-                if (pb - pa + 5 > bw && pb != pa) {
-                    s.overflow = 1;
-                    continue;
-                }
-                const double *Yb = Y + c * 3 * wc;
-                for (int i = 0; i < 6; i++) {
-                    double g0 = Ga[i], g1 = Ga[wc + i], g2 = Ga[2 * wc + i];
-                    int64_t r = pa + i;
-                    int j0 = pb == pa ? i : 0;
-                    double *row = ab + (bw + r - pb) * n_pose + pb; /* entry (r, pb + j) at row + j * (1 - n_pose) */
-                    for (int j = j0; j < 6; j++)
-                        row[j * (1 - n_pose)] -= g0 * Yb[j] + g1 * Yb[wc + j] + g2 * Yb[2 * wc + j];
+        const double *blocks = work[0].blocks;
+        for (int64_t I = 0; I < n_blk; I++)
+            for (int64_t d = 0; d <= nbw && I + d < n_blk; d++) {
+                const double *blk = blocks + (I * (nbw + 1) + d) * 48;
+                for (int j = 0; j < 6; j++) {
+                    int64_t c = 6 * (I + d) + j;
+                    double *col = ab + c * (bw + 1) + bw - c; /* entry (r, c) at col[r] */
+                    for (int i = 0; i < (d ? 6 : j + 1); i++)
+                        col[6 * I + i] -= blk[8 * i + j];
                 }
             }
-            /* pose-border: G_a(pose)^T T_q */
-            for (int j = 0; j < nbb; j++) {
-                int64_t n = bb[j].n, cq = bb[j].q - n_pose;
-                for (int i = 0; i < 6; i++) {
-                    double g0 = Ga[i], g1 = Ga[wc + i], g2 = Ga[2 * wc + i];
-                    double *row = Bm + (pa + i) * nb + cq;
-                    for (int k = 0; k < n; k++)
-                        row[k] -= g0 * bb[j].T[k] + g1 * bb[j].T[n + k] + g2 * bb[j].T[2 * n + k];
-                }
-            }
-        }
-        /* border-border: U_q1^T T_q2 */
-        for (int j1 = 0; j1 < nbb; j1++)
-            for (int j2 = 0; j2 < nbb; j2++) {
-                int64_t n1 = bb[j1].n, n2 = bb[j2].n;
-                for (int i = 0; i < n1; i++) {
-                    double *row = Cm + (bb[j1].q - n_pose + i) * nb + (bb[j2].q - n_pose);
-                    for (int k = 0; k < n2; k++)
-                        row[k] -= bb[j1].U[i] * bb[j2].T[k] + bb[j1].U[n1 + i] * bb[j2].T[n2 + k] +
-                                  bb[j1].U[2 * n1 + i] * bb[j2].T[2 * n2 + k];
-                }
-            }
+        for (int64_t i = 0; i < n_pose * nb; i++)
+            Bm[i] -= work[0].Bt[i];
+        for (int64_t i = 0; i < nb * nb; i++)
+            Cm[i] -= work[0].Ct[i];
+        for (int64_t i = 0; i < n_pose + nb; i++)
+            g[i] -= work[0].gt[i];
     }
     Py_END_ALLOW_THREADS
-    free(G), free(bb);
     release(&b);
-    if (!status && s.overflow)
-        status = 2;
     return PyLong_FromLong(status);
 }
 
@@ -562,7 +690,16 @@ static PyObject *pose_pairs(PyObject *self, PyObject *args)
     return out;
 }
 
+static PyObject *schur_workspace(PyObject *self, PyObject *args)
+{
+    Py_ssize_t n_pose, nb, bw;
+    if (!PyArg_ParseTuple(args, "nnn", &n_pose, &nb, &bw))
+        return NULL;
+    return PyLong_FromSsize_t(workspace_size(n_pose, nb, bw));
+}
+
 static PyMethodDef methods[] = {
+    {"schur_workspace", schur_workspace, METH_VARARGS, "Items of one thread's workspace of schur(n_pose, nb, bw)."},
     {"camera_hessian", camera_hessian, METH_VARARGS, "S += A^T A, g += A^T r over observation rows (band storage)."},
     {"schur", schur, METH_VARARGS, "S -= W^T Hxx^-1 W, g -= W^T Hxx^-1 gx for a range of points (band storage)."},
     {"back_substitute", back_substitute, METH_VARARGS, "dx = -(u + Hxx^-1 W d) for every eliminated point."},

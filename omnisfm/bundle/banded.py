@@ -23,14 +23,21 @@ The equations are schur.NormalEquations' and are tested against its dense reduct
 """
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
 
+from calib.optim.blas import blas_threads
 from omnisfm.bundle import _reduced
 
 __all__ = ["BandLayout", "BandedSystem", "banded_cholesky_solve", "band_order"]
 
+#: Threads of the Schur-complement kernel (each sums its share of the points into its own buffers).
+KERNEL_THREADS = max(1, min(4, os.cpu_count() or 1))
+#: Bands wider than this are factored with KERNEL_THREADS BLAS threads (LAPACK's blocked dpbtrf).
+PARALLEL_BAND = 256
 #: At most this many pose blocks: the pair bitmap of the layout has n^2 bits.
 MAX_POSE_BLOCKS = 20_000
 #: At most this many cameras with free intrinsics (the kernel sums a point's border per camera).
@@ -99,7 +106,17 @@ class BandLayout:
         self.hcc_rows = np.setdiff1d(np.arange(len(C)), cols.extra_rows).astype(np.int64)
         self.elim_rows = er.astype(np.int64)
         self.seg = seg
+        # points by the first band position they see (the kernel's order: cache locality)
+        first = np.minimum.reduceat(np.where(self.pos[er] >= 0, self.pos[er], n_pose), seg[:-1]) if len(er) else np.zeros(0, int)
+        self.point_order = np.argsort(first, kind="stable").astype(np.int64)
         self.usable = True
+
+    def workspace(self) -> np.ndarray:
+        """The Schur kernel's per-thread sums (allocated once a round: fresh pages cost a page
+        fault each)."""
+        if getattr(self, "_work", None) is None:
+            self._work = np.empty(KERNEL_THREADS * _reduced.schur_workspace(self.n_pose, self.nb, self.bw))
+        return self._work
 
     def scatter(self, ab, B, Cm, r, c, v) -> None:
         """Add the entries S[r_k, c_k] += v_k (columns) of a symmetric contribution given with both
@@ -109,7 +126,7 @@ class BandLayout:
         m = (rb < n) & (cb < n) & (rb <= cb)
         if np.any(cb[m] - rb[m] > bw):
             raise RuntimeError("entry outside the band layout")
-        np.add.at(ab, (bw + rb[m] - cb[m]) * n + cb[m], v[m])
+        np.add.at(ab, cb[m] * (bw + 1) + bw + rb[m] - cb[m], v[m])
         m = (rb < n) & (cb >= n)
         np.add.at(B, rb[m] * nb + (cb[m] - n), v[m])
         m = (rb >= n) & (cb >= n)
@@ -155,7 +172,7 @@ class BandedSystem:
             k = Cx < cols.D
             np.add.at(g, layout.bpos[Cx[k]], gx[k])
         Cm2 = Cm.reshape(nb, nb)
-        self.diag = np.clip(np.r_[ab[bw * n:], np.diag(Cm2)], 1e-6, 1e32)  # band positions
+        self.diag = np.clip(np.r_[ab[bw::bw + 1], np.diag(Cm2)], 1e-6, 1e32)  # band positions
         H_o = ne.H_o
         if sp.issparse(H_o):
             Hc = sp.coo_matrix(H_o)
@@ -176,9 +193,8 @@ class BandedSystem:
         column order."""
         return self.diag[self.layout.bpos]
 
-    def solve(self, lam: float, diag_c=None, diag_x=None):
-        """The damped step (d_c (D,) in column order, d_x (Pe, 3)); raises LinAlgError when a
-        damped point block or the reduced system is not positive definite."""
+    def _reduced_system(self, lam: float, diag_c=None, diag_x=None):
+        """(ab, B, C, g, Hinv, u): the damped reduced system in band storage (module docstring)."""
         lay, ne = self.layout, self.ne
         n, nb, bw, wc = lay.n_pose, lay.nb, lay.bw, ne.cols.wc
         if diag_c is None:
@@ -189,17 +205,36 @@ class BandedSystem:
         dx_diag = ne.diag_x if diag_x is None else diag_x
         ab, B, Cm, g = self.ab0.copy(), self.B0.copy(), self.C0.copy(), self.g0.copy()
         if lam:
-            ab[bw * n:] += lam * d[:n]
+            ab[bw::bw + 1] += lam * d[:n]
             Cm[::nb + 1] += lam * d[n:]
         Pe = ne.Pe
         Hinv, u = np.empty(9 * Pe), np.empty(3 * Pe)
-        status = _reduced.schur(self.A, self.Jx, lay.elim_rows, lay.seg, self.Hxx, np.ascontiguousarray(dx_diag, float),
-                                float(lam), self.gx, lay.pos, lay.q, lay.nq, wc, n, nb, bw, 0, Pe, ab, B, Cm, g, Hinv, u)
+        status = _reduced.schur(self.A, self.Jx, lay.elim_rows, lay.seg, lay.point_order, self.Hxx, np.ascontiguousarray(dx_diag, float),
+                                float(lam), self.gx, lay.pos, lay.q, lay.nq, wc, n, nb, bw, KERNEL_THREADS, ab, B, Cm, g,
+                                Hinv, u, lay.workspace())
         if status == 1:
             raise np.linalg.LinAlgError("a damped point block is not positive definite")
         if status:
             raise RuntimeError(f"reduced-system kernel failed ({status})")
-        z = -banded_cholesky_solve(ab.reshape(bw + 1, n), B.reshape(n, nb), Cm.reshape(nb, nb), g)
+        return ab.reshape(n, bw + 1).T, B.reshape(n, nb), Cm.reshape(nb, nb), g, Hinv, u
+
+    def border_information(self) -> np.ndarray:
+        """The border's marginal information C - B^T A^-1 B (nb, nb) of the undamped reduced
+        system (the poses and points eliminated); raises LinAlgError when A is not positive
+        definite."""
+        ab, B, Cm = self._reduced_system(0.0)[:3]
+        if B.shape[1] == 0:
+            return np.zeros((0, 0))
+        X = banded_cholesky_solve(ab, np.zeros((ab.shape[1], 0)), np.zeros((0, 0)), B)
+        M = Cm - B.T @ X
+        return 0.5 * (M + M.T)
+
+    def solve(self, lam: float, diag_c=None, diag_x=None):
+        """The damped step (d_c (D,) in column order, d_x (Pe, 3)); raises LinAlgError when a
+        damped point block or the reduced system is not positive definite."""
+        lay, Pe, wc = self.layout, self.ne.Pe, self.ne.cols.wc
+        ab, B, Cm, g, Hinv, u = self._reduced_system(lam, diag_c, diag_x)
+        z = -banded_cholesky_solve(ab, B, Cm, g)
         dx = np.empty(3 * Pe)
         _reduced.back_substitute(self.A, self.Jx, lay.elim_rows, lay.seg, Hinv, u, lay.pos, lay.q, lay.nq, wc, z, dx)
         return z[lay.bpos], dx.reshape(Pe, 3)
@@ -211,7 +246,11 @@ def banded_cholesky_solve(ab: np.ndarray, B: np.ndarray, Cm: np.ndarray, b: np.n
     system is not positive definite or the solution is not finite."""
     n = ab.shape[1]
     try:
-        factor = scipy.linalg.cholesky_banded(ab, lower=False, check_finite=False)
+        if ab.shape[0] > PARALLEL_BAND:
+            with blas_threads(KERNEL_THREADS):
+                factor = scipy.linalg.cholesky_banded(ab, lower=False, check_finite=False)
+        else:
+            factor = scipy.linalg.cholesky_banded(ab, lower=False, check_finite=False)
     except np.linalg.LinAlgError as exc:
         raise np.linalg.LinAlgError(f"reduced system not positive definite: {exc}") from None
 

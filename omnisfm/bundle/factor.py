@@ -114,6 +114,11 @@ def pose3_from_cam_from_world(R_cam_from_world: np.ndarray, t_cam_from_world: np
     return gtsam.Pose3(gtsam.Rot3(R.T), -R.T @ t)
 
 
+def _pose3_row(pose: gtsam.Pose3) -> np.ndarray:
+    """A Pose3 as gtsam.utilities.extractPose3 gives it: (12,) rotation row-major, translation."""
+    return np.r_[pose.rotation().matrix().ravel(), np.asarray(pose.translation(), dtype=float)]
+
+
 def cam_from_world_from_pose3(pose: gtsam.Pose3) -> tuple[np.ndarray, np.ndarray]:
     """GTSAM Pose3 world_from_cam -> cam_from_world (R (3,3), t (3,))."""
     R_wc = pose.rotation().matrix()
@@ -198,7 +203,8 @@ class SphereObservationCache:
         self._single_cam = len(self._cam_groups) == 1
         # Poses as inserted by insert_initial, to read them back exactly (a Pose3 round trip changes
         # t by an ulp; read() returns the initial arrays for a pose that is still the initial one).
-        self._pose0 = {int(i): pose3_from_cam_from_world(self.R[i], self.t[i]).matrix() for i in self._free_images}
+        self._pose0 = np.array([_pose3_row(pose3_from_cam_from_world(self.R[i], self.t[i])) for i in self._free_images])
+        self._pose_keys = np.array([pose_key(i) for i in self._free_images], dtype=np.int64)
         # Factors: one per observed point.
         if self.M:
             first = np.r_[True, self.obs_point[1:] != self.obs_point[:-1]]
@@ -237,10 +243,18 @@ class SphereObservationCache:
         points = self.points.copy()
         for c in self._free_cams:
             params[c, self.layout.free_index[c]] = values.atVector(intrinsics_key(c))
-        for i in self._free_images:
-            pose = values.atPose3(pose_key(i))
-            if not np.array_equal(pose.matrix(), self._pose0[int(i)]):
-                R[i], t[i] = cam_from_world_from_pose3(pose)
+        if len(self._free_images):
+            # all Pose3 values at once (rows R_world_from_cam row-major, t), in key order: ours
+            # (pose_key, increasing with the image) unless other Pose3 variables are present
+            P = gtsam.utilities.extractPose3(values)
+            if P.shape[0] != len(self._free_images):
+                P = P[np.isin(np.array(gtsam.utilities.allPose3s(values).keys(), dtype=np.int64), self._pose_keys)]
+            moved = np.any(P != self._pose0, axis=1)
+            if moved.any():
+                R_wc = P[moved, :9].reshape(-1, 3, 3)
+                idx = self._free_images[moved]
+                R[idx] = np.transpose(R_wc, (0, 2, 1))
+                t[idx] = -np.einsum("nji,nj->ni", R_wc, P[moved, 9:])
         if len(self._free_points):
             # All Vector values with symbol character 'l', in key (= point index) order; only ours
             # when the count matches (a foreign 'l' variable would make it disagree).

@@ -43,8 +43,7 @@ class SchurStepper:
     def linearise(self, values, which=None) -> np.ndarray:
         cache = self.rnd.setup.cache
         cache.sync(values, with_jacobians=True)
-        self.ne = normal_equations(cache, self.cols, other_hessian(self.rnd.other, values, self.cols,
-                                                                   sparse=self.cols.sparse_reduced))
+        self.ne = normal_equations(cache, self.cols, other_hessian(self.rnd.other, values, self.cols))
         return _NOT_STATIONARY
 
     def step(self, values, lam, which=None):

@@ -163,11 +163,14 @@ class Columns:
         return vv
 
 
-def other_hessian(other: gtsam.NonlinearFactorGraph, values: gtsam.Values, cols: Columns, sparse: bool = False):
+def other_hessian(other: gtsam.NonlinearFactorGraph, values: gtsam.Values, cols: Columns,
+                  sparse: bool | None = None):
     """GTSAM's linearisation of the gauge and prior factors as (H (D, D), eta (D,), f) with the
     linearised cost 1/2 d^T H d - eta^T d + 1/2 f; sparse: H as a scipy.sparse CSR matrix (the
-    factors touch a few columns)."""
+    factors touch a few columns), by default when the reduced system is (Columns.sparse_reduced)."""
     D = cols.D
+    if sparse is None:
+        sparse = cols.sparse_reduced
     eta, f = np.zeros(D), 0.0
     if other.size() == 0:
         return (sp.csr_matrix((D, D)) if sparse else np.zeros((D, D))), eta, f

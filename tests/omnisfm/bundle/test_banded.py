@@ -173,3 +173,33 @@ def test_wide_bands_of_large_problems_are_declined(monkeypatch):
     ne = _linearisation(monkeypatch, _scene_problem(11), bundle.BundleOptions(free_intrinsics=("fx",)))
     lay = banded.BandLayout(ne.cols, ne.H_o, small_limit=0)
     assert not lay.usable and "wider than a third" in lay.reason
+
+
+def test_intrinsics_information_through_the_band_matches_the_general_path(monkeypatch):
+    # the determinability's marginal information of the free intrinsics (poses and points
+    # eliminated) from the band storage and from the general reduced system, on the shuffled
+    # corridor (seed 3) and with gauge points in the border (seed 13)
+    from omnisfm.bundle import adjust, determinability
+
+    compared = []
+    orig = determinability.intrinsics_marginal_information
+
+    def both(cache, cols, other):
+        band = orig(cache, cols, other)
+        lay = cols.solver_plans.get("layout")
+        assert isinstance(lay, banded.BandLayout) and lay.usable
+        lay.usable = False  # the general path
+        general = orig(cache, cols, other)
+        lay.usable = True
+        np.testing.assert_allclose(band[0], general[0], rtol=1e-8, atol=1e-9 * np.abs(general[0]).max())
+        np.testing.assert_allclose(band[1], general[1], rtol=1e-12)
+        assert band[2] == general[2]
+        compared.append(len(band[2]))
+        return band
+
+    for prob, opts in [(_corridor_problem(3, 100, shuffle=True), bundle.BundleOptions(free_intrinsics=("fx", "fy", "cx", "cy"))),
+                       (_scene_problem(13), bundle.BundleOptions(free_intrinsics=("xi", "fx", "fy"),
+                                                                 scale_gauge=ScaleGauge.POINT_DISTANCE, scale_points=(3, 40)))]:
+        monkeypatch.setattr(adjust, "intrinsics_marginal_information", both)
+        bundle.run(replace(opts, max_iterations=1, compute_covariances=False), prob)
+    assert compared == [4, 3]
