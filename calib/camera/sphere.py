@@ -56,7 +56,8 @@ def tilt_matrix(tilt_x: float, tilt_y: float) -> np.ndarray:
     return so3.rot_y(tilt_y) @ so3.rot_x(tilt_x)
 
 
-def _tilt_derivatives(tilt_x: float, tilt_y: float) -> tuple[np.ndarray, np.ndarray]:
+def tilt_derivatives(tilt_x: float, tilt_y: float) -> tuple[np.ndarray, np.ndarray]:
+    """d R_p / d tilt_x and d R_p / d tilt_y of `tilt_matrix`, (3, 3) each."""
     cx, sx, cy, sy = np.cos(tilt_x), np.sin(tilt_x), np.cos(tilt_y), np.sin(tilt_y)
     dRx = np.array([[0.0, 0, 0], [0, -sx, -cx], [0, cx, -sx]])
     dRy = np.array([[-sy, 0, cy], [0, 0.0, 0], [-cy, 0, -sy]])
@@ -187,7 +188,7 @@ def project_in_cam(params: np.ndarray, points_in_cam: np.ndarray, *, antipode: b
     J_int[:, 0, 5] = md[:, 1]
     J_int[:, 0, 6:10] = fx * J_dcoef[:, 0] + sk * J_dcoef[:, 1]
     J_int[:, 1, 6:10] = fy * J_dcoef[:, 1]
-    dRp_dx, dRp_dy = _tilt_derivatives(tx, ty)
+    dRp_dx, dRp_dy = tilt_derivatives(tx, ty)
     J_int[:, :, 10] = np.einsum("nij,nj->ni", J_pix_p, a @ dRp_dx.T)
     J_int[:, :, 11] = np.einsum("nij,nj->ni", J_pix_p, a @ dRp_dy.T)
     return Projection(pixels, valid, J_point, J_int)

@@ -15,7 +15,7 @@ schur.SPARSE_REDUCED_LIMIT columns) is held with a full band.
 
 `BandLayout` is the symbolic part of one round: the order, the band and where each observation
 row's columns go. `BandedSystem` is one linearisation: S and g assembled straight into band
-storage by omnisfm/bundle/_reduced.c (the camera side sum A_m^T A_m over the observation rows,
+storage by omnisfm/bundle/_kernels.c (the camera side sum A_m^T A_m over the observation rows,
 then per damping lambda the Schur complement of the points,
 S = H_cc + lambda D_c - sum_p W_p^T (H_pp + lambda D_p)^-1 W_p, Triggs et al. 2000, Sect. 6.1),
 never a scalar sparse matrix; the step of the points by back-substitution in the same kernels.
@@ -30,7 +30,7 @@ import scipy.linalg
 import scipy.sparse as sp
 
 from calib.optim.blas import blas_threads
-from omnisfm.bundle import _reduced
+from omnisfm.bundle import _kernels
 
 __all__ = ["BandLayout", "BandedSystem", "banded_cholesky_solve", "band_order"]
 
@@ -87,7 +87,7 @@ class BandLayout:
         blk = np.where(pc < D, pc // 6, -1)
         er = cols.elim_rows
         seg = np.r_[cols.elim_seg, len(er)].astype(np.int64)
-        pairs = np.frombuffer(_reduced.pose_pairs(np.ascontiguousarray(blk[er], dtype=np.int64), seg, n_blk),
+        pairs = np.frombuffer(_kernels.pose_pairs(np.ascontiguousarray(blk[er], dtype=np.int64), seg, n_blk),
                               dtype=np.int64).reshape(-1, 2)
         r, c = pairs[:, 0], pairs[:, 1]
         ro, co = _pose_pattern(H_other, n_pose)
@@ -115,7 +115,7 @@ class BandLayout:
         """The Schur kernel's per-thread sums (allocated once a round: fresh pages cost a page
         fault each)."""
         if getattr(self, "_work", None) is None:
-            self._work = np.empty(KERNEL_THREADS * _reduced.schur_workspace(self.n_pose, self.nb, self.bw))
+            self._work = np.empty(KERNEL_THREADS * _kernels.schur_workspace(self.n_pose, self.nb, self.bw))
         return self._work
 
     def scatter(self, ab, B, Cm, r, c, v) -> None:
@@ -155,7 +155,7 @@ class BandedSystem:
         ab, B, Cm, g = np.zeros((bw + 1) * n), np.zeros(n * nb), np.zeros(nb * nb), np.zeros(n + nb)
         self.A = np.ascontiguousarray(ne.A)
         self.rw = np.ascontiguousarray(ne.rw, dtype=float)
-        status = _reduced.camera_hessian(self.A, self.rw, layout.hcc_rows, layout.pos, layout.q, layout.nq, wc, n, nb,
+        status = _kernels.camera_hessian(self.A, self.rw, layout.hcc_rows, layout.pos, layout.q, layout.nq, wc, n, nb,
                                          bw, ab, B, Cm, g)
         if status:
             raise RuntimeError("observation outside the band layout")
@@ -209,7 +209,7 @@ class BandedSystem:
             Cm[::nb + 1] += lam * d[n:]
         Pe = ne.Pe
         Hinv, u = np.empty(9 * Pe), np.empty(3 * Pe)
-        status = _reduced.schur(self.A, self.Jx, lay.elim_rows, lay.seg, lay.point_order, self.Hxx, np.ascontiguousarray(dx_diag, float),
+        status = _kernels.schur(self.A, self.Jx, lay.elim_rows, lay.seg, lay.point_order, self.Hxx, np.ascontiguousarray(dx_diag, float),
                                 float(lam), self.gx, lay.pos, lay.q, lay.nq, wc, n, nb, bw, KERNEL_THREADS, ab, B, Cm, g,
                                 Hinv, u, lay.workspace())
         if status == 1:
@@ -236,7 +236,7 @@ class BandedSystem:
         ab, B, Cm, g, Hinv, u = self._reduced_system(lam, diag_c, diag_x)
         z = -banded_cholesky_solve(ab, B, Cm, g)
         dx = np.empty(3 * Pe)
-        _reduced.back_substitute(self.A, self.Jx, lay.elim_rows, lay.seg, Hinv, u, lay.pos, lay.q, lay.nq, wc, z, dx)
+        _kernels.back_substitute(self.A, self.Jx, lay.elim_rows, lay.seg, Hinv, u, lay.pos, lay.q, lay.nq, wc, z, dx)
         return z[lay.bpos], dx.reshape(Pe, 3)
 
 

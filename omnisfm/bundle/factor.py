@@ -72,9 +72,10 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from calib.camera.sphere import N_INTRINSICS, project_in_cam
+from calib.camera.sphere import N_INTRINSICS, tilt_derivatives, tilt_matrix
 from calib.optim import robust
 from calib.optim.robust import INVALID_RESIDUAL_PX, Loss
+from omnisfm.bundle import _kernels
 
 logger = logging.getLogger(__name__)
 
@@ -271,29 +272,19 @@ class SphereObservationCache:
         J_pose (M, 2, 6) (GTSAM right perturbation of world_from_cam), J_point (M, 2, 3)
         (world point) and J_intr_full (M, 2, 12), for every row whatever the layout (zero for rows
         that cannot be projected). Whitening: e (M,) = |res| / sigma, rho (M,), w (M,) IRLS weights."""
-        oi = self.obs_image
-        Ro = R[oi]
-        Xo = points[self.obs_point]
-        x_cam = np.einsum("mij,mj->mi", Ro, Xo) + t[oi]
-        if self._single_cam:
-            pr = project_in_cam(params[0], x_cam, with_jacobians=with_jacobians)
-            res = pr.pixels - self.obs_pixels
-            valid = pr.valid
-            d_point, J_intr = pr.d_point, pr.d_intrinsics
-        else:
-            res = np.empty((self.M, 2))
-            valid = np.empty(self.M, dtype=bool)
-            d_point = np.empty((self.M, 2, 3)) if with_jacobians else None
-            J_intr = np.zeros((self.M, 2, N_INTRINSICS)) if with_jacobians else None
-            for c, rows in enumerate(self._cam_groups):
-                if not len(rows):
-                    continue
-                pr = project_in_cam(params[c], x_cam[rows], with_jacobians=with_jacobians)
-                res[rows] = pr.pixels - self.obs_pixels[rows]
-                valid[rows] = pr.valid
-                if with_jacobians:
-                    d_point[rows] = pr.d_point
-                    J_intr[rows] = pr.d_intrinsics
+        M = self.M
+        params = np.ascontiguousarray(params, dtype=float)
+        R = np.ascontiguousarray(R, dtype=float)
+        res, valid, x_cam = np.empty((M, 2)), np.empty(M, dtype=bool), np.empty((M, 3))
+        shape = (M, 2) if with_jacobians else (0, 2)
+        J_pose, J_point, J_intr = np.empty(shape + (6,)), np.empty(shape + (3,)), np.empty(shape + (N_INTRINSICS,))
+        tilt = [(tilt_matrix(p[10], p[11]),) + tilt_derivatives(p[10], p[11]) for p in params]
+        Rp, dRx, dRy = (np.ascontiguousarray([m[k] for m in tilt]) for k in range(3))
+        # calib.camera.sphere.project_in_cam and the pose Jacobian, row by row in C
+        _kernels.project_observations(params, self.obs_camera, R, np.ascontiguousarray(t, dtype=float),
+                                      np.ascontiguousarray(points, dtype=float), self.obs_image, self.obs_point,
+                                      self.obs_pixels, Rp, dRx, dRy, with_jacobians, res, valid, x_cam, J_pose,
+                                      J_point, J_intr)
         bad = ~(valid & np.all(np.isfinite(res), axis=1))
         has_bad = bool(bad.any())
         if has_bad:
@@ -307,19 +298,10 @@ class SphereObservationCache:
         self.w = self.loss.weight(self.e)
         if with_jacobians:
             if has_bad:
-                d_point[bad] = 0.0
+                J_pose[bad] = 0.0
+                J_point[bad] = 0.0
                 J_intr[bad] = 0.0
-            # d_point @ [x]_x: row a of it is (a x x_cam).
-            J_pose = np.empty((self.M, 2, 6))
-            x0, x1, x2 = x_cam[:, None, 0], x_cam[:, None, 1], x_cam[:, None, 2]
-            a0, a1, a2 = d_point[:, :, 0], d_point[:, :, 1], d_point[:, :, 2]
-            J_pose[:, :, 0] = a1 * x2 - a2 * x1
-            J_pose[:, :, 1] = a2 * x0 - a0 * x2
-            J_pose[:, :, 2] = a0 * x1 - a1 * x0
-            np.negative(d_point, out=J_pose[:, :, 3:])
-            self.J_pose = J_pose
-            self.J_point = d_point @ Ro
-            self.J_intr_full = J_intr
+            self.J_pose, self.J_point, self.J_intr_full = J_pose, J_point, J_intr
         self._have_jac = with_jacobians
 
     def ensure(self, params, R, t, points, with_jacobians: bool) -> None:

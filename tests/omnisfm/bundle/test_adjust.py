@@ -16,6 +16,7 @@ from scipy.optimize import least_squares
 from calib.camera import so3
 from calib.camera.sphere import SphereCamera, project_in_cam
 from calib.io.calibration import IntrinsicsCovariance
+from calib.optim.robust import INVALID_RESIDUAL_PX
 from omnisfm.bundle import adjust as bundle
 from omnisfm.sim.scenes import observed_scene
 from omnisfm.bundle import graph, schur
@@ -623,3 +624,51 @@ def test_unprojectable_observations_are_left_out_with_a_warning():
     assert not res.used[k] and np.isnan(res.residuals[k]).all()
     assert res.used[k + 1:].all() and np.isfinite(res.residuals[k + 1:]).all()
     assert res.final_rms_px < 1.5
+
+
+def test_compiled_observation_kernel_equals_project_in_cam():
+    # seed 21: two cameras with distortion, skew and tilt, 400 observations of points all around
+    # (about half behind the image planes; 30 straight behind their camera, which camera 0 cannot
+    # project): the cache's residuals, validity
+    # and Jacobians (C kernel) against calib.camera.sphere.project_in_cam and the pose Jacobian's
+    # formula (rows (d x x_cam, -d), d = d pixel / d x_cam)
+    rng = np.random.default_rng(21)
+    cams = [SphereCamera(width=1000, height=1000, xi=0.9, fx=300.0, fy=305.0, cx=500.0, cy=490.0, skew=0.4,
+                         k1=-0.05, k2=0.01, p1=1e-3, p2=-2e-3, tilt_x=0.01, tilt_y=-0.02),
+            SphereCamera(width=800, height=800, xi=1.3, fx=250.0, fy=251.0, cx=400.0, cy=410.0, k1=0.02)]
+    n_img, n_pts, M = 4, 100, 400
+    R = np.array([so3.exp(rng.normal(0, 0.3, 3)) for _ in range(n_img)])
+    t = rng.normal(0, 0.5, (n_img, 3))
+    X = rng.normal(0, 4.0, (n_pts, 3))
+    oi, op = rng.integers(0, n_img, M), rng.integers(0, n_pts, M)
+    # 30 observations of points straight behind their camera (outside the field of view)
+    back = np.array([0.05, -0.02, -3.0])
+    X = np.vstack([X, [R[i].T @ (back - t[i]) for i in oi[:30]]])
+    op[:30] = n_pts + np.arange(30)
+    n_pts += 30
+    image_camera = np.array([0, 1, 0, 1])
+    uv = rng.uniform(0, 800, (M, 2))
+    layout = FactorLayout(free_image=np.ones(n_img, bool), free_point=np.ones(n_pts, bool),
+                          free_index=[np.arange(12), np.arange(12)])
+    params = np.array([c.params for c in cams])
+    cache = SphereObservationCache(layout, image_camera, params, R, t, X, oi, op, uv)
+    cache.evaluate(params, R, t, X, with_jacobians=True)
+    o = cache.obs_index
+    x_cam = np.einsum("mij,mj->mi", R[oi[o]], X[op[o]]) + t[oi[o]]
+    checked = invalid = 0
+    for c in range(2):
+        rows = np.flatnonzero(image_camera[oi[o]] == c)
+        pr = project_in_cam(params[c], x_cam[rows], with_jacobians=True)
+        ok = pr.valid
+        np.testing.assert_array_equal(cache.valid[rows], ok)
+        np.testing.assert_allclose(cache.res[rows][ok], (pr.pixels - uv[o][rows])[ok], rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(cache.J_intr_full[rows][ok], pr.d_intrinsics[ok], rtol=1e-10, atol=1e-9)
+        d = pr.d_point[ok]
+        np.testing.assert_allclose(cache.J_point[rows][ok], d @ R[oi[o][rows][ok]], rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(cache.J_pose[rows][ok][:, :, 3:], -d, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(cache.J_pose[rows][ok][:, :, :3], np.cross(d, x_cam[rows][ok][:, None, :]),
+                                   rtol=1e-10, atol=1e-9)
+        assert np.all(cache.J_pose[rows][~ok] == 0) and np.all(cache.res[rows][~ok] == INVALID_RESIDUAL_PX)
+        checked += ok.sum()
+        invalid += (~ok).sum()
+    assert checked > 150 and invalid >= 10  # those behind camera 0 (xi < 1); camera 1 (xi 1.3) sees all

@@ -9,7 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from omnisfm.bundle import _reduced, banded, optimise
+from omnisfm.bundle import _kernels, banded, optimise
 from omnisfm.bundle import adjust as bundle
 from omnisfm.bundle.problem import BundleProblem, ScaleGauge
 from omnisfm.bundle.rig import rig_constraints
@@ -145,7 +145,7 @@ def test_pose_pairs_are_the_distinct_covisible_pairs():
         seg.append(len(blk))
         v = [int(x) for x in b if x >= 0]
         truth |= {(min(i, j), max(i, j)) for i in v for j in v if i != j}
-    out = np.frombuffer(_reduced.pose_pairs(np.array(blk, np.int64), np.array(seg, np.int64), 12), np.int64)
+    out = np.frombuffer(_kernels.pose_pairs(np.array(blk, np.int64), np.array(seg, np.int64), 12), np.int64)
     assert set(map(tuple, out.reshape(-1, 2).tolist())) == truth and len(out) == 2 * len(truth)
 
 
@@ -157,13 +157,13 @@ def test_kernel_failures_are_reported(monkeypatch):
         bs.solve(1e-3)
     lay = bs.layout
     with pytest.raises(ValueError, match="expected"):  # a wrongly sized output
-        _reduced.camera_hessian(bs.A, bs.rw, lay.hcc_rows, lay.pos, lay.q, lay.nq, ne.cols.wc, lay.n_pose, lay.nb,
+        _kernels.camera_hessian(bs.A, bs.rw, lay.hcc_rows, lay.pos, lay.q, lay.nq, ne.cols.wc, lay.n_pose, lay.nb,
                                 lay.bw, np.zeros(3), np.zeros(lay.n_pose * lay.nb), np.zeros(lay.nb ** 2),
                                 np.zeros(lay.D))
     bad = lay.pos.copy()
     bad[0] = lay.n_pose  # a pose outside the system
     with pytest.raises(ValueError, match="outside the system"):
-        _reduced.camera_hessian(bs.A, bs.rw, lay.hcc_rows, bad, lay.q, lay.nq, ne.cols.wc, lay.n_pose, lay.nb,
+        _kernels.camera_hessian(bs.A, bs.rw, lay.hcc_rows, bad, lay.q, lay.nq, ne.cols.wc, lay.n_pose, lay.nb,
                                 lay.bw, np.zeros((lay.bw + 1) * lay.n_pose), np.zeros(lay.n_pose * lay.nb),
                                 np.zeros(lay.nb ** 2), np.zeros(lay.D))
 

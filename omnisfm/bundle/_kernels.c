@@ -1,4 +1,6 @@
-/* Compiled kernels of the reduced camera system in bordered band storage (omnisfm.bundle.banded).
+/* Compiled kernels of the bundle adjustment: the observation factors' residuals and Jacobians
+ * (omnisfm.bundle.factor, `project_observations`) and the reduced camera system in bordered band
+ * storage (omnisfm.bundle.banded).
  *
  * The reduced system S (D x D) of the bundle adjustment is held as
  *   ab (bw + 1, n_pose): the pose block in LAPACK's upper band storage, ab[bw + r - c][c] = S[r][c]
@@ -690,6 +692,153 @@ static PyObject *pose_pairs(PyObject *self, PyObject *args)
     return out;
 }
 
+/* project_observations(params, row_cam, R, t, X, obs_image, obs_point, obs_pixels, Rp, dRp_dx,
+ *                      dRp_dy, with_jac, res, valid, x_cam, J_pose, J_point, J_intr):
+ * the sphere model of calib.camera.sphere.project_in_cam for every observation row m (camera
+ * row_cam[m], image obs_image[m], point obs_point[m]): x_cam = R_i X_j + t_i (cam_from_world), s =
+ * x_cam / |x_cam|, p = R_p (s + xi e_z) (Puig et al. 2011, eq. 5 with the tilt of Sect. 3.3), m =
+ * p_xy / p_z, m' = distort(m) (eqs. 20-21), pixel = (fx m'_x + skew m'_y + cx, fy m'_y + cy);
+ * res = pixel - obs_pixels, valid where p_z > 1e-9 and 0 < |x_cam| < inf. with_jac: J_point
+ * (2 x 3) = d pixel / d X (world), J_pose (2 x 6) = d pixel / d (rotation, translation) of the
+ * right perturbation of world_from_cam (rows (d x x_cam, -d) for d = d pixel / d x_cam), J_intr
+ * (2 x 12) = d pixel / d params. Rp, dRp_dx, dRp_dy (n_cam, 3, 3): each camera's tilt matrix and
+ * its derivatives (calib.camera.sphere.tilt_matrix). Rows that are not valid may hold non-finite
+ * values. */
+MULTIVERSION static void project_rows(Py_ssize_t M, const double *params, const int64_t *row_cam, const double *R, const double *t,
+                         const double *X, const int64_t *oi, const int64_t *op, const double *uv, const double *Rp_all,
+                         const double *dX_all, const double *dY_all, int with_jac, double *res, uint8_t *valid,
+                         double *x_cam, double *J_pose, double *J_point, double *J_intr)
+{
+    for (Py_ssize_t m = 0; m < M; m++) {
+        const int64_t c = row_cam[m], i = oi[m], j = op[m];
+        const double *P = params + 12 * c, *Ri = R + 9 * i, *ti = t + 3 * i, *Xj = X + 3 * j;
+        const double *Rp = Rp_all + 9 * c;
+        const double xi = P[0], fx = P[1], fy = P[2], cx = P[3], cy = P[4], sk = P[5];
+        const double k1 = P[6], k2 = P[7], p1 = P[8], p2 = P[9];
+        double xc[3];
+        for (int r = 0; r < 3; r++)
+            xc[r] = Ri[3 * r] * Xj[0] + Ri[3 * r + 1] * Xj[1] + Ri[3 * r + 2] * Xj[2] + ti[r];
+        double norm = sqrt(xc[0] * xc[0] + xc[1] * xc[1] + xc[2] * xc[2]);
+        double s[3] = {xc[0] / norm, xc[1] / norm, xc[2] / norm};
+        double a[3] = {s[0], s[1], s[2] + xi};
+        double p[3];
+        for (int r = 0; r < 3; r++)
+            p[r] = Rp[3 * r] * a[0] + Rp[3 * r + 1] * a[1] + Rp[3 * r + 2] * a[2];
+        valid[m] = p[2] > 1e-9 && norm > 0 && isfinite(norm);
+        double inv_z = 1.0 / p[2];
+        double mx = p[0] * inv_z, my = p[1] * inv_z;
+        double r2 = mx * mx + my * my, radial = 1 + k1 * r2 + k2 * r2 * r2;
+        double xd = mx * radial + 2 * p1 * mx * my + p2 * (r2 + 2 * mx * mx);
+        double yd = my * radial + p1 * (r2 + 2 * my * my) + 2 * p2 * mx * my;
+        res[2 * m] = fx * xd + sk * yd + cx - uv[2 * m];
+        res[2 * m + 1] = fy * yd + cy - uv[2 * m + 1];
+        x_cam[3 * m] = xc[0], x_cam[3 * m + 1] = xc[1], x_cam[3 * m + 2] = xc[2];
+        if (!with_jac)
+            continue;
+        double drad = 2 * k1 + 4 * k2 * r2;
+        double J00 = radial + mx * drad * mx + 2 * p1 * my + 6 * p2 * mx;
+        double J01 = mx * drad * my + 2 * p1 * mx + 2 * p2 * my;
+        double J10 = my * drad * mx + 2 * p1 * mx + 2 * p2 * my;
+        double J11 = radial + my * drad * my + 6 * p1 * my + 2 * p2 * mx;
+        double Jm[2][2] = {{fx * J00 + sk * J10, fx * J01 + sk * J11}, {fy * J10, fy * J11}};
+        double Jp[2][3], Ja[2][3], Jx[2][3];
+        for (int r = 0; r < 2; r++) {
+            Jp[r][0] = Jm[r][0] * inv_z;
+            Jp[r][1] = Jm[r][1] * inv_z;
+            Jp[r][2] = -(Jm[r][0] * mx + Jm[r][1] * my) * inv_z;
+            for (int k = 0; k < 3; k++)
+                Ja[r][k] = Jp[r][0] * Rp[k] + Jp[r][1] * Rp[3 + k] + Jp[r][2] * Rp[6 + k];
+            double js = Ja[r][0] * s[0] + Ja[r][1] * s[1] + Ja[r][2] * s[2];
+            for (int k = 0; k < 3; k++)
+                Jx[r][k] = (Ja[r][k] - js * s[k]) / norm;
+        }
+        double *jp = J_pose + 12 * m, *jx = J_point + 6 * m, *ji = J_intr + 24 * m;
+        for (int r = 0; r < 2; r++) {
+            const double *d = Jx[r];
+            jp[6 * r + 0] = d[1] * xc[2] - d[2] * xc[1];
+            jp[6 * r + 1] = d[2] * xc[0] - d[0] * xc[2];
+            jp[6 * r + 2] = d[0] * xc[1] - d[1] * xc[0];
+            jp[6 * r + 3] = -d[0], jp[6 * r + 4] = -d[1], jp[6 * r + 5] = -d[2];
+            for (int k = 0; k < 3; k++)
+                jx[3 * r + k] = d[0] * Ri[k] + d[1] * Ri[3 + k] + d[2] * Ri[6 + k];
+        }
+        double x2y = 2 * mx * my;
+        double Jd[2][4] = {{mx * r2, mx * r2 * r2, x2y, r2 + 2 * mx * mx}, {my * r2, my * r2 * r2, r2 + 2 * my * my, x2y}};
+        const double *dX = dX_all + 9 * c, *dY = dY_all + 9 * c;
+        double ax[3], ay[3];
+        for (int r = 0; r < 3; r++) {
+            ax[r] = dX[3 * r] * a[0] + dX[3 * r + 1] * a[1] + dX[3 * r + 2] * a[2];
+            ay[r] = dY[3 * r] * a[0] + dY[3 * r + 1] * a[1] + dY[3 * r + 2] * a[2];
+        }
+        for (int r = 0; r < 2; r++) {
+            double *row = ji + 12 * r;
+            row[0] = Ja[r][2];
+            row[1] = r == 0 ? xd : 0.0;
+            row[2] = r == 1 ? yd : 0.0;
+            row[3] = r == 0 ? 1.0 : 0.0;
+            row[4] = r == 1 ? 1.0 : 0.0;
+            row[5] = r == 0 ? yd : 0.0;
+            for (int k = 0; k < 4; k++)
+                row[6 + k] = r == 0 ? fx * Jd[0][k] + sk * Jd[1][k] : fy * Jd[1][k];
+            row[10] = Jp[r][0] * ax[0] + Jp[r][1] * ax[1] + Jp[r][2] * ax[2];
+            row[11] = Jp[r][0] * ay[0] + Jp[r][1] * ay[1] + Jp[r][2] * ay[2];
+        }
+    }
+}
+
+static PyObject *project_observations(PyObject *self, PyObject *args)
+{
+    PyObject *oP, *oc, *oR, *ot, *oX, *oi, *op, *ouv, *oRp, *odx, *ody, *ores, *ov, *oxc, *oJp, *oJx, *oJi;
+    int with_jac;
+    Bufs b = {.n = 0};
+    if (!PyArg_ParseTuple(args, "OOOOOOOOOOOpOOOOOO", &oP, &oc, &oR, &ot, &oX, &oi, &op, &ouv, &oRp, &odx, &ody,
+                          &with_jac, &ores, &ov, &oxc, &oJp, &oJx, &oJi))
+        return NULL;
+    Py_ssize_t n[4]; /* cameras, images, points, rows */
+    PyObject *sized[4] = {oP, oR, oX, oc};
+    Py_ssize_t per[4] = {12 * 8, 9 * 8, 3 * 8, 8};
+    for (int k = 0; k < 4; k++) {
+        Py_buffer probe;
+        if (PyObject_GetBuffer(sized[k], &probe, PyBUF_C_CONTIGUOUS) < 0)
+            return NULL;
+        n[k] = probe.len / per[k];
+        PyBuffer_Release(&probe);
+    }
+    Py_ssize_t nc = n[0], ni = n[1], np_ = n[2], M = n[3];
+    const double *P = buf(&b, oP, nc * 12, 8, 0, "params");
+    const int64_t *cam = P ? buf(&b, oc, M, 8, 0, "row_cam") : NULL;
+    const double *R = cam ? buf(&b, oR, ni * 9, 8, 0, "R") : NULL;
+    const double *t = R ? buf(&b, ot, ni * 3, 8, 0, "t") : NULL;
+    const double *X = t ? buf(&b, oX, np_ * 3, 8, 0, "X") : NULL;
+    const int64_t *oim = X ? buf(&b, oi, M, 8, 0, "obs_image") : NULL;
+    const int64_t *opt = oim ? buf(&b, op, M, 8, 0, "obs_point") : NULL;
+    const double *uv = opt ? buf(&b, ouv, M * 2, 8, 0, "obs_pixels") : NULL;
+    const double *Rp = uv ? buf(&b, oRp, nc * 9, 8, 0, "Rp") : NULL;
+    const double *dX = Rp ? buf(&b, odx, nc * 9, 8, 0, "dRp_dx") : NULL;
+    const double *dY = dX ? buf(&b, ody, nc * 9, 8, 0, "dRp_dy") : NULL;
+    double *res = dY ? buf(&b, ores, M * 2, 8, 1, "res") : NULL;
+    uint8_t *valid = res ? buf(&b, ov, M, 1, 1, "valid") : NULL;
+    double *xc = valid ? buf(&b, oxc, M * 3, 8, 1, "x_cam") : NULL;
+    double *Jp = xc ? buf(&b, oJp, with_jac ? M * 12 : 0, 8, 1, "J_pose") : NULL;
+    double *Jx = (xc && (Jp || !with_jac)) ? buf(&b, oJx, with_jac ? M * 6 : 0, 8, 1, "J_point") : NULL;
+    double *Ji = (xc && (Jx || !with_jac)) ? buf(&b, oJi, with_jac ? M * 24 : 0, 8, 1, "J_intr") : NULL;
+    if (!xc || PyErr_Occurred()) {
+        release(&b);
+        return NULL;
+    }
+    for (Py_ssize_t m = 0; m < M; m++)
+        if (cam[m] < 0 || cam[m] >= nc || oim[m] < 0 || oim[m] >= ni || opt[m] < 0 || opt[m] >= np_) {
+            release(&b);
+            PyErr_Format(PyExc_ValueError, "project_observations: row %zd refers to a missing camera, image or point", m);
+            return NULL;
+        }
+    Py_BEGIN_ALLOW_THREADS
+    project_rows(M, P, cam, R, t, X, oim, opt, uv, Rp, dX, dY, with_jac, res, valid, xc, Jp, Jx, Ji);
+    Py_END_ALLOW_THREADS
+    release(&b);
+    Py_RETURN_NONE;
+}
+
 static PyObject *schur_workspace(PyObject *self, PyObject *args)
 {
     Py_ssize_t n_pose, nb, bw;
@@ -699,6 +848,7 @@ static PyObject *schur_workspace(PyObject *self, PyObject *args)
 }
 
 static PyMethodDef methods[] = {
+    {"project_observations", project_observations, METH_VARARGS, "Residuals and Jacobians of the observation rows."},
     {"schur_workspace", schur_workspace, METH_VARARGS, "Items of one thread's workspace of schur(n_pose, nb, bw)."},
     {"camera_hessian", camera_hessian, METH_VARARGS, "S += A^T A, g += A^T r over observation rows (band storage)."},
     {"schur", schur, METH_VARARGS, "S -= W^T Hxx^-1 W, g -= W^T Hxx^-1 gx for a range of points (band storage)."},
@@ -706,8 +856,8 @@ static PyMethodDef methods[] = {
     {"pose_pairs", pose_pairs, METH_VARARGS, "Distinct pose-block pairs that share an eliminated point."},
     {NULL, NULL, 0, NULL}};
 
-static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_reduced",
-                                    "Compiled kernels of the reduced camera system (omnisfm.bundle.banded).", -1,
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_kernels",
+                                    "Compiled kernels of the bundle adjustment (omnisfm.bundle.factor, omnisfm.bundle.banded).", -1,
                                     methods};
 
-PyMODINIT_FUNC PyInit__reduced(void) { return PyModule_Create(&module); }
+PyMODINIT_FUNC PyInit__kernels(void) { return PyModule_Create(&module); }
