@@ -839,6 +839,67 @@ static PyObject *project_observations(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
+/* point_blocks(Jx, rw, seg, Hxx, gx): per eliminated point p the 3x3 information and gradient of
+ * its rows seg[p] .. seg[p + 1] - 1: Hxx_p = sum_a Jx_a^T Jx_a, gx_p = sum_a Jx_a^T rw_a (Jx (Me, 2,
+ * 3) and rw (Me, 2) in the segments' row order). */
+static PyObject *point_blocks(PyObject *self, PyObject *args)
+{
+    PyObject *oJ, *orw, *oseg, *oH, *og;
+    Bufs b = {.n = 0};
+    if (!PyArg_ParseTuple(args, "OOOOO", &oJ, &orw, &oseg, &oH, &og))
+        return NULL;
+    Py_buffer probe;
+    if (PyObject_GetBuffer(oseg, &probe, PyBUF_C_CONTIGUOUS) < 0)
+        return NULL;
+    Py_ssize_t Pe = probe.len / 8 - 1;
+    PyBuffer_Release(&probe);
+    if (PyObject_GetBuffer(orw, &probe, PyBUF_C_CONTIGUOUS) < 0)
+        return NULL;
+    Py_ssize_t Me = probe.len / 16;
+    PyBuffer_Release(&probe);
+    if (Pe < 0) {
+        PyErr_SetString(PyExc_ValueError, "point_blocks: no segments");
+        return NULL;
+    }
+    const double *J = buf(&b, oJ, Me * 6, 8, 0, "Jx");
+    const double *rw = J ? buf(&b, orw, Me * 2, 8, 0, "rw") : NULL;
+    const int64_t *seg = rw ? buf(&b, oseg, Pe + 1, 8, 0, "seg") : NULL;
+    double *H = seg ? buf(&b, oH, Pe * 9, 8, 1, "Hxx") : NULL;
+    double *g = H ? buf(&b, og, Pe * 3, 8, 1, "gx") : NULL;
+    if (!g) {
+        release(&b);
+        return NULL;
+    }
+    if (seg[0] != 0 || seg[Pe] != Me) {
+        release(&b);
+        PyErr_SetString(PyExc_ValueError, "point_blocks: segments do not cover the rows");
+        return NULL;
+    }
+    for (Py_ssize_t p = 0; p < Pe; p++)
+        if (seg[p + 1] < seg[p]) {
+            release(&b);
+            PyErr_SetString(PyExc_ValueError, "point_blocks: segments not increasing");
+            return NULL;
+        }
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t p = 0; p < Pe; p++) {
+        double h[9] = {0}, gg[3] = {0};
+        for (int64_t t = seg[p]; t < seg[p + 1]; t++) {
+            const double *j0 = J + 6 * t, *j1 = j0 + 3, r0 = rw[2 * t], r1 = rw[2 * t + 1];
+            for (int i = 0; i < 3; i++) {
+                for (int k = 0; k < 3; k++)
+                    h[3 * i + k] += j0[i] * j0[k] + j1[i] * j1[k];
+                gg[i] += j0[i] * r0 + j1[i] * r1;
+            }
+        }
+        memcpy(H + 9 * p, h, sizeof h);
+        memcpy(g + 3 * p, gg, sizeof gg);
+    }
+    Py_END_ALLOW_THREADS
+    release(&b);
+    Py_RETURN_NONE;
+}
+
 static PyObject *schur_workspace(PyObject *self, PyObject *args)
 {
     Py_ssize_t n_pose, nb, bw;
@@ -848,6 +909,7 @@ static PyObject *schur_workspace(PyObject *self, PyObject *args)
 }
 
 static PyMethodDef methods[] = {
+    {"point_blocks", point_blocks, METH_VARARGS, "Per point the 3x3 information and gradient of its rows."},
     {"project_observations", project_observations, METH_VARARGS, "Residuals and Jacobians of the observation rows."},
     {"schur_workspace", schur_workspace, METH_VARARGS, "Items of one thread's workspace of schur(n_pose, nb, bw)."},
     {"camera_hessian", camera_hessian, METH_VARARGS, "S += A^T A, g += A^T r over observation rows (band storage)."},

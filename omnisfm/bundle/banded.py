@@ -86,7 +86,7 @@ class BandLayout:
         pc = C[:, 0]
         blk = np.where(pc < D, pc // 6, -1)
         er = cols.elim_rows
-        seg = np.r_[cols.elim_seg, len(er)].astype(np.int64)
+        seg = cols.elim_bounds
         pairs = np.frombuffer(_kernels.pose_pairs(np.ascontiguousarray(blk[er], dtype=np.int64), seg, n_blk),
                               dtype=np.int64).reshape(-1, 2)
         r, c = pairs[:, 0], pairs[:, 1]

@@ -47,15 +47,13 @@ class SchurStepper:
         return _NOT_STATIONARY
 
     def step(self, values, lam, which=None):
-        ne = self.ne
+        ne, lam = self.ne, float(lam[0])
+        damping = () if self.diagonal else (np.ones(self.cols.D), np.ones((ne.Pe, 3)))
         try:
-            if self.diagonal:
-                dc, dx = ne.solve(float(lam[0]))
-            else:
-                dc, dx = ne.solve(float(lam[0]), np.ones(self.cols.D), np.ones((ne.Pe, 3)))
+            dc, dx = ne.solve(lam, *damping)
         except (RuntimeError, np.linalg.LinAlgError):
             return values, np.array([np.nan])
-        return values.retract(self.cols.vector_values(dc, dx)), np.array([ne.L0 - ne.model(dc, dx)])
+        return values.retract(self.cols.vector_values(dc, dx)), np.array([ne.predicted_decrease(lam, dc, dx, *damping)])
 
     def cost(self, values, which=None) -> np.ndarray:
         # with the Jacobians: most candidates are accepted, and linearise() then finds them

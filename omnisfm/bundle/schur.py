@@ -34,6 +34,7 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
 
+from omnisfm.bundle import _kernels
 from omnisfm.bundle.banded import BandedSystem, BandLayout, banded_cholesky_solve
 from omnisfm.bundle.factor import FactorLayout, SphereObservationCache, intrinsics_key, point_key, pose_key
 
@@ -142,6 +143,7 @@ class Columns:
         self.all_rows_elim = len(self.elim_rows) == cache.M
         ept = self.elim_pt
         self.elim_seg = np.flatnonzero(np.r_[True, ept[1:] != ept[:-1]]) if len(ept) else np.zeros(0, int)
+        self.elim_bounds = np.r_[self.elim_seg, len(ept)].astype(np.int64)  # the points' row segments
         if len(self.elim_seg) != len(self.elim_points):
             raise ValueError("every free point needs an observation")
         Ce = C[self.elim_rows]
@@ -225,7 +227,7 @@ class NormalEquations:
                 idx = cols.free_index[c]
                 if len(idx):
                     if len(rows) == M:
-                        A[:, :, 6:6 + len(idx)] = cache.J_intr_full[:, :, idx] * s[:, None, None]
+                        np.multiply(cache.J_intr_full[:, :, idx], s[:, None, None], out=A[:, :, 6:6 + len(idx)])
                     else:
                         A[rows, :, 6:6 + len(idx)] = cache.J_intr_full[rows][:, :, idx] * s[rows, None, None]
         self.A = A
@@ -240,13 +242,8 @@ class NormalEquations:
         Jx = cache.J_point[er] * s[er, None, None] if not cols.all_rows_elim else cache.J_point * s[:, None, None]
         self.Jx = Jx
         rwe = rw[er] if not cols.all_rows_elim else rw
-        J0, J1 = Jx[:, 0], Jx[:, 1]
-        seg = cols.elim_seg
-        if Pe:
-            self.Hxx = np.add.reduceat(J0[:, :, None] * J0[:, None, :] + J1[:, :, None] * J1[:, None, :], seg, axis=0)
-            self.gx = np.add.reduceat(J0 * rwe[:, 0:1] + J1 * rwe[:, 1:2], seg, axis=0)
-        else:
-            self.Hxx, self.gx = np.zeros((0, 3, 3)), np.zeros((0, 3))
+        self.Hxx, self.gx = np.empty((Pe, 3, 3)), np.empty((Pe, 3))
+        _kernels.point_blocks(Jx, np.ascontiguousarray(rwe, dtype=float), cols.elim_bounds, self.Hxx, self.gx)
         self.diag_x = np.clip(np.diagonal(self.Hxx, axis1=1, axis2=2), 1e-6, 1e32)
         self.L0 = 0.5 * float(np.sum(rw * rw)) + 0.5 * self.f_o
         self._assembled = False
@@ -414,6 +411,19 @@ class NormalEquations:
             dc = -scipy.linalg.cho_solve(scipy.linalg.cho_factor(S, check_finite=True), rhs)
         dx = -(u + (V @ dc).reshape(self.Pe, 3))
         return dc, dx
+
+    def predicted_decrease(self, lam: float, dc: np.ndarray, dx: np.ndarray, diag_c=None, diag_x=None) -> float:
+        """L(0) - L(d) of the step d = (dc, dx) that `solve` returned for (lam, diag_c, diag_x). On
+        the band path from the damped normal equations (H + lam D) d = -g: L(0) - L(d) =
+        1/2 (lam d^T D d - g^T d) (Madsen et al. 2004, eq. 3.9); else row by row (`model`)."""
+        if self._banded is None:
+            return self.L0 - self.model(dc, dx)
+        bs = self._banded
+        Dc = bs.diag_columns() if diag_c is None else diag_c
+        Dx = self.diag_x if diag_x is None else diag_x
+        gc = bs.g0[bs.layout.bpos]
+        quad = float(dc @ (Dc * dc)) + float(np.sum(dx * Dx * dx))
+        return 0.5 * (lam * quad - float(gc @ dc) - float(np.sum(self.gx * dx)))
 
     def model(self, dc: np.ndarray, dx: np.ndarray) -> float:
         """The linearised cost L(d) (L(0) = self.L0), evaluated row by row."""

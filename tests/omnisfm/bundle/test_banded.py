@@ -54,6 +54,10 @@ def _check(ne, unit_damping=False):
         allowed = max(1e-9, 1e-14 * np.linalg.cond(S))
         assert np.linalg.norm(dc - dc0) <= allowed * np.linalg.norm(dc0)
         assert np.linalg.norm(dx - dx0) <= allowed * np.linalg.norm(dx0)
+        # the predicted decrease from the normal equations against the linearised cost row by row
+        by_rows = ne.L0 - ne.model(dc, dx)
+        assert by_rows > 0
+        assert abs(ne.predicted_decrease(lam, dc, dx, *args) - by_rows) <= 1e-9 * ne.L0 + 1e-9 * by_rows
     ne._assemble()  # the general path's damping diagonal
     np.testing.assert_allclose(bs.diag_columns(), ne._diag_c, rtol=1e-12)
     return bs
