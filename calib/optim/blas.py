@@ -7,38 +7,29 @@ up once (threadpoolctl).
 """
 from __future__ import annotations
 
-import contextlib
 import functools
 
-__all__ = ["single_threaded_blas", "blas_threads"]
+__all__ = ["single_threaded_blas"]
 
 _blas = None
-
-
-@contextlib.contextmanager
-def blas_threads(n: int):
-    """Context: run the enclosed code with n BLAS threads, the previous counts restored after
-    (e.g. a large factorisation inside a function wrapped by single_threaded_blas)."""
-    global _blas
-    if _blas is None:
-        from threadpoolctl import ThreadpoolController
-
-        _blas = ThreadpoolController().select(user_api="blas").lib_controllers
-    before = [lib.get_num_threads() for lib in _blas]
-    for lib in _blas:
-        lib.set_num_threads(n)
-    try:
-        yield
-    finally:
-        for lib, k in zip(_blas, before):
-            lib.set_num_threads(k)
 
 
 def single_threaded_blas(func):
     """Decorator: run func with one BLAS thread (module docstring)."""
     @functools.wraps(func)
     def wrapper(*args, **kwargs):
-        with blas_threads(1):
+        global _blas
+        if _blas is None:
+            from threadpoolctl import ThreadpoolController
+
+            _blas = ThreadpoolController().select(user_api="blas").lib_controllers
+        before = [lib.get_num_threads() for lib in _blas]
+        for lib in _blas:
+            lib.set_num_threads(1)
+        try:
             return func(*args, **kwargs)
+        finally:
+            for lib, n in zip(_blas, before):
+                lib.set_num_threads(n)
 
     return wrapper

@@ -193,35 +193,29 @@ typedef struct {
     double U[3 * 64]; /* sum of G_a's border columns (3 x n) */
 } BorderBlock;
 
-/* One thread's share of `schur`: points p0 <= p < p1, the sums G^T Hinv G and G^T u accumulated
- * (added, not subtracted) into its own buffers: `blocks` the pose-pose 6x6 blocks of block row I
- * and block offset d = J - I (0 <= d <= nbw) at (I (nbw + 1) + d) 36, row-major, contiguous (the
- * band storage's rows are n_pose apart, a block of it touches 36 cache lines) and padded to 6 x 8
- * (two 4-wide vectors a row); Bt, Ct, gt. */
+/* One thread's share of `schur`: every point, but only the entries of the pose block rows
+ * [r0, r1) (band positions; the threads' row ranges are disjoint, so are the entries they
+ * write): S -= G^T Hinv G and g -= G^T u straight into the band (column-major: the six entries of
+ * a block column are contiguous), B's rows; the border block C, the border of g and the points'
+ * Hinv, u are written by the thread with `border` set. */
 typedef struct {
     const double *A, *Jx, *Hxx, *dx, *gx;
     const int64_t *rows, *seg, *pos, *q, *nq, *order;
     double lam;
-    int64_t wc, n_pose, nb, nbw, Lmax, p0, p1; /* the points order[p0 .. p1 - 1] */
-    double *blocks, *Bt, *Ct, *gt, *Hinv, *u;
+    int64_t wc, n_pose, nb, bw, Lmax, Pe, r0, r1;
+    int border;
+    double *ab, *B, *C, *g, *Hinv, *u;
     int status;
-    Py_ssize_t size; /* of the thread's part of the workspace: blocks, Bt, Ct, gt */
 } SchurWork;
-
-/* items of one thread's workspace of `schur` */
-static Py_ssize_t workspace_size(Py_ssize_t n_pose, Py_ssize_t nb, Py_ssize_t bw)
-{
-    return (n_pose / 6) * ((bw + 1) / 6) * 48 + n_pose * nb + nb * nb + n_pose + nb;
-}
 
 MULTIVERSION static void *schur_work(void *arg)
 {
     SchurWork *w = arg;
-    memset(w->blocks, 0, sizeof(double) * (size_t)w->size);
-    const int64_t wc = w->wc, n_pose = w->n_pose, nb = w->nb, nbw = w->nbw;
+    const int64_t wc = w->wc, n_pose = w->n_pose, nb = w->nb, bw = w->bw, r0 = w->r0, r1 = w->r1;
     const int64_t *rows = w->rows, *seg = w->seg, *pos = w->pos, *q = w->q, *nq = w->nq;
+    double *ab = w->ab, *g = w->g;
     size_t Lm = (size_t)(w->Lmax > 0 ? w->Lmax : 1);
-    double *G = malloc(sizeof(double) * Lm * (3 * wc * 2 + 18 + 24));
+    double *G = malloc(sizeof(double) * Lm * 3 * wc * 2);
     BorderBlock *bb = malloc(sizeof(BorderBlock) * MAX_BORDER_BLOCKS);
     if (!G || !bb) {
         free(G), free(bb);
@@ -229,11 +223,17 @@ MULTIVERSION static void *schur_work(void *arg)
         return NULL;
     }
     double *Y = G + Lm * 3 * wc;
-    double *GP = Y + Lm * 3 * wc; /* per observation its pose part of G transposed, 6 x 3 */
-    double *YP = GP + Lm * 18;    /* and of Y, 3 x 8 (columns 6, 7 zero) */
-    for (int64_t pi = w->p0; pi < w->p1; pi++) {
+    for (int64_t pi = 0; pi < w->Pe; pi++) {
         int64_t p = w->order[pi];
-        double *Hi = w->Hinv + 9 * p, *up = w->u + 3 * p;
+        int64_t L = seg[p + 1] - seg[p];
+        int mine = w->border;
+        for (int64_t a = 0; a < L && !mine; a++) {
+            int64_t pa = pos[rows[seg[p] + a]];
+            mine = pa >= r0 && pa < r1;
+        }
+        if (!mine)
+            continue;
+        double Hi[9], up[3];
         if (inverse3(w->Hxx + 9 * p, w->dx + 3 * p, w->lam, Hi)) {
             w->status = 1;
             break;
@@ -241,7 +241,10 @@ MULTIVERSION static void *schur_work(void *arg)
         const double *gp = w->gx + 3 * p;
         for (int i = 0; i < 3; i++)
             up[i] = Hi[3 * i] * gp[0] + Hi[3 * i + 1] * gp[1] + Hi[3 * i + 2] * gp[2];
-        int64_t L = seg[p + 1] - seg[p];
+        if (w->border) {
+            memcpy(w->Hinv + 9 * p, Hi, sizeof Hi);
+            memcpy(w->u + 3 * p, up, sizeof up);
+        }
         int nbb = 0;
         /* G_a, Y_a = Hinv G_a, the right-hand side, the border sums */
         for (int64_t a = 0; a < L; a++) {
@@ -254,21 +257,14 @@ MULTIVERSION static void *schur_work(void *arg)
             for (int i = 0; i < 3; i++)
                 for (int k = 0; k < wc; k++)
                     Ya[i * wc + k] = Hi[3 * i] * Ga[k] + Hi[3 * i + 1] * Ga[wc + k] + Hi[3 * i + 2] * Ga[2 * wc + k];
-            for (int i = 0; i < 6; i++)
-                for (int k = 0; k < 3; k++)
-                    GP[a * 18 + 3 * i + k] = Ga[k * wc + i];
-            for (int k = 0; k < 3; k++) {
-                for (int j = 0; j < 6; j++)
-                    YP[a * 24 + 8 * k + j] = Ya[k * wc + j];
-                YP[a * 24 + 8 * k + 6] = YP[a * 24 + 8 * k + 7] = 0.0;
-            }
-            if (pos[m] >= 0)
+            if (pos[m] >= r0 && pos[m] < r1)
                 for (int k = 0; k < 6; k++)
-                    w->gt[pos[m] + k] += Ga[k] * up[0] + Ga[wc + k] * up[1] + Ga[2 * wc + k] * up[2];
+                    g[pos[m] + k] -= Ga[k] * up[0] + Ga[wc + k] * up[1] + Ga[2 * wc + k] * up[2];
             if (q[m] >= 0 && nq[m] > 0) {
                 int64_t n = nq[m] < wc - 6 ? nq[m] : wc - 6;
-                for (int k = 0; k < n; k++)
-                    w->gt[q[m] + k] += Ga[6 + k] * up[0] + Ga[wc + 6 + k] * up[1] + Ga[2 * wc + 6 + k] * up[2];
+                if (w->border)
+                    for (int k = 0; k < n; k++)
+                        g[q[m] + k] -= Ga[6 + k] * up[0] + Ga[wc + 6 + k] * up[1] + Ga[2 * wc + 6 + k] * up[2];
                 int j;
                 for (j = 0; j < nbb; j++)
                     if (bb[j].q == q[m])
@@ -292,30 +288,29 @@ MULTIVERSION static void *schur_work(void *arg)
         }
         if (w->status)
             break;
-        /* pose-pose blocks: the ordered pairs with pos_a <= pos_b (on a diagonal block both
-         * (a, b) and (b, a) count: the block sum is symmetric, its upper triangle is used) */
+        /* pose-pose blocks (pa, pb), pa <= pb, pa in this thread's rows: column pb + j of the band
+         * holds the rows pa .. pa + 5 contiguously; on a diagonal block (the pairs (a, b) and
+         * (b, a) both count) its upper triangle only */
         for (int64_t a = 0; a < L; a++) {
             int64_t ma = rows[seg[p] + a], pa = pos[ma];
-            if (pa < 0)
+            if (pa < r0 || pa >= r1)
                 continue;
-            const double *Ga = G + a * 3 * wc, *restrict gpa = GP + a * 18;
-            double *brow = w->blocks + (pa / 6) * (nbw + 1) * 48;
+            const double *restrict Ga = G + a * 3 * wc;
             for (int64_t c = 0; c < L; c++) {
                 int64_t pb = pos[rows[seg[p] + c]];
                 if (pb < pa)
                     continue;
-                int64_t d = (pb - pa) / 6;
-                if (d > nbw) {
+                if (pb - pa + 5 > bw && pb != pa) {
                     w->status = 2;
                     continue;
                 }
-                const double *restrict y = YP + c * 24;
-                double *restrict blk = brow + d * 48;
-                for (int i = 0; i < 6; i++) {
-                    const double g0 = gpa[3 * i], g1 = gpa[3 * i + 1], g2 = gpa[3 * i + 2];
-                    double *restrict row = blk + 8 * i;
-                    for (int j = 0; j < 8; j++)
-                        row[j] += g0 * y[j] + g1 * y[8 + j] + g2 * y[16 + j];
+                const double *restrict Yb = Y + c * 3 * wc;
+                for (int j = 0; j < 6; j++) {
+                    const double y0 = Yb[j], y1 = Yb[wc + j], y2 = Yb[2 * wc + j];
+                    double *restrict col = ab + (pb + j) * (bw + 1) + bw - (pb + j) + pa; /* rows pa .. */
+                    int imax = pb == pa ? j + 1 : 6;
+                    for (int i = 0; i < imax; i++)
+                        col[i] -= Ga[i] * y0 + Ga[wc + i] * y1 + Ga[2 * wc + i] * y2;
                 }
             }
             /* pose-border: G_a(pose)^T T_q */
@@ -323,23 +318,24 @@ MULTIVERSION static void *schur_work(void *arg)
                 int64_t n = bb[j].n, cq = bb[j].q - n_pose;
                 for (int i = 0; i < 6; i++) {
                     double g0 = Ga[i], g1 = Ga[wc + i], g2 = Ga[2 * wc + i];
-                    double *row = w->Bt + (pa + i) * nb + cq;
+                    double *row = w->B + (pa + i) * nb + cq;
                     for (int k = 0; k < n; k++)
-                        row[k] += g0 * bb[j].T[k] + g1 * bb[j].T[n + k] + g2 * bb[j].T[2 * n + k];
+                        row[k] -= g0 * bb[j].T[k] + g1 * bb[j].T[n + k] + g2 * bb[j].T[2 * n + k];
                 }
             }
         }
         /* border-border: U_q1^T T_q2 */
-        for (int j1 = 0; j1 < nbb; j1++)
-            for (int j2 = 0; j2 < nbb; j2++) {
-                int64_t n1 = bb[j1].n, n2 = bb[j2].n;
-                for (int i = 0; i < n1; i++) {
-                    double *row = w->Ct + (bb[j1].q - n_pose + i) * nb + (bb[j2].q - n_pose);
-                    for (int k = 0; k < n2; k++)
-                        row[k] += bb[j1].U[i] * bb[j2].T[k] + bb[j1].U[n1 + i] * bb[j2].T[n2 + k] +
-                                  bb[j1].U[2 * n1 + i] * bb[j2].T[2 * n2 + k];
+        if (w->border)
+            for (int j1 = 0; j1 < nbb; j1++)
+                for (int j2 = 0; j2 < nbb; j2++) {
+                    int64_t n1 = bb[j1].n, n2 = bb[j2].n;
+                    for (int i = 0; i < n1; i++) {
+                        double *row = w->C + (bb[j1].q - n_pose + i) * nb + (bb[j2].q - n_pose);
+                        for (int k = 0; k < n2; k++)
+                            row[k] -= bb[j1].U[i] * bb[j2].T[k] + bb[j1].U[n1 + i] * bb[j2].T[n2 + k] +
+                                      bb[j1].U[2 * n1 + i] * bb[j2].T[2 * n2 + k];
+                    }
                 }
-            }
     }
     free(G), free(bb);
     return NULL;
@@ -347,24 +343,23 @@ MULTIVERSION static void *schur_work(void *arg)
 
 #define MAX_THREADS 16
 
-/* schur(A, Jx, rows, seg, order, Hxx, diag_x, lam, gx, pos, q, nq, wc, n_pose, nb, bw, n_threads, ab, B,
- *       C, g, Hinv, u, work):
+/* schur(A, Jx, rows, seg, order, Hxx, diag_x, lam, gx, pos, q, nq, wc, n_pose, nb, bw, n_threads, ab,
+ *       B, C, g, Hinv, u):
  * for every eliminated point: Hinv_p, u_p, and S -= G^T Hinv G, g -= G^T u (module comment), the
  * points taken in `order` (a permutation: points seeing nearby poses one after the other keep the
- * blocks they add to in cache) and split into n_threads contiguous ranges of it (pthreads, the
- * GIL released). bw + 1 must be a
- * multiple of 6. work: a float64 workspace of at least n_threads * schur_workspace(n_pose, nb, bw)
- * items, kept by the caller across calls (fresh pages cost a page fault each). Returns 0; 1 when a damped point block is not positive definite; 2 when an
- * entry falls outside the band; 3 when a point is seen through more than MAX_BORDER_BLOCKS
- * cameras; 4 when memory ran out. */
+ * band columns they write in cache); with n_threads > 1 (pthreads, the GIL released) each thread
+ * writes the entries of its own range of pose rows, the ranges cut where the observations'
+ * positions are split evenly. bw + 1 must be a multiple of 6. Returns 0; 1 when a damped point
+ * block is not positive definite; 2 when an entry falls outside the band; 3 when a point is seen
+ * through more than MAX_BORDER_BLOCKS cameras; 4 when memory ran out. */
 static PyObject *schur(PyObject *self, PyObject *args)
 {
-    PyObject *oA, *oJ, *orows, *oseg, *oord, *oH, *od, *ogx, *opos, *oq, *onq, *oab, *oB, *oC, *og, *oHi, *ou, *ow;
+    PyObject *oA, *oJ, *orows, *oseg, *oord, *oH, *od, *ogx, *opos, *oq, *onq, *oab, *oB, *oC, *og, *oHi, *ou;
     double lam;
     Py_ssize_t wc, n_pose, nb, bw, n_threads;
     Bufs b = {.n = 0};
-    if (!PyArg_ParseTuple(args, "OOOOOOOdOOOOnnnnnOOOOOOO", &oA, &oJ, &orows, &oseg, &oord, &oH, &od, &lam, &ogx, &opos,
-                          &oq, &onq, &wc, &n_pose, &nb, &bw, &n_threads, &oab, &oB, &oC, &og, &oHi, &ou, &ow))
+    if (!PyArg_ParseTuple(args, "OOOOOOOdOOOOnnnnnOOOOOO", &oA, &oJ, &orows, &oseg, &oord, &oH, &od, &lam, &ogx, &opos,
+                          &oq, &onq, &wc, &n_pose, &nb, &bw, &n_threads, &oab, &oB, &oC, &og, &oHi, &ou))
         return NULL;
     if (wc < 6 || wc > 64 || n_pose < 0 || nb < 0 || bw < 0 || (bw + 1) % 6 || n_pose % 6) {
         PyErr_SetString(PyExc_ValueError, "schur: bad dimensions");
@@ -408,21 +403,7 @@ static PyObject *schur(PyObject *self, PyObject *args)
     double *g = Cm ? buf(&b, og, n_pose + nb, 8, 1, "g") : NULL;
     double *Hinv = g ? buf(&b, oHi, Pe * 9, 8, 1, "Hinv") : NULL;
     double *u = Hinv ? buf(&b, ou, Pe * 3, 8, 1, "u") : NULL;
-    Py_ssize_t per_thread = workspace_size(n_pose, nb, bw);
-    double *ws = NULL;
-    if (u) {
-        if (PyObject_GetBuffer(ow, &probe, PyBUF_C_CONTIGUOUS) < 0) {
-            release(&b);
-            return NULL;
-        }
-        Py_ssize_t have = probe.len / 8;
-        PyBuffer_Release(&probe);
-        if (have < n_threads * per_thread)
-            PyErr_Format(PyExc_ValueError, "work: needs %zd items, got %zd", n_threads * per_thread, have);
-        else
-            ws = buf(&b, ow, have, 8, 1, "work");
-    }
-    if (!ws) {
+    if (!u) {
         release(&b);
         return NULL;
     }
@@ -460,68 +441,52 @@ static PyObject *schur(PyObject *self, PyObject *args)
             return NULL;
         }
     }
-    int64_t nbw = (bw + 1) / 6 - 1, n_blk = n_pose / 6;
-    if (Pe < 64 * n_threads)
+    if (Me < 20000) /* starting threads costs more than they save on small problems */
         n_threads = 1;
     SchurWork work[MAX_THREADS];
     int status = 0;
     Py_BEGIN_ALLOW_THREADS
-    /* contiguous ranges of the order with about the same number of points each */
+    /* the row ranges: cuts at block boundaries where the observations' pose positions split evenly */
+    int64_t *cnt = calloc((size_t)(n_pose / 6) + 1, sizeof(int64_t));
+    int64_t cuts[MAX_THREADS + 1];
+    cuts[0] = 0;
+    for (int k = 1; k <= n_threads; k++)
+        cuts[k] = n_pose;
+    if (cnt && n_threads > 1) {
+        int64_t total = 0;
+        for (Py_ssize_t t = 0; t < Me; t++)
+            if (pos[rows[t]] >= 0)
+                cnt[pos[rows[t]] / 6]++, total++;
+        int64_t acc = 0;
+        int k = 1;
+        for (int64_t I = 0; I < n_pose / 6 && k < n_threads; I++) {
+            acc += cnt[I];
+            while (k < n_threads && acc >= total * k / n_threads)
+                cuts[k++] = 6 * (I + 1);
+        }
+    } else {
+        n_threads = 1;
+    }
+    free(cnt);
     for (int k = 0; k < n_threads; k++) {
-        int64_t start = Pe * k / n_threads, end = Pe * (k + 1) / n_threads;
-        double *mine = ws + k * per_thread;
-        SchurWork wk = {A, Jx, Hxx, dx, gx, rows, seg, pos, q, nq, order, lam, wc, n_pose, nb, nbw, Lmax, start, end,
-                        mine, mine + n_blk * (nbw + 1) * 48, mine + n_blk * (nbw + 1) * 48 + n_pose * nb,
-                        mine + n_blk * (nbw + 1) * 48 + n_pose * nb + nb * nb, Hinv, u, 0, per_thread};
+        SchurWork wk = {A, Jx, Hxx, dx, gx, rows, seg, pos, q, nq, order, lam, wc, n_pose, nb, bw, Lmax, Pe,
+                        cuts[k], cuts[k + 1], k == 0, ab, Bm, Cm, g, Hinv, u, 0};
         work[k] = wk;
     }
     pthread_t tid[MAX_THREADS];
     int started[MAX_THREADS] = {0};
     for (int k = 1; k < n_threads; k++)
-        if (!work[k].status)
-            started[k] = pthread_create(&tid[k], NULL, schur_work, &work[k]) == 0;
-    if (!work[0].status)
-        schur_work(&work[0]);
+        started[k] = pthread_create(&tid[k], NULL, schur_work, &work[k]) == 0;
+    schur_work(&work[0]);
     for (int k = 1; k < n_threads; k++) {
         if (started[k])
             pthread_join(tid[k], NULL);
-        else if (!work[k].status)
+        else
             schur_work(&work[k]);
     }
     for (int k = 0; k < n_threads; k++)
         if (work[k].status && (!status || work[k].status < status))
             status = work[k].status;
-    if (!status) {
-        /* the threads' sums into the first one's buffers, then subtracted from the system */
-        size_t nblocks = (size_t)n_blk * (nbw + 1) * 48;
-        for (int k = 1; k < n_threads; k++) {
-            for (size_t i = 0; i < nblocks; i++)
-                work[0].blocks[i] += work[k].blocks[i];
-            for (int64_t i = 0; i < n_pose * nb; i++)
-                work[0].Bt[i] += work[k].Bt[i];
-            for (int64_t i = 0; i < nb * nb; i++)
-                work[0].Ct[i] += work[k].Ct[i];
-            for (int64_t i = 0; i < n_pose + nb; i++)
-                work[0].gt[i] += work[k].gt[i];
-        }
-        const double *blocks = work[0].blocks;
-        for (int64_t I = 0; I < n_blk; I++)
-            for (int64_t d = 0; d <= nbw && I + d < n_blk; d++) {
-                const double *blk = blocks + (I * (nbw + 1) + d) * 48;
-                for (int j = 0; j < 6; j++) {
-                    int64_t c = 6 * (I + d) + j;
-                    double *col = ab + c * (bw + 1) + bw - c; /* entry (r, c) at col[r] */
-                    for (int i = 0; i < (d ? 6 : j + 1); i++)
-                        col[6 * I + i] -= blk[8 * i + j];
-                }
-            }
-        for (int64_t i = 0; i < n_pose * nb; i++)
-            Bm[i] -= work[0].Bt[i];
-        for (int64_t i = 0; i < nb * nb; i++)
-            Cm[i] -= work[0].Ct[i];
-        for (int64_t i = 0; i < n_pose + nb; i++)
-            g[i] -= work[0].gt[i];
-    }
     Py_END_ALLOW_THREADS
     release(&b);
     return PyLong_FromLong(status);
@@ -900,18 +865,9 @@ static PyObject *point_blocks(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
-static PyObject *schur_workspace(PyObject *self, PyObject *args)
-{
-    Py_ssize_t n_pose, nb, bw;
-    if (!PyArg_ParseTuple(args, "nnn", &n_pose, &nb, &bw))
-        return NULL;
-    return PyLong_FromSsize_t(workspace_size(n_pose, nb, bw));
-}
-
 static PyMethodDef methods[] = {
     {"point_blocks", point_blocks, METH_VARARGS, "Per point the 3x3 information and gradient of its rows."},
     {"project_observations", project_observations, METH_VARARGS, "Residuals and Jacobians of the observation rows."},
-    {"schur_workspace", schur_workspace, METH_VARARGS, "Items of one thread's workspace of schur(n_pose, nb, bw)."},
     {"camera_hessian", camera_hessian, METH_VARARGS, "S += A^T A, g += A^T r over observation rows (band storage)."},
     {"schur", schur, METH_VARARGS, "S -= W^T Hxx^-1 W, g -= W^T Hxx^-1 gx for a range of points (band storage)."},
     {"back_substitute", back_substitute, METH_VARARGS, "dx = -(u + Hxx^-1 W d) for every eliminated point."},

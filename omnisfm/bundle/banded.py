@@ -29,15 +29,15 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
 
-from calib.optim.blas import blas_threads
 from omnisfm.bundle import _kernels
 
 __all__ = ["BandLayout", "BandedSystem", "banded_cholesky_solve", "band_order"]
 
-#: Threads of the Schur-complement kernel (each sums its share of the points into its own buffers).
+#: Threads of the Schur-complement kernel (each writes the entries of its own range of pose rows).
+#: The band factorisation stays on one BLAS thread: OpenBLAS's threads spin for a while after a
+#: call and would take the second core from the kernel's next call (measured: the kernel 21 ms
+#: after a one-thread factorisation, 36 ms after a two-thread one, at 400 images).
 KERNEL_THREADS = max(1, min(4, os.cpu_count() or 1))
-#: Bands wider than this are factored with KERNEL_THREADS BLAS threads (LAPACK's blocked dpbtrf).
-PARALLEL_BAND = 256
 #: At most this many pose blocks: the pair bitmap of the layout has n^2 bits.
 MAX_POSE_BLOCKS = 20_000
 #: At most this many cameras with free intrinsics (the kernel sums a point's border per camera).
@@ -110,13 +110,6 @@ class BandLayout:
         first = np.minimum.reduceat(np.where(self.pos[er] >= 0, self.pos[er], n_pose), seg[:-1]) if len(er) else np.zeros(0, int)
         self.point_order = np.argsort(first, kind="stable").astype(np.int64)
         self.usable = True
-
-    def workspace(self) -> np.ndarray:
-        """The Schur kernel's per-thread sums (allocated once a round: fresh pages cost a page
-        fault each)."""
-        if getattr(self, "_work", None) is None:
-            self._work = np.empty(KERNEL_THREADS * _kernels.schur_workspace(self.n_pose, self.nb, self.bw))
-        return self._work
 
     def scatter(self, ab, B, Cm, r, c, v) -> None:
         """Add the entries S[r_k, c_k] += v_k (columns) of a symmetric contribution given with both
@@ -211,7 +204,7 @@ class BandedSystem:
         Hinv, u = np.empty(9 * Pe), np.empty(3 * Pe)
         status = _kernels.schur(self.A, self.Jx, lay.elim_rows, lay.seg, lay.point_order, self.Hxx, np.ascontiguousarray(dx_diag, float),
                                 float(lam), self.gx, lay.pos, lay.q, lay.nq, wc, n, nb, bw, KERNEL_THREADS, ab, B, Cm, g,
-                                Hinv, u, lay.workspace())
+                                Hinv, u)
         if status == 1:
             raise np.linalg.LinAlgError("a damped point block is not positive definite")
         if status:
@@ -246,11 +239,7 @@ def banded_cholesky_solve(ab: np.ndarray, B: np.ndarray, Cm: np.ndarray, b: np.n
     system is not positive definite or the solution is not finite."""
     n = ab.shape[1]
     try:
-        if ab.shape[0] > PARALLEL_BAND:
-            with blas_threads(KERNEL_THREADS):
-                factor = scipy.linalg.cholesky_banded(ab, lower=False, check_finite=False)
-        else:
-            factor = scipy.linalg.cholesky_banded(ab, lower=False, check_finite=False)
+        factor = scipy.linalg.cholesky_banded(ab, lower=False, check_finite=False)
     except np.linalg.LinAlgError as exc:
         raise np.linalg.LinAlgError(f"reduced system not positive definite: {exc}") from None
 
