@@ -68,6 +68,86 @@ static void *buf(Bufs *b, PyObject *obj, Py_ssize_t n, Py_ssize_t itemsize, int 
     return view->buf;
 }
 
+/* The number of items of `per` bytes in a C-contiguous buffer, or -1 (an exception set). */
+static Py_ssize_t n_items(PyObject *obj, Py_ssize_t per)
+{
+    Py_buffer v;
+    if (PyObject_GetBuffer(obj, &v, PyBUF_C_CONTIGUOUS) < 0)
+        return -1;
+    Py_ssize_t n = v.len / per;
+    PyBuffer_Release(&v);
+    return n;
+}
+
+/* seg (Pe + 1) cuts Me rows into increasing segments from 0 to Me; 0, or -1 with an exception */
+static int check_segments(const int64_t *seg, Py_ssize_t Pe, Py_ssize_t Me, const char *name)
+{
+    if (Pe < 0 || seg[0] != 0 || seg[Pe] != Me) {
+        PyErr_Format(PyExc_ValueError, "%s: segments do not cover the rows", name);
+        return -1;
+    }
+    for (Py_ssize_t p = 0; p < Pe; p++)
+        if (seg[p + 1] < seg[p]) {
+            PyErr_Format(PyExc_ValueError, "%s: segments not increasing", name);
+            return -1;
+        }
+    return 0;
+}
+
+/* The observation rows' camera side: A (M, 2, wc) and the positions pos, q, nq (M,) each. */
+typedef struct {
+    const double *A;
+    const int64_t *pos, *q, *nq;
+    Py_ssize_t M;
+} Rows;
+
+static int get_rows(Bufs *b, PyObject *oA, PyObject *opos, PyObject *oq, PyObject *onq, Py_ssize_t wc, Rows *r)
+{
+    if ((r->M = n_items(opos, 8)) < 0)
+        return -1;
+    r->A = buf(b, oA, r->M * 2 * wc, 8, 0, "A");
+    r->pos = r->A ? buf(b, opos, r->M, 8, 0, "pos") : NULL;
+    r->q = r->pos ? buf(b, oq, r->M, 8, 0, "q") : NULL;
+    r->nq = r->q ? buf(b, onq, r->M, 8, 0, "nq") : NULL;
+    return r->nq ? 0 : -1;
+}
+
+/* The eliminated points: their rows (Me,) into the observation rows, in point order, the whitened
+ * point Jacobians Jx (Me, 2, 3) in that order and the segments seg (Pe + 1,). */
+typedef struct {
+    const double *Jx;
+    const int64_t *rows, *seg;
+    Py_ssize_t Me, Pe;
+} Points;
+
+static int get_points(Bufs *b, PyObject *oJ, PyObject *orows, PyObject *oseg, const char *name, Points *pt)
+{
+    if ((pt->Me = n_items(orows, 8)) < 0 || (pt->Pe = n_items(oseg, 8) - 1) < -1)
+        return -1;
+    pt->Jx = buf(b, oJ, pt->Me * 6, 8, 0, "Jx");
+    pt->rows = pt->Jx ? buf(b, orows, pt->Me, 8, 0, "rows") : NULL;
+    pt->seg = pt->rows && pt->Pe >= 0 ? buf(b, oseg, pt->Pe + 1, 8, 0, "seg") : NULL;
+    if (pt->rows && pt->Pe < 0)
+        PyErr_Format(PyExc_ValueError, "%s: no segments", name);
+    return pt->seg && !check_segments(pt->seg, pt->Pe, pt->Me, name) ? 0 : -1;
+}
+
+/* The reduced system's storage (module comment): ab ((bw + 1) n_pose), B (n_pose nb), C (nb nb),
+ * g (n_pose + nb), all writable. */
+typedef struct {
+    double *ab, *B, *C, *g;
+} System;
+
+static int get_system(Bufs *b, PyObject *oab, PyObject *oB, PyObject *oC, PyObject *og, Py_ssize_t n_pose,
+                      Py_ssize_t nb, Py_ssize_t bw, System *sy)
+{
+    sy->ab = buf(b, oab, (bw + 1) * n_pose, 8, 1, "ab");
+    sy->B = sy->ab ? buf(b, oB, n_pose * nb, 8, 1, "B") : NULL;
+    sy->C = sy->B ? buf(b, oC, nb * nb, 8, 1, "C") : NULL;
+    sy->g = sy->C ? buf(b, og, n_pose + nb, 8, 1, "g") : NULL;
+    return sy->g ? 0 : -1;
+}
+
 /* every row's positions inside the system (pose block within the band's columns, intrinsics
  * within the border); 0 when valid */
 static int check_rows(const int64_t *rows, Py_ssize_t R, Py_ssize_t M, const int64_t *pos, const int64_t *q,
@@ -131,35 +211,21 @@ static PyObject *camera_hessian(PyObject *self, PyObject *args)
         PyErr_SetString(PyExc_ValueError, "camera_hessian: bad dimensions");
         return NULL;
     }
-    Py_buffer probe;
-    if (PyObject_GetBuffer(orw, &probe, PyBUF_C_CONTIGUOUS) < 0)
-        return NULL;
-    Py_ssize_t M = probe.len / (2 * (Py_ssize_t)sizeof(double));
-    PyBuffer_Release(&probe);
-    if (PyObject_GetBuffer(orows, &probe, PyBUF_C_CONTIGUOUS) < 0)
-        return NULL;
-    Py_ssize_t R = probe.len / (Py_ssize_t)sizeof(int64_t);
-    PyBuffer_Release(&probe);
-    const double *A = buf(&b, oA, M * 2 * wc, 8, 0, "A");
-    const double *rw = A ? buf(&b, orw, M * 2, 8, 0, "rw") : NULL;
-    const int64_t *rows = rw ? buf(&b, orows, R, 8, 0, "rows") : NULL;
-    const int64_t *pos = rows ? buf(&b, opos, M, 8, 0, "pos") : NULL;
-    const int64_t *q = pos ? buf(&b, oq, M, 8, 0, "q") : NULL;
-    const int64_t *nq = q ? buf(&b, onq, M, 8, 0, "nq") : NULL;
-    double *ab = nq ? buf(&b, oab, (bw + 1) * n_pose, 8, 1, "ab") : NULL;
-    double *Bm = ab ? buf(&b, oB, n_pose * nb, 8, 1, "B") : NULL;
-    double *Cm = Bm ? buf(&b, oC, nb * nb, 8, 1, "C") : NULL;
-    double *g = Cm ? buf(&b, og, n_pose + nb, 8, 1, "g") : NULL;
-    if (!g) {
+    Rows rs;
+    System sy;
+    Py_ssize_t R = n_items(orows, 8);
+    if (R < 0 || get_rows(&b, oA, opos, oq, onq, wc, &rs) || get_system(&b, oab, oB, oC, og, n_pose, nb, bw, &sy)) {
         release(&b);
         return NULL;
     }
-    if (check_rows(rows, R, M, pos, q, nq, n_pose, nb, "camera_hessian")) {
+    const double *rw = buf(&b, orw, rs.M * 2, 8, 0, "rw");
+    const int64_t *rows = rw ? buf(&b, orows, R, 8, 0, "rows") : NULL;
+    if (!rows || check_rows(rows, R, rs.M, rs.pos, rs.q, rs.nq, n_pose, nb, "camera_hessian")) {
         release(&b);
         return NULL;
     }
     Py_BEGIN_ALLOW_THREADS
-    camera_rows(A, rw, rows, R, pos, q, nq, wc, n_pose, nb, bw, ab, Bm, Cm, g);
+    camera_rows(rs.A, rw, rows, R, rs.pos, rs.q, rs.nq, wc, n_pose, nb, bw, sy.ab, sy.B, sy.C, sy.g);
     Py_END_ALLOW_THREADS
     release(&b);
     return PyLong_FromLong(0);
@@ -369,59 +435,31 @@ static PyObject *schur(PyObject *self, PyObject *args)
         n_threads = 1;
     if (n_threads > MAX_THREADS)
         n_threads = MAX_THREADS;
-    Py_buffer probe;
-    if (PyObject_GetBuffer(opos, &probe, PyBUF_C_CONTIGUOUS) < 0)
-        return NULL;
-    Py_ssize_t M = probe.len / 8;
-    PyBuffer_Release(&probe);
-    if (PyObject_GetBuffer(oseg, &probe, PyBUF_C_CONTIGUOUS) < 0)
-        return NULL;
-    Py_ssize_t Pe = probe.len / 8 - 1;
-    PyBuffer_Release(&probe);
-    if (PyObject_GetBuffer(orows, &probe, PyBUF_C_CONTIGUOUS) < 0)
-        return NULL;
-    Py_ssize_t Me = probe.len / 8;
-    PyBuffer_Release(&probe);
-    if (Pe < 0) {
-        PyErr_SetString(PyExc_ValueError, "schur: no segments");
+    Rows rw;
+    Points pt;
+    if (get_rows(&b, oA, opos, oq, onq, wc, &rw) || get_points(&b, oJ, orows, oseg, "schur", &pt)) {
+        release(&b);
         return NULL;
     }
-    const double *A = buf(&b, oA, M * 2 * wc, 8, 0, "A");
-    const double *Jx = A ? buf(&b, oJ, Me * 6, 8, 0, "Jx") : NULL;
-    const int64_t *rows = Jx ? buf(&b, orows, Me, 8, 0, "rows") : NULL;
-    const int64_t *seg = rows ? buf(&b, oseg, Pe + 1, 8, 0, "seg") : NULL;
-    const int64_t *order = seg ? buf(&b, oord, Pe, 8, 0, "order") : NULL;
+    const double *A = rw.A, *Jx = pt.Jx;
+    const int64_t *pos = rw.pos, *q = rw.q, *nq = rw.nq, *rows = pt.rows, *seg = pt.seg;
+    Py_ssize_t M = rw.M, Me = pt.Me, Pe = pt.Pe;
+    const int64_t *order = buf(&b, oord, Pe, 8, 0, "order");
     const double *Hxx = order ? buf(&b, oH, Pe * 9, 8, 0, "Hxx") : NULL;
     const double *dx = Hxx ? buf(&b, od, Pe * 3, 8, 0, "diag_x") : NULL;
     const double *gx = dx ? buf(&b, ogx, Pe * 3, 8, 0, "gx") : NULL;
-    const int64_t *pos = gx ? buf(&b, opos, M, 8, 0, "pos") : NULL;
-    const int64_t *q = pos ? buf(&b, oq, M, 8, 0, "q") : NULL;
-    const int64_t *nq = q ? buf(&b, onq, M, 8, 0, "nq") : NULL;
-    double *ab = nq ? buf(&b, oab, (bw + 1) * n_pose, 8, 1, "ab") : NULL;
-    double *Bm = ab ? buf(&b, oB, n_pose * nb, 8, 1, "B") : NULL;
-    double *Cm = Bm ? buf(&b, oC, nb * nb, 8, 1, "C") : NULL;
-    double *g = Cm ? buf(&b, og, n_pose + nb, 8, 1, "g") : NULL;
-    double *Hinv = g ? buf(&b, oHi, Pe * 9, 8, 1, "Hinv") : NULL;
+    System sy;
+    double *Hinv = gx && !get_system(&b, oab, oB, oC, og, n_pose, nb, bw, &sy) ? buf(&b, oHi, Pe * 9, 8, 1, "Hinv") : NULL;
+    double *ab = Hinv ? sy.ab : NULL, *Bm = Hinv ? sy.B : NULL, *Cm = Hinv ? sy.C : NULL, *g = Hinv ? sy.g : NULL;
     double *u = Hinv ? buf(&b, ou, Pe * 3, 8, 1, "u") : NULL;
     if (!u) {
         release(&b);
         return NULL;
     }
-    if (seg[0] != 0 || seg[Pe] != Me) {
-        release(&b);
-        PyErr_SetString(PyExc_ValueError, "schur: segments do not cover the rows");
-        return NULL;
-    }
     int64_t Lmax = 0;
-    for (Py_ssize_t p = 0; p < Pe; p++) {
-        if (seg[p + 1] < seg[p]) {
-            release(&b);
-            PyErr_SetString(PyExc_ValueError, "schur: segments not increasing");
-            return NULL;
-        }
+    for (Py_ssize_t p = 0; p < Pe; p++)
         if (seg[p + 1] - seg[p] > Lmax)
             Lmax = seg[p + 1] - seg[p];
-    }
     if (check_rows(rows, Me, M, pos, q, nq, n_pose, nb, "schur")) {
         release(&b);
         return NULL;
@@ -506,41 +544,22 @@ static PyObject *back_substitute(PyObject *self, PyObject *args)
         PyErr_SetString(PyExc_ValueError, "back_substitute: bad dimensions");
         return NULL;
     }
-    Py_buffer probe;
-    if (PyObject_GetBuffer(opos, &probe, PyBUF_C_CONTIGUOUS) < 0)
-        return NULL;
-    Py_ssize_t M = probe.len / 8;
-    PyBuffer_Release(&probe);
-    if (PyObject_GetBuffer(oseg, &probe, PyBUF_C_CONTIGUOUS) < 0)
-        return NULL;
-    Py_ssize_t Pe = probe.len / 8 - 1;
-    PyBuffer_Release(&probe);
-    if (PyObject_GetBuffer(orows, &probe, PyBUF_C_CONTIGUOUS) < 0)
-        return NULL;
-    Py_ssize_t Me = probe.len / 8;
-    PyBuffer_Release(&probe);
-    if (PyObject_GetBuffer(oz, &probe, PyBUF_C_CONTIGUOUS) < 0)
-        return NULL;
-    Py_ssize_t Dz = probe.len / 8;
-    PyBuffer_Release(&probe);
-    const double *A = buf(&b, oA, M * 2 * wc, 8, 0, "A");
-    const double *Jx = A ? buf(&b, oJ, Me * 6, 8, 0, "Jx") : NULL;
-    const int64_t *rows = Jx ? buf(&b, orows, Me, 8, 0, "rows") : NULL;
-    const int64_t *seg = rows ? buf(&b, oseg, Pe + 1, 8, 0, "seg") : NULL;
-    const double *Hinv = seg ? buf(&b, oHi, Pe * 9, 8, 0, "Hinv") : NULL;
-    const double *u = Hinv ? buf(&b, ou, Pe * 3, 8, 0, "u") : NULL;
-    const int64_t *pos = u ? buf(&b, opos, M, 8, 0, "pos") : NULL;
-    const int64_t *q = pos ? buf(&b, oq, M, 8, 0, "q") : NULL;
-    const int64_t *nq = q ? buf(&b, onq, M, 8, 0, "nq") : NULL;
-    const double *z = nq ? buf(&b, oz, Dz, 8, 0, "z") : NULL;
-    double *dx = z ? buf(&b, odx, Pe * 3, 8, 1, "dx") : NULL;
-    if (!dx) {
+    Rows rw;
+    Points pt;
+    Py_ssize_t Dz = n_items(oz, 8);
+    if (Dz < 0 || get_rows(&b, oA, opos, oq, onq, wc, &rw) || get_points(&b, oJ, orows, oseg, "back_substitute", &pt)) {
         release(&b);
         return NULL;
     }
-    if (Pe < 0 || seg[0] != 0 || seg[Pe] != Me) {
+    const double *A = rw.A, *Jx = pt.Jx;
+    const int64_t *pos = rw.pos, *q = rw.q, *nq = rw.nq, *rows = pt.rows, *seg = pt.seg;
+    Py_ssize_t M = rw.M, Me = pt.Me, Pe = pt.Pe;
+    const double *Hinv = buf(&b, oHi, Pe * 9, 8, 0, "Hinv");
+    const double *u = Hinv ? buf(&b, ou, Pe * 3, 8, 0, "u") : NULL;
+    const double *z = u ? buf(&b, oz, Dz, 8, 0, "z") : NULL;
+    double *dx = z ? buf(&b, odx, Pe * 3, 8, 1, "dx") : NULL;
+    if (!dx) {
         release(&b);
-        PyErr_SetString(PyExc_ValueError, "back_substitute: segments do not cover the rows");
         return NULL;
     }
     for (Py_ssize_t t = 0; t < Me; t++) {
@@ -588,15 +607,12 @@ static PyObject *pose_pairs(PyObject *self, PyObject *args)
     Bufs b = {.n = 0};
     if (!PyArg_ParseTuple(args, "OOn", &oblk, &oseg, &n_blk))
         return NULL;
-    Py_buffer probe;
-    if (PyObject_GetBuffer(oblk, &probe, PyBUF_C_CONTIGUOUS) < 0)
+    Py_ssize_t Me = n_items(oblk, 8);
+    if (Me < 0)
         return NULL;
-    Py_ssize_t Me = probe.len / 8;
-    PyBuffer_Release(&probe);
-    if (PyObject_GetBuffer(oseg, &probe, PyBUF_C_CONTIGUOUS) < 0)
+    Py_ssize_t Pe = n_items(oseg, 8) - 1;
+    if (Pe < -1)
         return NULL;
-    Py_ssize_t Pe = probe.len / 8 - 1;
-    PyBuffer_Release(&probe);
     if (n_blk < 0 || n_blk > 20000 || Pe < 0) {
         PyErr_SetString(PyExc_ValueError, "pose_pairs: bad dimensions");
         return NULL;
@@ -607,9 +623,8 @@ static PyObject *pose_pairs(PyObject *self, PyObject *args)
         release(&b);
         return NULL;
     }
-    if (seg[0] != 0 || seg[Pe] != Me) {
+    if (check_segments(seg, Pe, Me, "pose_pairs")) {
         release(&b);
-        PyErr_SetString(PyExc_ValueError, "pose_pairs: segments do not cover the rows");
         return NULL;
     }
     for (Py_ssize_t t = 0; t < Me; t++)
@@ -763,11 +778,8 @@ static PyObject *project_observations(PyObject *self, PyObject *args)
     PyObject *sized[4] = {oP, oR, oX, oc};
     Py_ssize_t per[4] = {12 * 8, 9 * 8, 3 * 8, 8};
     for (int k = 0; k < 4; k++) {
-        Py_buffer probe;
-        if (PyObject_GetBuffer(sized[k], &probe, PyBUF_C_CONTIGUOUS) < 0)
+        if ((n[k] = n_items(sized[k], per[k])) < 0)
             return NULL;
-        n[k] = probe.len / per[k];
-        PyBuffer_Release(&probe);
     }
     Py_ssize_t nc = n[0], ni = n[1], np_ = n[2], M = n[3];
     const double *P = buf(&b, oP, nc * 12, 8, 0, "params");
@@ -813,15 +825,12 @@ static PyObject *point_blocks(PyObject *self, PyObject *args)
     Bufs b = {.n = 0};
     if (!PyArg_ParseTuple(args, "OOOOO", &oJ, &orw, &oseg, &oH, &og))
         return NULL;
-    Py_buffer probe;
-    if (PyObject_GetBuffer(oseg, &probe, PyBUF_C_CONTIGUOUS) < 0)
+    Py_ssize_t Pe = n_items(oseg, 8) - 1;
+    if (Pe < -1)
         return NULL;
-    Py_ssize_t Pe = probe.len / 8 - 1;
-    PyBuffer_Release(&probe);
-    if (PyObject_GetBuffer(orw, &probe, PyBUF_C_CONTIGUOUS) < 0)
+    Py_ssize_t Me = n_items(orw, 16);
+    if (Me < 0)
         return NULL;
-    Py_ssize_t Me = probe.len / 16;
-    PyBuffer_Release(&probe);
     if (Pe < 0) {
         PyErr_SetString(PyExc_ValueError, "point_blocks: no segments");
         return NULL;
@@ -835,17 +844,10 @@ static PyObject *point_blocks(PyObject *self, PyObject *args)
         release(&b);
         return NULL;
     }
-    if (seg[0] != 0 || seg[Pe] != Me) {
+    if (check_segments(seg, Pe, Me, "point_blocks")) {
         release(&b);
-        PyErr_SetString(PyExc_ValueError, "point_blocks: segments do not cover the rows");
         return NULL;
     }
-    for (Py_ssize_t p = 0; p < Pe; p++)
-        if (seg[p + 1] < seg[p]) {
-            release(&b);
-            PyErr_SetString(PyExc_ValueError, "point_blocks: segments not increasing");
-            return NULL;
-        }
     Py_BEGIN_ALLOW_THREADS
     for (Py_ssize_t p = 0; p < Pe; p++) {
         double h[9] = {0}, gg[3] = {0};

@@ -215,6 +215,7 @@ class SphereObservationCache:
         self.factor_point = self.obs_point[self.factor_start[:-1]]
         self.n_factors = len(self.factor_point)
         self.state = None
+        self._tilt_key = None
         self._have_eval = False
         self._have_jac = False
         self._blocks_for = -1
@@ -278,8 +279,7 @@ class SphereObservationCache:
         res, valid, x_cam = np.empty((M, 2)), np.empty(M, dtype=bool), np.empty((M, 3))
         shape = (M, 2) if with_jacobians else (0, 2)
         J_pose, J_point, J_intr = np.empty(shape + (6,)), np.empty(shape + (3,)), np.empty(shape + (N_INTRINSICS,))
-        tilt = [(tilt_matrix(p[10], p[11]),) + tilt_derivatives(p[10], p[11]) for p in params]
-        Rp, dRx, dRy = (np.ascontiguousarray([m[k] for m in tilt]) for k in range(3))
+        Rp, dRx, dRy = self._tilts(params[:, 10:12])
         # calib.camera.sphere.project_in_cam and the pose Jacobian, row by row in C
         _kernels.project_observations(params, self.obs_camera, R, np.ascontiguousarray(t, dtype=float),
                                       np.ascontiguousarray(points, dtype=float), self.obs_image, self.obs_point,
@@ -303,6 +303,14 @@ class SphereObservationCache:
                 J_intr[bad] = 0.0
             self.J_pose, self.J_point, self.J_intr_full = J_pose, J_point, J_intr
         self._have_jac = with_jacobians
+
+    def _tilts(self, tilt: np.ndarray):
+        """Per camera R_p and its derivatives (n_cameras, 3, 3) each, kept while the tilts stay."""
+        if self._tilt_key is None or not np.array_equal(self._tilt_key, tilt):
+            mats = [(tilt_matrix(tx, ty),) + tilt_derivatives(tx, ty) for tx, ty in tilt]
+            self._tilt_mats = tuple(np.ascontiguousarray([m[k] for m in mats]) for k in range(3))
+            self._tilt_key = tilt.copy()
+        return self._tilt_mats
 
     def ensure(self, params, R, t, points, with_jacobians: bool) -> None:
         """Make the cache correspond to this state (recomputing only if it changed)."""
