@@ -38,6 +38,8 @@ __all__ = ["BandLayout", "BandedSystem", "banded_cholesky_solve", "band_order"]
 #: call and would take the second core from the kernel's next call (measured: the kernel 21 ms
 #: after a one-thread factorisation, 36 ms after a two-thread one, at 400 images).
 KERNEL_THREADS = max(1, min(4, os.cpu_count() or 1))
+#: Up to this many poses the band is full in the input order (ordering them would not pay).
+SMALL_BAND_BLOCKS = 16
 #: At most this many pose blocks: the pair bitmap of the layout has n^2 bits.
 MAX_POSE_BLOCKS = 20_000
 #: At most this many cameras with free intrinsics (the kernel sums a point's border per camera).
@@ -92,7 +94,10 @@ class BandLayout:
         r, c = pairs[:, 0], pairs[:, 1]
         ro, co = _pose_pattern(H_other, n_pose)
         r, c = np.r_[r, ro], np.r_[c, co]
-        self.order, self.rank, self.bw = band_order(r, c, n_blk)
+        if n_blk <= SMALL_BAND_BLOCKS:  # a full band in the given order: no ordering to gain
+            self.order, self.rank, self.bw = np.arange(n_blk), np.arange(n_blk), n_pose - 1
+        else:
+            self.order, self.rank, self.bw = band_order(r, c, n_blk)
         if 3 * self.bw > n_pose and D > small_limit:
             self.reason = f"band {self.bw} wider than a third of {n_pose} pose columns"
             return

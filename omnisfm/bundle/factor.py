@@ -102,6 +102,15 @@ def point_key(j: int) -> int:
     return gtsam.symbol("l", int(j))
 
 
+_POINT_CHR = gtsam.symbol("l", 0)
+
+
+def point_keys(js) -> list[int]:
+    """[point_key(j) for j in js] at once (GTSAM's Symbol key: the character in the top 8 bits,
+    the index in the low 56)."""
+    return (np.asarray(js, dtype=np.int64) | _POINT_CHR).tolist()
+
+
 def intrinsics_key(c: int) -> int:
     return gtsam.symbol("k", int(c))
 
@@ -198,7 +207,7 @@ class SphereObservationCache:
         self._free_images = np.flatnonzero(layout.free_image)
         self._free_points = np.flatnonzero(layout.free_point)
         self._free_cams = [c for c, idx in enumerate(layout.free_index) if len(idx)]
-        self._point_keys = [point_key(j) for j in self._free_points]
+        self._point_keys = point_keys(self._free_points)
         self.n_variables = len(self._free_images) + len(self._free_points) + len(self._free_cams)
         self._cam_groups = [np.flatnonzero(self.obs_camera == c) for c in range(len(self.params))]
         self._single_cam = len(self._cam_groups) == 1

@@ -36,7 +36,7 @@ import scipy.sparse as sp
 
 from omnisfm.bundle import _kernels
 from omnisfm.bundle.banded import BandedSystem, BandLayout, banded_cholesky_solve
-from omnisfm.bundle.factor import FactorLayout, SphereObservationCache, intrinsics_key, point_key, pose_key
+from omnisfm.bundle.factor import FactorLayout, SphereObservationCache, intrinsics_key, point_key, point_keys, pose_key
 
 __all__ = ["DENSE_COUPLING_LIMIT", "SPARSE_REDUCED_LIMIT", "PCG_LIMIT", "Columns", "NormalEquations",
            "normal_equations", "other_hessian", "sparse_spd_solve"]
@@ -105,7 +105,7 @@ class Columns:
         self.elim_points = np.flatnonzero(self.elim)
         self.elim_index = -np.ones(P, int)
         self.elim_index[self.elim_points] = np.arange(len(self.elim_points))
-        self.elim_keys = [point_key(j) for j in self.elim_points]
+        self.elim_keys = point_keys(self.elim_points)
         self.extra_points = np.flatnonzero(extra)
         # Row maps of the cache (its row order).
         oi, op = cache.obs_image, cache.obs_point

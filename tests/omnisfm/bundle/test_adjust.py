@@ -672,3 +672,10 @@ def test_compiled_observation_kernel_equals_project_in_cam():
         checked += ok.sum()
         invalid += (~ok).sum()
     assert checked > 150 and invalid >= 10  # those behind camera 0 (xi < 1); camera 1 (xi 1.3) sees all
+
+
+def test_point_keys_at_once_equal_gtsam_symbols():
+    from omnisfm.bundle.factor import point_key, point_keys
+
+    js = np.array([0, 1, 7, 2232, 123456789, 2**55 - 1])
+    assert point_keys(js) == [point_key(j) for j in js] == [gtsam.symbol("l", int(j)) for j in js]
