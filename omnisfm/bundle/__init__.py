@@ -6,8 +6,10 @@ rounds, gauge handling and covariances.
 
 Modules: adjust (`run`, `run_local`: only some images free), problem (options, problem, result, enums), factor (the GTSAM sphere factor
 and the one Pose3 world_from_cam <-> cam_from_world conversion), graph (one round's factor graph and
-its gauge), schur (normal equations with the points eliminated), optimise (Levenberg-Marquardt over
-the graph), determinability (undetermined points and intrinsics), covariance.
+its gauge), schur (normal equations with the points eliminated), banded (the reduced camera system
+in bordered band storage), kernels (the compiled kernels, omnisfm/bundle/_kernels.c), optimise
+(Levenberg-Marquardt over the graph), determinability (undetermined points and intrinsics),
+covariance, rig (cam_from_rig variables).
 """
 from calib.lazy import lazy_exports
 

@@ -29,7 +29,7 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
 
-from omnisfm.bundle import _kernels
+from omnisfm.bundle import kernels as _kernels
 
 __all__ = ["BandLayout", "BandedSystem", "banded_cholesky_solve", "band_order"]
 

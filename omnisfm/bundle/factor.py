@@ -75,7 +75,7 @@ import numpy as np
 from calib.camera.sphere import N_INTRINSICS, tilt_derivatives, tilt_matrix
 from calib.optim import robust
 from calib.optim.robust import INVALID_RESIDUAL_PX, Loss
-from omnisfm.bundle import _kernels
+from omnisfm.bundle import kernels as _kernels
 
 logger = logging.getLogger(__name__)
 

@@ -34,7 +34,7 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
 
-from omnisfm.bundle import _kernels
+from omnisfm.bundle import kernels as _kernels
 from omnisfm.bundle.banded import BandedSystem, BandLayout, banded_cholesky_solve
 from omnisfm.bundle.factor import FactorLayout, SphereObservationCache, intrinsics_key, point_key, point_keys, pose_key
 
