@@ -198,7 +198,7 @@ MULTIVERSION static void camera_rows(const double *A, const double *rw, const in
 }
 
 /* camera_hessian(A, rw, rows, pos, q, nq, wc, n_pose, nb, bw, ab, B, C, g):
- * S += sum_m A_m^T A_m, g += sum_m A_m^T rw_m over rows m (bw + 1 a multiple of 6). Returns 0. */
+ * S += sum_m A_m^T A_m, g += sum_m A_m^T rw_m over rows m (bw + 1 a multiple of 6). */
 static PyObject *camera_hessian(PyObject *self, PyObject *args)
 {
     PyObject *oA, *orw, *orows, *opos, *oq, *onq, *oab, *oB, *oC, *og;
@@ -228,7 +228,7 @@ static PyObject *camera_hessian(PyObject *self, PyObject *args)
     camera_rows(rs.A, rw, rows, R, rs.pos, rs.q, rs.nq, wc, n_pose, nb, bw, sy.ab, sy.B, sy.C, sy.g);
     Py_END_ALLOW_THREADS
     release(&b);
-    return PyLong_FromLong(0);
+    Py_RETURN_NONE;
 }
 
 /* The inverse of the damped 3x3 point block (row-major); 0 on success, 1 when it is not

@@ -10,8 +10,10 @@ omnisfm.bundle.schur is
 
 and is factored by LAPACK's banded Cholesky of A and the dense Cholesky of the border's Schur
 complement C - B^T A^-1 B (George and Liu 1981, Ch. 4). A sequence's band is narrow (an image
-couples with its neighbours along the path and the loop closures); a small problem (at most
-schur.SPARSE_REDUCED_LIMIT columns) is held with a full band.
+couples with its neighbours along the path and the loop closures). Up to SMALL_BAND_BLOCKS poses
+the band is full in the input order; a problem of at most schur.SPARSE_REDUCED_LIMIT columns is
+held in band storage whatever its bandwidth, a larger one only when the band is at most a third of
+its pose columns (else schur's general sparse solvers take it).
 
 `BandLayout` is the symbolic part of one round: the order, the band and where each observation
 row's columns go. `BandedSystem` is one linearisation: S and g assembled straight into band
@@ -89,20 +91,17 @@ class BandLayout:
         blk = np.where(pc < D, pc // 6, -1)
         er = cols.elim_rows
         seg = cols.elim_bounds
-        pairs = np.frombuffer(_kernels.pose_pairs(np.ascontiguousarray(blk[er], dtype=np.int64), seg, n_blk),
-                              dtype=np.int64).reshape(-1, 2)
-        r, c = pairs[:, 0], pairs[:, 1]
-        ro, co = _pose_pattern(H_other, n_pose)
-        r, c = np.r_[r, ro], np.r_[c, co]
         if n_blk <= SMALL_BAND_BLOCKS:  # a full band in the given order: no ordering to gain
             self.order, self.rank, self.bw = np.arange(n_blk), np.arange(n_blk), n_pose - 1
         else:
-            self.order, self.rank, self.bw = band_order(r, c, n_blk)
+            pairs = np.frombuffer(_kernels.pose_pairs(np.ascontiguousarray(blk[er], dtype=np.int64), seg, n_blk),
+                                  dtype=np.int64).reshape(-1, 2)
+            ro, co = _pose_pattern(H_other, n_pose)
+            self.order, self.rank, self.bw = band_order(np.r_[pairs[:, 0], ro], np.r_[pairs[:, 1], co], n_blk)
         if 3 * self.bw > n_pose and D > small_limit:
             self.reason = f"band {self.bw} wider than a third of {n_pose} pose columns"
             return
         self.bw = min(self.bw, n_pose - 1)
-        self.perm = (6 * self.order[:, None] + np.arange(6)).ravel()  # band position -> column
         self.bpos = np.r_[(6 * self.rank[:, None] + np.arange(6)).ravel(), np.arange(n_pose, D)]  # column -> position
         self.pos = np.where(blk >= 0, 6 * self.rank[np.maximum(blk, 0)], -1).astype(np.int64)
         qc = C[:, 6] if cols.wc > 6 else np.full(len(C), D)
@@ -153,10 +152,8 @@ class BandedSystem:
         ab, B, Cm, g = np.zeros((bw + 1) * n), np.zeros(n * nb), np.zeros(nb * nb), np.zeros(n + nb)
         self.A = np.ascontiguousarray(ne.A)
         self.rw = np.ascontiguousarray(ne.rw, dtype=float)
-        status = _kernels.camera_hessian(self.A, self.rw, layout.hcc_rows, layout.pos, layout.q, layout.nq, wc, n, nb,
-                                         bw, ab, B, Cm, g)
-        if status:
-            raise RuntimeError("observation outside the band layout")
+        _kernels.camera_hessian(self.A, self.rw, layout.hcc_rows, layout.pos, layout.q, layout.nq, wc, n, nb, bw, ab, B,
+                                Cm, g)
         xr = cols.extra_rows
         if len(xr):  # the gauge points' rows: their point columns are camera-side
             Jx = ne._Jx_extra
