@@ -139,9 +139,11 @@ class Round:
             self._graph = g
         return self._graph
 
-    def error(self, values: gtsam.Values) -> float:
-        """graph.error(values), the observation part from one vectorised pass."""
-        self.setup.cache.sync(values, with_jacobians=False)
+    def error(self, values: gtsam.Values, synced: bool = False) -> float:
+        """graph.error(values), the observation part from one vectorised pass (synced: the cache
+        already corresponds to `values`)."""
+        if not synced:
+            self.setup.cache.sync(values, with_jacobians=False)
         return self.setup.cache.cost() + float(self.other.error(values))
 
 

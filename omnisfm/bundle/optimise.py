@@ -39,11 +39,19 @@ class SchurStepper:
 
     def __init__(self, rnd: Round, options: BundleOptions):
         self.rnd, self.cols, self.diagonal = rnd, rnd.setup.cols, options.diagonal_damping
+        self._synced = (None, -1)  # (Values, evaluation count) of the stepper's last sync
+
+    def _sync(self, values) -> None:
+        """Bring the cache to `values` with Jacobians, unless the stepper's last sync was of this
+        same object and the cache has not evaluated anything since (the LM never mutates one)."""
+        cache = self.rnd.setup.cache
+        if values is not self._synced[0] or cache.n_evaluations != self._synced[1] or not cache._have_jac:
+            cache.sync(values, with_jacobians=True)
+            self._synced = (values, cache.n_evaluations)
 
     def linearise(self, values, which=None) -> np.ndarray:
-        cache = self.rnd.setup.cache
-        cache.sync(values, with_jacobians=True)
-        self.ne = normal_equations(cache, self.cols, other_hessian(self.rnd.other, values, self.cols))
+        self._sync(values)
+        self.ne = normal_equations(self.rnd.setup.cache, self.cols, other_hessian(self.rnd.other, values, self.cols))
         return _NOT_STATIONARY
 
     def step(self, values, lam, which=None):
@@ -57,8 +65,8 @@ class SchurStepper:
 
     def cost(self, values, which=None) -> np.ndarray:
         # with the Jacobians: most candidates are accepted, and linearise() then finds them
-        self.rnd.setup.cache.sync(values, with_jacobians=True)
-        return np.array([self.rnd.error(values)])
+        self._sync(values)
+        return np.array([self.rnd.error(values, synced=True)])
 
 
 class GtsamStepper:
