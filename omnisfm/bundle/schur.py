@@ -29,6 +29,8 @@ adjustment in the large", Sect. 4). The same reduction without damping gives the
 """
 from __future__ import annotations
 
+import functools
+
 import gtsam
 import numpy as np
 import scipy.linalg
@@ -126,15 +128,7 @@ class Columns:
         self.extra_rows = np.flatnonzero(x_row)
         self.elim_rows = np.flatnonzero(self.elim[op])
         self.elim_pt = self.elim_index[op[self.elim_rows]]
-        # per image: rows (not of gauge points) and their common columns (one sort, not a scan per image)
-        self.image_groups = []
-        cand = np.flatnonzero(~x_row)
-        order = cand[np.argsort(oi[cand], kind="stable")]
-        bounds = np.searchsorted(oi[order], np.arange(n_img + 1))
-        for i in range(n_img):
-            rows = order[bounds[i]:bounds[i + 1]]
-            if len(rows) and np.any(C[rows[0]] < D):
-                self.image_groups.append((rows, C[rows[0]]))
+        self._oi, self._n_img = oi, n_img
         self.sparse_reduced = D > SPARSE_REDUCED_LIMIT
         self.solver_plans: dict = {}  # symbolic factorisation data reused across the round's solves
         self.dense = 3 * len(self.elim_points) * (D + 1) <= DENSE_COUPLING_LIMIT and not self.sparse_reduced
@@ -146,15 +140,33 @@ class Columns:
         self.elim_bounds = np.r_[self.elim_seg, len(ept)].astype(np.int64)  # the points' row segments
         if len(self.elim_seg) != len(self.elim_points):
             raise ValueError("every free point needs an observation")
-        Ce = C[self.elim_rows]
+
+    @functools.cached_property
+    def image_groups(self) -> list:
+        """Per image with camera-side columns: (its rows, not of gauge points; their common columns),
+        for the matrix assembly of NormalEquations (one sort, not a scan per image)."""
+        C, D, oi = self.C, self.D, self._oi
+        cand = np.setdiff1d(np.arange(len(C)), self.extra_rows)
+        order = cand[np.argsort(oi[cand], kind="stable")]
+        bounds = np.searchsorted(oi[order], np.arange(self._n_img + 1))
+        groups = []
+        for i in range(self._n_img):
+            rows = order[bounds[i]:bounds[i + 1]]
+            if len(rows) and np.any(C[rows[0]] < D):
+                groups.append((rows, C[rows[0]]))
+        return groups
+
+    @functools.cached_property
+    def coupling_index(self) -> tuple:
+        """Where the eliminated rows' entries of W (3 Pe, D) go: (flat,) indices into the dense
+        (3 Pe, D + 1) array (Columns.dense), else (keep, rows, cols) of its sparse entries."""
+        D, ept = self.D, self.elim_pt
+        Ce = self.C[self.elim_rows]
         flat = ((ept * 3)[:, None, None] + np.arange(3)[None, :, None]) * (D + 1) + Ce[:, None, :]
         if self.dense:
-            self.W_flat = flat.ravel()
-        else:
-            keep = (np.broadcast_to(Ce[:, None, :], flat.shape) < D).ravel()
-            self.W_keep = keep
-            self.W_rows = (flat.ravel() // (D + 1))[keep]
-            self.W_cols = (flat.ravel() % (D + 1))[keep]
+            return (flat.ravel(),)
+        keep = (np.broadcast_to(Ce[:, None, :], flat.shape) < D).ravel()
+        return keep, (flat.ravel() // (D + 1))[keep], (flat.ravel() % (D + 1))[keep]
 
     def vector_values(self, dc: np.ndarray, dx: np.ndarray) -> gtsam.VectorValues:
         vv = gtsam.VectorValues()
@@ -305,11 +317,12 @@ class NormalEquations:
         J0, J1 = Jx[:, 0], Jx[:, 1]
         G = J0[:, :, None] * Ae[:, 0, None, :] + J1[:, :, None] * Ae[:, 1, None, :]  # (n_e, 3, wc)
         if cols.dense:
-            W = np.bincount(cols.W_flat, G.ravel(), minlength=3 * Pe * (D + 1)).reshape(3 * Pe, D + 1)
+            flat, = cols.coupling_index
+            W = np.bincount(flat, G.ravel(), minlength=3 * Pe * (D + 1)).reshape(3 * Pe, D + 1)
             self._W = np.ascontiguousarray(W[:, :D])
         else:
-            keep = cols.W_keep
-            self._W = sp.csr_matrix((G.ravel()[keep], (cols.W_rows, cols.W_cols)), shape=(3 * Pe, D))
+            keep, w_rows, w_cols = cols.coupling_index
+            self._W = sp.csr_matrix((G.ravel()[keep], (w_rows, w_cols)), shape=(3 * Pe, D))
         self._assembled = True
 
     @property
