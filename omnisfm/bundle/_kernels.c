@@ -479,8 +479,6 @@ static PyObject *schur(PyObject *self, PyObject *args)
             return NULL;
         }
     }
-    if (Me < 20000) /* starting threads costs more than they save on small problems */
-        n_threads = 1;
     SchurWork work[MAX_THREADS];
     int status = 0;
     Py_BEGIN_ALLOW_THREADS

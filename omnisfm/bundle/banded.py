@@ -40,6 +40,8 @@ __all__ = ["BandLayout", "BandedSystem", "banded_cholesky_solve", "band_order"]
 #: call and would take the second core from the kernel's next call (measured: the kernel 21 ms
 #: after a one-thread factorisation, 36 ms after a two-thread one, at 400 images).
 KERNEL_THREADS = max(1, min(4, os.cpu_count() or 1))
+#: Below this many eliminated rows the kernel runs on one thread (starting threads costs more).
+THREAD_MIN_ROWS = 20_000
 #: Up to this many poses the band is full in the input order (ordering them would not pay).
 SMALL_BAND_BLOCKS = 16
 #: At most this many pose blocks: the pair bitmap of the layout has n^2 bits.
@@ -205,8 +207,8 @@ class BandedSystem:
         Pe = ne.Pe
         Hinv, u = np.empty(9 * Pe), np.empty(3 * Pe)
         status = _kernels.schur(self.A, self.Jx, lay.elim_rows, lay.seg, lay.point_order, self.Hxx, np.ascontiguousarray(dx_diag, float),
-                                float(lam), self.gx, lay.pos, lay.q, lay.nq, wc, n, nb, bw, KERNEL_THREADS, ab, B, Cm, g,
-                                Hinv, u)
+                                float(lam), self.gx, lay.pos, lay.q, lay.nq, wc, n, nb, bw,
+                                KERNEL_THREADS if len(lay.elim_rows) >= THREAD_MIN_ROWS else 1, ab, B, Cm, g, Hinv, u)
         if status == 1:
             raise np.linalg.LinAlgError("a damped point block is not positive definite")
         if status:

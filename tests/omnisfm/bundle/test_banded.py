@@ -207,3 +207,20 @@ def test_intrinsics_information_through_the_band_matches_the_general_path(monkey
         monkeypatch.setattr(adjust, "intrinsics_marginal_information", both)
         bundle.run(replace(opts, max_iterations=1, compute_covariances=False), prob)
     assert compared == [4, 3]
+
+
+@pytest.mark.parametrize("threads", [2, 3])
+def test_threads_write_the_same_system(monkeypatch, threads):
+    # the shuffled corridor (seed 3): each thread writes its own range of pose rows, in the same
+    # point order as one thread, so the step is the same to the last bit
+    ne = _linearisation(monkeypatch, _corridor_problem(3, 100, shuffle=True),
+                        bundle.BundleOptions(free_intrinsics=("fx", "fy", "cx", "cy")))
+    bs = ne.banded()
+    monkeypatch.setattr(banded, "THREAD_MIN_ROWS", 0)
+    monkeypatch.setattr(banded, "KERNEL_THREADS", 1)
+    one = bs.solve(1e-3)
+    monkeypatch.setattr(banded, "KERNEL_THREADS", threads)
+    many = bs.solve(1e-3)
+    np.testing.assert_array_equal(many[0], one[0])
+    np.testing.assert_array_equal(many[1], one[1])
+    assert np.abs(one[0]).max() > 0
