@@ -109,7 +109,9 @@ class BandLayout:
         qc = C[:, 6] if cols.wc > 6 else np.full(len(C), D)
         self.q = np.where(qc < D, qc, -1).astype(np.int64)
         self.nq = np.sum(C[:, 6:] < D, axis=1).astype(np.int64)
-        self.hcc_rows = np.setdiff1d(np.arange(len(C)), cols.extra_rows).astype(np.int64)
+        not_extra = np.ones(len(C), bool)
+        not_extra[cols.extra_rows] = False
+        self.hcc_rows = np.flatnonzero(not_extra).astype(np.int64)
         self.elim_rows = er.astype(np.int64)
         self.seg = seg
         # points by the first band position they see (the kernel's order: cache locality)

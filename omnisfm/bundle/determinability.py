@@ -15,6 +15,7 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
 
+from omnisfm.bundle import kernels as _kernels
 from omnisfm.bundle.factor import SphereObservationCache
 from omnisfm.bundle.schur import Columns, normal_equations, sparse_spd_solve
 
@@ -32,9 +33,9 @@ def point_information(cache: SphereObservationCache, n_points: int, sigma: float
     H = np.zeros((n_points, 3, 3))
     count = np.bincount(cache.obs_point[v], minlength=n_points)
     if cache.M:
-        J0, J1 = J[:, 0], J[:, 1]
-        H[cache.factor_point] = np.add.reduceat(J0[:, :, None] * J0[:, None, :] + J1[:, :, None] * J1[:, None, :],
-                                                cache.factor_start[:-1], axis=0)
+        Hf, gf = np.empty((cache.n_factors, 3, 3)), np.empty((cache.n_factors, 3))
+        _kernels.point_blocks(J, np.zeros((cache.M, 2)), cache.factor_start.astype(np.int64), Hf, gf)
+        H[cache.factor_point] = Hf
     return H, count
 
 

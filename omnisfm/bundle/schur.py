@@ -146,7 +146,9 @@ class Columns:
         """Per image with camera-side columns: (its rows, not of gauge points; their common columns),
         for the matrix assembly of NormalEquations (one sort, not a scan per image)."""
         C, D, oi = self.C, self.D, self._oi
-        cand = np.setdiff1d(np.arange(len(C)), self.extra_rows)
+        not_extra = np.ones(len(C), bool)
+        not_extra[self.extra_rows] = False
+        cand = np.flatnonzero(not_extra)
         order = cand[np.argsort(oi[cand], kind="stable")]
         bounds = np.searchsorted(oi[order], np.arange(self._n_img + 1))
         groups = []
