@@ -371,12 +371,20 @@ MULTIVERSION static void *schur_work(void *arg)
                     continue;
                 }
                 const double *restrict Yb = Y + c * 3 * wc;
-                for (int j = 0; j < 6; j++) {
-                    const double y0 = Yb[j], y1 = Yb[wc + j], y2 = Yb[2 * wc + j];
-                    double *restrict col = ab + (pb + j) * (bw + 1) + bw - (pb + j) + pa; /* rows pa .. */
-                    int imax = pb == pa ? j + 1 : 6;
-                    for (int i = 0; i < imax; i++)
-                        col[i] -= Ga[i] * y0 + Ga[wc + i] * y1 + Ga[2 * wc + i] * y2;
+                if (pb != pa) {
+                    for (int j = 0; j < 6; j++) {
+                        const double y0 = Yb[j], y1 = Yb[wc + j], y2 = Yb[2 * wc + j];
+                        double *restrict col = ab + (pb + j) * (bw + 1) + bw - (pb + j) + pa; /* rows pa .. */
+                        for (int i = 0; i < 6; i++)
+                            col[i] -= Ga[i] * y0 + Ga[wc + i] * y1 + Ga[2 * wc + i] * y2;
+                    }
+                } else {
+                    for (int j = 0; j < 6; j++) {
+                        const double y0 = Yb[j], y1 = Yb[wc + j], y2 = Yb[2 * wc + j];
+                        double *restrict col = ab + (pb + j) * (bw + 1) + bw - j; /* rows pa .. pa + j */
+                        for (int i = 0; i <= j; i++)
+                            col[i] -= Ga[i] * y0 + Ga[wc + i] * y1 + Ga[2 * wc + i] * y2;
+                    }
                 }
             }
             /* pose-border: G_a(pose)^T T_q */
@@ -696,8 +704,8 @@ MULTIVERSION static void project_rows(Py_ssize_t M, const double *params, const 
         double xc[3];
         for (int r = 0; r < 3; r++)
             xc[r] = Ri[3 * r] * Xj[0] + Ri[3 * r + 1] * Xj[1] + Ri[3 * r + 2] * Xj[2] + ti[r];
-        double norm = sqrt(xc[0] * xc[0] + xc[1] * xc[1] + xc[2] * xc[2]);
-        double s[3] = {xc[0] / norm, xc[1] / norm, xc[2] / norm};
+        double norm = sqrt(xc[0] * xc[0] + xc[1] * xc[1] + xc[2] * xc[2]), inv_norm = 1.0 / norm;
+        double s[3] = {xc[0] * inv_norm, xc[1] * inv_norm, xc[2] * inv_norm};
         double a[3] = {s[0], s[1], s[2] + xi};
         double p[3];
         for (int r = 0; r < 3; r++)
@@ -728,7 +736,7 @@ MULTIVERSION static void project_rows(Py_ssize_t M, const double *params, const 
                 Ja[r][k] = Jp[r][0] * Rp[k] + Jp[r][1] * Rp[3 + k] + Jp[r][2] * Rp[6 + k];
             double js = Ja[r][0] * s[0] + Ja[r][1] * s[1] + Ja[r][2] * s[2];
             for (int k = 0; k < 3; k++)
-                Jx[r][k] = (Ja[r][k] - js * s[k]) / norm;
+                Jx[r][k] = (Ja[r][k] - js * s[k]) * inv_norm;
         }
         double *jp = J_pose + 12 * m, *jx = J_point + 6 * m, *ji = J_intr + 24 * m;
         for (int r = 0; r < 2; r++) {
