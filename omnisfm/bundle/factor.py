@@ -280,9 +280,10 @@ class SphereObservationCache:
     def evaluate(self, params, R, t, points, with_jacobians: bool):
         """One pass over all rows (the compiled kernel omnisfm.bundle.kernels.project_observations,
         calib.camera.sphere.project_in_cam row by row). Sets res (M, 2) px, valid (M,), x_cam
-        (M, 3) and, with_jacobians, J_pose (M, 2, 6) (GTSAM right perturbation of world_from_cam), J_point (M, 2, 3)
-        (world point) and J_intr_full (M, 2, 12), for every row whatever the layout (zero for rows
-        that cannot be projected). Whitening: e (M,) = |res| / sigma, rho (M,), w (M,) IRLS weights."""
+        (M, 3) and, with_jacobians, J_pose (M, 2, 6) (GTSAM right perturbation of world_from_cam),
+        J_point (M, 2, 3) (world point) and J_intr_full (M, 2, 12), for every row whatever the
+        layout (zero for rows that cannot be projected). Whitening: e (M,) = |res| / sigma, rho
+        (M,), w (M,) IRLS weights."""
         M = self.M
         params = np.ascontiguousarray(params, dtype=float)
         R = np.ascontiguousarray(R, dtype=float)
