@@ -31,6 +31,7 @@
 #include <string.h>
 
 #define MAX_BORDER_BLOCKS 32
+#define MAX_POSE_BLOCKS 20000 /* pose_pairs' bitmap has n^2 bits */
 
 #if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__)
 /* AVX2 / FMA where the CPU has them (GCC's function multi-versioning, chosen at load time) */
@@ -619,7 +620,7 @@ static PyObject *pose_pairs(PyObject *self, PyObject *args)
     Py_ssize_t Pe = n_items(oseg, 8) - 1;
     if (Pe < -1)
         return NULL;
-    if (n_blk < 0 || n_blk > 20000 || Pe < 0) {
+    if (n_blk < 0 || n_blk > MAX_POSE_BLOCKS || Pe < 0) {
         PyErr_SetString(PyExc_ValueError, "pose_pairs: bad dimensions");
         return NULL;
     }
@@ -886,4 +887,13 @@ static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_kernels",
                                     "Compiled kernels of the bundle adjustment (omnisfm.bundle.factor, omnisfm.bundle.banded).", -1,
                                     methods};
 
-PyMODINIT_FUNC PyInit__kernels(void) { return PyModule_Create(&module); }
+PyMODINIT_FUNC PyInit__kernels(void)
+{
+    PyObject *m = PyModule_Create(&module);
+    if (m && (PyModule_AddIntConstant(m, "MAX_BORDER_BLOCKS", MAX_BORDER_BLOCKS) < 0 ||
+              PyModule_AddIntConstant(m, "MAX_POSE_BLOCKS", MAX_POSE_BLOCKS) < 0)) {
+        Py_DECREF(m);
+        return NULL;
+    }
+    return m;
+}

@@ -44,10 +44,9 @@ KERNEL_THREADS = max(1, min(4, os.cpu_count() or 1))
 THREAD_MIN_ROWS = 20_000
 #: Up to this many poses the band is full in the input order (ordering them would not pay).
 SMALL_BAND_BLOCKS = 16
-#: At most this many pose blocks: the pair bitmap of the layout has n^2 bits.
-MAX_POSE_BLOCKS = 20_000
-#: At most this many cameras with free intrinsics (the kernel sums a point's border per camera).
-MAX_BORDER_BLOCKS = 32
+#: The kernels' limits: pose blocks (the pair bitmap has n^2 bits) and cameras with free
+#: intrinsics (the Schur kernel sums a point's border per camera).
+MAX_POSE_BLOCKS, MAX_BORDER_BLOCKS = _kernels.MAX_POSE_BLOCKS, _kernels.MAX_BORDER_BLOCKS
 
 
 def band_order(rows: np.ndarray, cols: np.ndarray, n_blk: int):
@@ -134,13 +133,18 @@ class BandLayout:
         np.add.at(Cm, (rb[m] - n) * nb + (cb[m] - n), v[m])
 
 
-def _pose_pattern(H, n_pose: int):
-    """The pose-block pairs (i < j) coupled by the other factors' Hessian H (dense or sparse)."""
+def _entries(H):
+    """(rows, cols, values) of the stored nonzero entries of H (dense or scipy.sparse)."""
     if sp.issparse(H):
         Hc = sp.coo_matrix(H)
-        r, c = Hc.row, Hc.col
-    else:
-        r, c = np.nonzero(H)
+        return Hc.row, Hc.col, Hc.data
+    r, c = np.nonzero(H)
+    return r, c, H[r, c]
+
+
+def _pose_pattern(H, n_pose: int):
+    """The pose-block pairs (i < j) coupled by the other factors' Hessian H (dense or sparse)."""
+    r, c, _ = _entries(H)
     m = (r < n_pose) & (c < n_pose) & (r // 6 != c // 6)
     return (r[m] // 6).astype(np.int64), (c[m] // 6).astype(np.int64)
 
@@ -158,27 +162,16 @@ class BandedSystem:
         self.rw = np.ascontiguousarray(ne.rw, dtype=float)
         _kernels.camera_hessian(self.A, self.rw, layout.hcc_rows, layout.pos, layout.q, layout.nq, wc, n, nb, bw, ab, B,
                                 Cm, g)
-        xr = cols.extra_rows
-        if len(xr):  # the gauge points' rows: their point columns are camera-side
-            Jx = ne._Jx_extra
-            Ax = np.concatenate([ne.A[xr], Jx], axis=2)
-            Cx = np.concatenate([cols.C[xr], ne._extra_point_cols], axis=1)
-            Hx = np.einsum("mri,mrj->mij", Ax, Ax)
+        if len(cols.extra_rows):  # the gauge points' rows: their point columns are camera-side
+            Cx, Hx, gx = ne.extra_blocks
             keep = (np.broadcast_to(Cx[:, :, None], Hx.shape) < cols.D) & (np.broadcast_to(Cx[:, None, :], Hx.shape) < cols.D)
             layout.scatter(ab, B, Cm, np.broadcast_to(Cx[:, :, None], Hx.shape)[keep],
                            np.broadcast_to(Cx[:, None, :], Hx.shape)[keep], Hx[keep])
-            gx = np.einsum("mri,mr->mi", Ax, ne.rw[xr])
             k = Cx < cols.D
             np.add.at(g, layout.bpos[Cx[k]], gx[k])
         Cm2 = Cm.reshape(nb, nb)
         self.diag = np.clip(np.r_[ab[bw::bw + 1], np.diag(Cm2)], 1e-6, 1e32)  # band positions
-        H_o = ne.H_o
-        if sp.issparse(H_o):
-            Hc = sp.coo_matrix(H_o)
-            r, c, v = Hc.row, Hc.col, Hc.data
-        else:
-            r, c = np.nonzero(H_o)
-            v = H_o[r, c]
+        r, c, v = _entries(ne.H_o)
         if len(r):
             layout.scatter(ab, B, Cm, r, c, v)
         g[layout.bpos] -= ne.eta_o

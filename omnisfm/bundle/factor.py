@@ -210,7 +210,6 @@ class SphereObservationCache:
         self._point_keys = point_keys(self._free_points)
         self.n_variables = len(self._free_images) + len(self._free_points) + len(self._free_cams)
         self._cam_groups = [np.flatnonzero(self.obs_camera == c) for c in range(len(self.params))]
-        self._single_cam = len(self._cam_groups) == 1
         # Poses as inserted by insert_initial, to read them back exactly (a Pose3 round trip changes
         # t by an ulp; read() returns the initial arrays for a pose that is still the initial one).
         self._pose0 = np.array([_pose3_row(pose3_from_cam_from_world(self.R[i], self.t[i])) for i in self._free_images])

@@ -37,7 +37,7 @@ import scipy.linalg
 import scipy.sparse as sp
 
 from omnisfm.bundle import kernels as _kernels
-from omnisfm.bundle.banded import BandedSystem, BandLayout, banded_cholesky_solve
+from omnisfm.bundle.banded import BandedSystem, BandLayout, band_order, banded_cholesky_solve
 from omnisfm.bundle.factor import FactorLayout, SphereObservationCache, intrinsics_key, point_key, point_keys, pose_key
 
 __all__ = ["DENSE_COUPLING_LIMIT", "SPARSE_REDUCED_LIMIT", "PCG_LIMIT", "Columns", "NormalEquations",
@@ -227,7 +227,7 @@ class NormalEquations:
     def __init__(self, cache: SphereObservationCache, cols: Columns, s: np.ndarray, rw: np.ndarray,
                  other: tuple):
         wc = cols.wc
-        self.cols, self.s, self.rw = cols, s, rw
+        self.cols, self.rw = cols, rw
         M = cache.M
         # camera-side Jacobian rows A (M, 2, wc) in columns cols.C
         A = np.empty((M, 2, wc))
@@ -263,6 +263,16 @@ class NormalEquations:
         self._assembled = False
         self._banded = None
 
+    @functools.cached_property
+    def extra_blocks(self) -> tuple:
+        """The gauge points' rows (their point columns are camera-side too): (Cx (X, wc + 3) their
+        columns, column D for none; Hx (X, wc + 3, wc + 3) = A_x^T A_x; gx (X, wc + 3) = A_x^T r_x)
+        with A_x the rows' camera-side and point Jacobians side by side."""
+        xr = self.cols.extra_rows
+        Ax = np.concatenate([self.A[xr], self._Jx_extra], axis=2)
+        Cx = np.concatenate([self.cols.C[xr], self._extra_point_cols], axis=1)
+        return Cx, np.einsum("mri,mrj->mij", Ax, Ax), np.einsum("mri,mr->mi", Ax, self.rw[xr])
+
     def _assemble(self) -> None:
         """The camera-side block H_cc, g_c and the coupling W as matrices (the dense and general
         sparse paths, the covariances and the determinability)."""
@@ -290,19 +300,15 @@ class NormalEquations:
         Ar = A[:, 0] * rw[:, 0:1] + A[:, 1] * rw[:, 1:2]  # A^T r per row (M, wc)
         gc = np.bincount(cols.C.ravel(), Ar.ravel(), minlength=D + 1)
         # rows of the gauge points: their point columns are camera-side too
-        xr = cols.extra_rows
-        if len(xr):
-            Jx = self._Jx_extra
-            Ax = np.concatenate([A[xr], Jx], axis=2)
-            Cx = np.concatenate([cols.C[xr], self._extra_point_cols], axis=1)
-            Hx = np.einsum("mri,mrj->mij", Ax, Ax)
+        if len(cols.extra_rows):
+            Cx, Hx, gxa = self.extra_blocks
             if sparse_S:
                 ent_r = np.r_[ent_r, np.broadcast_to(Cx[:, :, None], Hx.shape).ravel()]
                 ent_c = np.r_[ent_c, np.broadcast_to(Cx[:, None, :], Hx.shape).ravel()]
                 ent_v = np.r_[ent_v, Hx.ravel()]
             else:
                 np.add.at(Hcc, (Cx[:, :, None], Cx[:, None, :]), Hx)
-            gc += np.bincount(Cx[:, wc:].ravel(), np.einsum("mri,mr->mi", Jx, rw[xr]).ravel(), minlength=D + 1)
+            gc += np.bincount(Cx[:, wc:].ravel(), gxa[:, wc:].ravel(), minlength=D + 1)  # A's part is in Ar
         H_o, eta_o = self.H_o, self.eta_o
         if sparse_S:
             keep = (ent_r < D) & (ent_c < D)
@@ -539,8 +545,6 @@ class BandPlan:
     iterations of one round)."""
 
     def __init__(self, S: sp.csr_matrix, n_pose: int):
-        from scipy.sparse.csgraph import reverse_cuthill_mckee
-
         self.indptr, self.indices, self.n_pose = S.indptr.copy(), S.indices.copy(), n_pose
         n = S.shape[0]
         rows = np.repeat(np.arange(n), np.diff(S.indptr))
@@ -548,10 +552,7 @@ class BandPlan:
         in_a = (rows < n_pose) & (cols < n_pose)
         nblk = n_pose // 6
         ra, ca = rows[in_a], cols[in_a]
-        graph = sp.csr_matrix((np.ones(len(ra)), (ra // 6, ca // 6)), shape=(nblk, nblk))
-        order = reverse_cuthill_mckee(graph, symmetric_mode=True)
-        rank = np.empty(nblk, int)
-        rank[order] = np.arange(nblk)
+        order, rank, _ = band_order(ra // 6, ca // 6, nblk)  # the exact scalar bandwidth below
         r = 6 * rank[ra // 6] + ra % 6
         c = 6 * rank[ca // 6] + ca % 6
         upper = r <= c
