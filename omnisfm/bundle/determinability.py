@@ -62,28 +62,27 @@ def intrinsics_marginal_information(cache: SphereObservationCache, cols: Columns
     icols = np.array(icols)
     ocols = np.setdiff1d(np.arange(cols.D), icols)
     bs = ne.banded()
+    Mb = None
     if bs is not None:  # the poses in band storage: their elimination leaves the border's information
         try:
             Mb = bs.border_information()
         except np.linalg.LinAlgError:
-            Mb = None
-        if Mb is not None:
-            n = bs.layout.n_pose  # the border columns (intrinsics first) follow the poses in column order
-            direct = np.diag(bs.C0.reshape(bs.layout.nb, bs.layout.nb))[icols - n].copy()
-            ii, oo = icols - n, np.setdiff1d(np.arange(bs.layout.nb), icols - n)
-            S_ii, S_oi, S_oo = Mb[np.ix_(ii, ii)], Mb[np.ix_(oo, ii)], Mb[np.ix_(oo, oo)]
-            Minfo = S_ii - S_oi.T @ _solve_psd(S_oo, S_oi, 0) if len(oo) else S_ii
-            return 0.5 * (Minfo + Minfo.T), direct, labels
-    if cols.sparse_reduced:
+            pass
+    if Mb is not None:
+        n = bs.layout.n_pose  # the border columns (intrinsics first) follow the poses in column order
+        direct = np.diag(bs.C0.reshape(bs.layout.nb, bs.layout.nb))[icols - n].copy()
+        ii, oo, n_pose = icols - n, np.setdiff1d(np.arange(bs.layout.nb), icols - n), 0
+        S_ii, S_oi, S_oo = Mb[np.ix_(ii, ii)], Mb[np.ix_(oo, ii)], Mb[np.ix_(oo, oo)]
+    elif cols.sparse_reduced:
         S = ne.reduce_sparse(0.0)[0]
-        direct = ne.Hcc_sparse.diagonal()[icols].copy()
+        direct, oo, n_pose = ne.Hcc_sparse.diagonal()[icols].copy(), ocols, cols.D_pose
         S_ii, S_oi = S[icols][:, icols].toarray(), S[ocols][:, icols].toarray()
         S_oo = S[ocols][:, ocols]
     else:
         S = ne.reduce(0.0)[0]
-        direct = np.diag(ne.Hcc)[icols].copy()
+        direct, oo, n_pose = np.diag(ne.Hcc)[icols].copy(), ocols, cols.D_pose
         S_ii, S_oi, S_oo = S[np.ix_(icols, icols)], S[np.ix_(ocols, icols)], S[np.ix_(ocols, ocols)]
-    Minfo = S_ii - S_oi.T @ _solve_psd(S_oo, S_oi, cols.D_pose) if len(ocols) else S_ii
+    Minfo = S_ii - S_oi.T @ _solve_psd(S_oo, S_oi, n_pose) if len(oo) else S_ii
     return 0.5 * (Minfo + Minfo.T), direct, labels
 
 

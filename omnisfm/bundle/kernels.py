@@ -9,4 +9,5 @@ except ImportError as exc:  # pragma: no cover - depends on the installation
     raise ImportError("omnisfm.bundle._kernels is not built (the bundle adjustment's C kernels): install with "
                       "`python3 -m pip install -e .`, which needs a C compiler and the Python headers") from exc
 
-__all__ = ["MAX_BORDER_BLOCKS", "MAX_POSE_BLOCKS", "back_substitute", "camera_hessian", "point_blocks", "pose_pairs", "project_observations", "schur"]
+__all__ = ["MAX_BORDER_BLOCKS", "MAX_POSE_BLOCKS", "back_substitute", "camera_hessian", "point_blocks", "pose_pairs",
+           "project_observations", "schur"]
