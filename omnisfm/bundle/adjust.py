@@ -75,12 +75,12 @@ __all__ = [
 
 @dataclass
 class _Refinement:
-    """What the refinement rounds leave: the last round and its Values, the state (params, R, t,
-    X), the setup of the last round, one cost history per round."""
+    """What the refinement rounds leave: the last round and its final RoundState x, the state
+    (params, R, t, X) = x.arrays, the setup of the last round, one cost history per round."""
 
     setup: Setup
     rnd: Round | None
-    values: object
+    x: object
     state: tuple
     histories: list
     n_removed: int
@@ -133,7 +133,8 @@ def _hold_undetermined_intrinsics(setup: Setup, options: BundleOptions, state: t
     fixed_names: list[list[str]] = [[] for _ in range(n_cams)]
     setup.cache.ensure(*state, with_jacobians=True)
     rnd0 = build_round(setup, options, params0)
-    ana = intrinsics_marginal_information(setup.cache, setup.cols, other_hessian(rnd0.other, rnd0.values, setup.cols))
+    ana = intrinsics_marginal_information(setup.cache, setup.cols,
+                                          other_hessian(rnd0.other, rnd0.other_values(rnd0.state0), setup.cols))
     if ana is None:
         return setup, fixed_names, rnd0
     Minfo, direct, labels = ana
@@ -159,7 +160,7 @@ def _refine(problem: BundleProblem, options: BundleOptions, setup: Setup, state:
     above it and minimise again. new_setup(used, state) -> (Setup | None, error)."""
     histories, n_removed, iterations = [], 0, 0
     initial_rms = np.nan
-    rnd = values = None
+    rnd = x = None
     for rnd_i in range(1 + max(int(options.outlier_rounds), 0)):
         rnd = rnd0 if rnd_i == 0 and rnd0 is not None else build_round(setup, options, params0)
         if constraints is not None:
@@ -168,10 +169,10 @@ def _refine(problem: BundleProblem, options: BundleOptions, setup: Setup, state:
             setup.cache.ensure(*state, with_jacobians=False)
             initial_rms = float(np.sqrt(np.mean(np.sum(setup.cache.res[setup.cache.valid] ** 2, axis=1))))
         optimise = optimise_gtsam if options.optimizer is Optimizer.GTSAM_LM else optimise_lm
-        values, hist = optimise(rnd, options, progress, iterations)
+        x, hist = optimise(rnd, options, progress, iterations)
         iterations += len(hist) - 1
         histories.append(tuple(hist))
-        state = setup.cache.read(values)
+        state = x.arrays
         if options.outlier_threshold_px is None or rnd_i == options.outlier_rounds:
             break
         err_px = np.linalg.norm(_all_residuals(problem, state, setup.cache), axis=1)
@@ -186,19 +187,9 @@ def _refine(problem: BundleProblem, options: BundleOptions, setup: Setup, state:
             warn(f"after removing outliers: {err}; keeping the previous refinement")
             break
         if setup.extra_values is not None:
-            setup_new.extra_values = _extra_at(values, setup.extra)
+            setup_new.extra_values = x.extra
         setup = setup_new
-    return _Refinement(setup, rnd, values, state, histories, n_removed, iterations, initial_rms)
-
-
-def _extra_at(values, extra: tuple):
-    """The extra (Pose3) variables of a setup, read from `values` into a new gtsam.Values."""
-    import gtsam
-
-    out = gtsam.Values()
-    for key, _ in extra:
-        out.insert(key, values.atPose3(key))
-    return out
+    return _Refinement(setup, rnd, x, state, histories, n_removed, iterations, initial_rms)
 
 
 @single_threaded_blas
@@ -331,13 +322,13 @@ def _run(options: BundleOptions, problem: BundleProblem, progress, free_image, c
     tr_other = joint = None
     if options.compute_covariances:
         try:
-            cov_int, cov_pose, cov_pt, tr_other, joint = covariances(ref.rnd, ref.values, options, n_cams, n_img, P)
+            cov_int, cov_pose, cov_pt, tr_other, joint = covariances(ref.rnd, ref.x, options, n_cams, n_img, P)
         except (RuntimeError, np.linalg.LinAlgError) as exc:
             # the refinement itself converged; only its uncertainty is not available
             warn(f"covariances unavailable (the reduced system at the optimum is not positive definite: {exc})")
             message += "; covariances unavailable"
             cov_int = cov_pose = cov_pt = tr_other = joint = None
-    sigma0, redundancy = variance_factor(ref.rnd, ref.values, tr_other)
+    sigma0, redundancy = variance_factor(ref.rnd, ref.x, tr_other)
     scale = 1.0 if options.sigma_known or not np.isfinite(sigma0) else sigma0 ** 2
     if scale != 1.0:
         cov_int = None if cov_int is None else [scale * c for c in cov_int]
@@ -350,4 +341,4 @@ def _run(options: BundleOptions, problem: BundleProblem, progress, free_image, c
                         cov_int, cov_pose, cov_pt, tuple(warnings), ref.n_removed,
                         tuple(tuple(f) for f in fixed_names), ref.iterations, time.perf_counter() - t0,
                         sigma0, redundancy, float(options.pixel_sigma), scale, joint,
-                        _extra_at(ref.values, ref.setup.extra) if ref.setup.extra else None)
+                        ref.x.extra if ref.setup.extra else None)

@@ -28,7 +28,7 @@ from __future__ import annotations
 import os
 
 import numpy as np
-import scipy.linalg
+import scipy.linalg.lapack as _lapack
 import scipy.sparse as sp
 
 from omnisfm.bundle import kernels as _kernels
@@ -235,22 +235,32 @@ class BandedSystem:
 def banded_cholesky_solve(ab: np.ndarray, B: np.ndarray, Cm: np.ndarray, b: np.ndarray) -> np.ndarray:
     """x of [[A, B], [B^T, C]] x = b, A (n, n) in LAPACK's upper band storage ab (bw + 1, n), B (n,
     nb), C (nb, nb), b (n + nb,) or (n + nb, k), all in band order; raises LinAlgError when the
-    system is not positive definite or the solution is not finite."""
+    system is not positive definite or the solution is not finite. LAPACK's dpbtrf / dpbtrs for
+    A and dpotrf / dpotrs for the border's Schur complement C - B^T A^-1 B, called directly (the
+    scipy.linalg wrappers' checks cost more than the factorisation of a small system)."""
     n = ab.shape[1]
-    try:
-        factor = scipy.linalg.cholesky_banded(ab, lower=False, check_finite=False)
-    except np.linalg.LinAlgError as exc:
-        raise np.linalg.LinAlgError(f"reduced system not positive definite: {exc}") from None
+    factor, info = _lapack.dpbtrf(ab, lower=0)
+    if info:
+        raise np.linalg.LinAlgError(f"reduced system not positive definite: dpbtrf info {info}")
 
     def solve_a(y):
-        return scipy.linalg.cho_solve_banded((factor, False), y, check_finite=False)
+        x, info = _lapack.dpbtrs(factor, y, lower=0)
+        if info:
+            raise ValueError(f"dpbtrs: illegal argument {-info}")
+        return x
 
     b = np.asarray(b, float)
     if B.shape[1] == 0:
         x = solve_a(b)
     else:
         AiB, Aib = solve_a(B), solve_a(b[:n])
-        xc = scipy.linalg.cho_solve(scipy.linalg.cho_factor(Cm - B.T @ AiB, check_finite=True), b[n:] - B.T @ Aib)
+        Sc = Cm - B.T @ AiB
+        if not np.all(np.isfinite(Sc)):
+            raise np.linalg.LinAlgError("singular reduced system")
+        cf, info = _lapack.dpotrf(Sc, lower=0, clean=0)
+        if info:
+            raise np.linalg.LinAlgError(f"reduced system's border not positive definite: dpotrf info {info}")
+        xc, info = _lapack.dpotrs(cf, b[n:] - B.T @ Aib, lower=0)
         x = np.concatenate([Aib - AiB @ xc, xc])
     if not np.all(np.isfinite(x)):
         raise np.linalg.LinAlgError("singular reduced system")

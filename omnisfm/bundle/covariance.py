@@ -31,6 +31,7 @@ import scipy.linalg
 import scipy.sparse as sp
 
 from calib.camera.sphere import N_INTRINSICS
+from omnisfm.bundle.factor import RoundState
 from omnisfm.bundle.graph import Round
 from omnisfm.bundle.problem import BundleOptions
 from omnisfm.bundle.schur import normal_equations, other_hessian
@@ -72,15 +73,15 @@ class JointPointCovariance:
         return replace(self, scale=self.scale * float(factor))
 
 
-def covariances(rnd: Round, values, options: BundleOptions, n_cams: int, n_img: int, P: int):
+def covariances(rnd: Round, state: RoundState, options: BundleOptions, n_cams: int, n_img: int, P: int):
     """(intrinsics [(12, 12)] * n_cams, poses (n_img, 6, 6), points (P, 3, 3) or None without
-    options.point_covariances) at `values`: Cov_c = S^-1, Cov(X_j) = H_jj^-1 + V_j Cov_c V_j^T
+    options.point_covariances) at `state`: Cov_c = S^-1, Cov(X_j) = H_jj^-1 + V_j Cov_c V_j^T
     with V_j = H_jj^-1 W_j (module docstring), and tr(H_other Cov_c) (for variance_factor).
     Raises LinAlgError when S is not positive definite."""
     setup = rnd.setup
     cache, cols, layout = setup.cache, setup.cols, setup.layout
-    cache.sync(values, with_jacobians=True)
-    H_other = other_hessian(rnd.other, values, cols)
+    cache.ensure(*state.arrays, with_jacobians=True)
+    H_other = other_hessian(rnd.other, rnd.other_values(state), cols)
     ne = normal_equations(cache, cols, H_other)
     S, _, Hinv, V, _ = ne.reduce(0.0)
     D = cols.D
@@ -129,12 +130,12 @@ def covariances(rnd: Round, values, options: BundleOptions, n_cams: int, n_img: 
     return cov_int, cov_pose, cov_pt, tr_other, joint
 
 
-def variance_factor(rnd: Round, values, tr_other: float | None) -> tuple[float, float]:
-    """(sigma0, r) at `values` (module docstring). Without covariances (tr_other None) every row of
+def variance_factor(rnd: Round, state: RoundState, tr_other: float | None) -> tuple[float, float]:
+    """(sigma0, r) at `state` (module docstring). Without covariances (tr_other None) every row of
     the gauge and prior factors is counted as determining one parameter."""
     setup = rnd.setup
     cache, cols = setup.cache, setup.cols
-    cache.sync(values, with_jacobians=False)
+    cache.ensure(*state.arrays, with_jacobians=False)
     n_rows = 2 * int(np.count_nonzero(cache.valid))
     n_par = cols.D + 3 * len(cols.elim_points)
     if tr_other is None:

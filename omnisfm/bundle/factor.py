@@ -84,6 +84,7 @@ __all__ = [
     "RobustLoss",
     "FactorLayout",
     "SphereObservationCache",
+    "RoundState",
     "pose_key",
     "point_key",
     "intrinsics_key",
@@ -173,6 +174,27 @@ class FactorLayout:
     free_index: tuple[np.ndarray, ...]
 
 
+@dataclass(frozen=True, eq=False)
+class RoundState:
+    """The variables of a round as arrays (the cache's form), free and held alike: params
+    (n_cameras, 12), R (n_images, 3, 3) and t (n_images, 3) cam_from_world, points (P, 3) world
+    (metres); extra: the extra Pose3 variables (gtsam.Values, e.g. omnisfm.bundle.rig's
+    rig_from_cam) or None. The Schur stepper's LM iterates on these (omnisfm.bundle.schur.
+    Columns.retract); gtsam.Values are made of them only where GTSAM evaluates factors
+    (SphereObservationCache.values_of). A state is never mutated."""
+
+    params: np.ndarray
+    R: np.ndarray
+    t: np.ndarray
+    points: np.ndarray
+    extra: object = None
+
+    @property
+    def arrays(self) -> tuple:
+        """(params, R, t, points)."""
+        return self.params, self.R, self.t, self.points
+
+
 class SphereObservationCache:
     """Residuals and Jacobians of M observations, evaluated for a whole Values at once.
 
@@ -235,15 +257,57 @@ class SphereObservationCache:
         self.n_calls = 0  # factor callbacks served
 
     # -- variables <-> arrays ---------------------------------------------------------------
+    def initial_state(self, extra=None) -> RoundState:
+        """The cache's initial state (its constant parts), with the extra variables `extra`."""
+        return RoundState(self.params, self.R, self.t, self.points, extra)
+
     def insert_initial(self, values: gtsam.Values) -> None:
         """Insert the free variables at the cache's initial state into `values`."""
+        self._insert(values, self.params, self.R, self.t, self.points)
+
+    def _insert(self, values: gtsam.Values, params, R, t, points) -> None:
         for i in self._free_images:
-            values.insert(pose_key(i), pose3_from_cam_from_world(self.R[i], self.t[i]))
+            values.insert(pose_key(i), pose3_from_cam_from_world(R[i], t[i]))
         ins = values.insert  # as a Vector (3,): gtsam.utilities.extractVectors reads them back at once
-        for key, p in zip(self._point_keys, self.points[self._free_points]):
+        for key, p in zip(self._point_keys, points[self._free_points]):
             ins(key, p)
         for c in self._free_cams:
-            values.insert(intrinsics_key(c), self.params[c, self.layout.free_index[c]].copy())
+            values.insert(intrinsics_key(c), params[c, self.layout.free_index[c]].copy())
+
+    def values_of(self, state: RoundState, keys=None) -> gtsam.Values:
+        """gtsam.Values of `state`: every free variable and the extra ones (keys None), or only
+        `keys` (e.g. those of the gauge and prior factors); KeyError for a key that is not a
+        variable of the round."""
+        out = gtsam.Values()
+        if keys is None:
+            self._insert(out, *state.arrays)
+            if state.extra is not None:
+                out.insert(state.extra)
+            return out
+        lay = self.layout
+        for k in keys:
+            sym = gtsam.Symbol(k)
+            ch, i = chr(sym.chr()), int(sym.index())
+            if ch == "x" and i < len(lay.free_image) and lay.free_image[i]:
+                out.insert(k, pose3_from_cam_from_world(state.R[i], state.t[i]))
+            elif ch == "l" and i < len(lay.free_point) and lay.free_point[i]:
+                out.insert(k, state.points[i].copy())
+            elif ch == "k" and i < len(lay.free_index) and len(lay.free_index[i]):
+                out.insert(k, state.params[i, lay.free_index[i]].copy())
+            elif state.extra is not None and state.extra.exists(k):
+                out.insert(k, state.extra.atPose3(k))
+            else:
+                raise KeyError(f"{sym} is not a variable of the round")
+        return out
+
+    def read_state(self, values: gtsam.Values, extra_keys=()) -> RoundState:
+        """The state of `values` (`read`), with the extra variables extra_keys taken from it."""
+        extra = None
+        if len(extra_keys):
+            extra = gtsam.Values()
+            for k in extra_keys:
+                extra.insert(k, values.atPose3(k))
+        return RoundState(*self.read(values), extra)
 
     def read(self, values: gtsam.Values):
         """Return (params, R, t, points) with the free parts taken from `values`."""

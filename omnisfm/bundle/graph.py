@@ -30,7 +30,9 @@ import numpy as np
 
 from calib.camera.sphere import INTRINSIC_NAMES
 from omnisfm.bundle.determinability import point_information, undetermined_points
-from omnisfm.bundle.factor import FactorLayout, RobustLoss, SphereObservationCache, distance_factor, intrinsics_key, point_key, pose_key
+from omnisfm.bundle.factor import (
+    FactorLayout, RobustLoss, RoundState, SphereObservationCache, distance_factor, intrinsics_key, point_key, pose_key,
+)
 from omnisfm.bundle.problem import BundleOptions, BundleProblem, ScaleGauge
 from omnisfm.bundle.schur import Columns
 
@@ -118,16 +120,20 @@ def other_factors(setup: Setup, options: BundleOptions, initial_params: np.ndarr
 
 @dataclass
 class Round:
-    """The factor graph of one round, its parts and the initial Values.
+    """The factor graph of one round, its parts and the initial state.
 
-    graph = the point factors of the cache (one CustomFactor per point) + `other` (gauge and priors).
-    The point factors are created on first use of `graph` (LinearSolver.GTSAM, Optimizer.GTSAM_LM,
-    tests); the Schur solver evaluates the same factors through the cache without callbacks."""
+    graph = the point factors of the cache (one CustomFactor per point) + `other` (gauge, priors
+    and constraints). The point factors and the Values of the initial state are created on first
+    use of `graph` and `values` (LinearSolver.GTSAM, Optimizer.GTSAM_LM, tests); the Schur solver
+    evaluates the same factors through the cache, on RoundState, without callbacks, and GTSAM only
+    the other factors, on the Values of their own keys (`other_values`)."""
 
     setup: Setup
     other: gtsam.NonlinearFactorGraph
-    values: gtsam.Values
+    state0: RoundState
     _graph: gtsam.NonlinearFactorGraph | None = None
+    _values: gtsam.Values | None = None
+    _other_at: tuple = (None, -1, None)
 
     @property
     def graph(self) -> gtsam.NonlinearFactorGraph:
@@ -139,20 +145,41 @@ class Round:
             self._graph = g
         return self._graph
 
-    def error(self, values: gtsam.Values, synced: bool = False) -> float:
-        """graph.error(values), the observation part from one vectorised pass (synced: the cache
-        already corresponds to `values`)."""
+    @property
+    def values(self) -> gtsam.Values:
+        """gtsam.Values of the initial state (every variable)."""
+        if self._values is None:
+            self._values = self.setup.cache.values_of(self.state0)
+        return self._values
+
+    def other_values(self, state: RoundState) -> gtsam.Values:
+        """gtsam.Values of the other factors' variables at `state` (kept for the last state and
+        number of other factors)."""
+        n = self.other.size()
+        if self._other_at[0] is not state or self._other_at[1] != n:
+            keys = list(self.other.keyVector()) if n else []
+            self._other_at = (state, n, self.setup.cache.values_of(state, keys))
+        return self._other_at[2]
+
+    def other_error(self, state: RoundState) -> float:
+        """The other factors' part of the graph error at `state`."""
+        return float(self.other.error(self.other_values(state))) if self.other.size() else 0.0
+
+    def error(self, x, synced: bool = False) -> float:
+        """graph.error() at x (a RoundState or gtsam.Values), the observation part from one
+        vectorised pass (synced: the cache already corresponds to x)."""
+        cache = self.setup.cache
+        if isinstance(x, RoundState):
+            if not synced:
+                cache.ensure(*x.arrays, with_jacobians=False)
+            return cache.cost() + self.other_error(x)
         if not synced:
-            self.setup.cache.sync(values, with_jacobians=False)
-        return self.setup.cache.cost() + float(self.other.error(values))
+            cache.sync(x, with_jacobians=False)
+        return cache.cost() + float(self.other.error(x))
 
 
 def build_round(setup: Setup, options: BundleOptions, initial_params: np.ndarray) -> Round:
-    values = gtsam.Values()
-    setup.cache.insert_initial(values)
-    if setup.extra_values is not None:
-        values.insert(setup.extra_values)
-    return Round(setup, other_factors(setup, options, initial_params), values)
+    return Round(setup, other_factors(setup, options, initial_params), setup.cache.initial_state(setup.extra_values))
 
 
 def scale_gauge(options: BundleOptions, layout: FactorLayout, R: np.ndarray, t: np.ndarray, X: np.ndarray):

@@ -1,16 +1,17 @@
-"""Levenberg-Marquardt over one round's graph and Values.
+"""Levenberg-Marquardt over one round's graph and state.
 
 Optimizer.LM runs the project's LM loop (calib.optim.lm.minimise, Nielsen's damping, one problem)
 with a stepper over the round: the cost of a candidate is the graph error, the step is the damped
 Gauss-Newton step of the graph's linearisation (IRLS-whitened rows per observation), and
-candidates are Values.retract(delta). The damped system is (J^T W J + lambda D) delta =
+candidates are the state retracted by the step (GTSAM's retract). The damped system is (J^T W J + lambda D) delta =
 -J^T W r with D the diagonal of the observation factors' information clamped to [1e-6, 1e32] (as
 GTSAM's LM), or I without diagonal damping. The steppers:
 
-- SchurStepper (LinearSolver.SCHUR): the observation factors' linearisation from the vectorised
-  pass of the observation cache (no factor callbacks), the points eliminated in closed form
-  (omnisfm.bundle.schur), the cost from the same pass plus GTSAM's error() of the gauge and prior
-  factors (equal to graph.error(), tested);
+- SchurStepper (LinearSolver.SCHUR): the state as arrays (omnisfm.bundle.factor.RoundState), the
+  observation factors' linearisation from the vectorised pass of the observation cache (no
+  factor callbacks), the points eliminated in closed form (omnisfm.bundle.schur), the cost from
+  the same pass plus GTSAM's error() of the gauge and prior factors on the Values of their keys
+  (equal to graph.error(), tested);
 - GtsamStepper (LinearSolver.GTSAM): graph.linearize() through the factor callbacks, the damping
   as JacobianFactors sqrt(lambda D), GaussianFactorGraph.optimize() (multifrontal, points first)
   and graph.error(). The same steps, slower; kept as the reference.
@@ -23,7 +24,7 @@ import gtsam
 import numpy as np
 
 from calib.optim.lm import LMOptions, LMStatus, minimise
-from omnisfm.bundle.factor import unit_noise
+from omnisfm.bundle.factor import RoundState, unit_noise
 from omnisfm.bundle.graph import Round
 from omnisfm.bundle.problem import BundleOptions, LinearSolver
 from omnisfm.bundle.schur import normal_equations, other_hessian
@@ -35,38 +36,39 @@ _NOT_STATIONARY = np.zeros(1, bool)
 
 class SchurStepper:
     """LM steps by the Schur complement (LinearSolver.SCHUR); a calib.optim.lm.Stepper with B = 1
-    over gtsam.Values."""
+    over RoundState (candidates by schur.Columns.retract, no gtsam.Values but the other factors')."""
 
     def __init__(self, rnd: Round, options: BundleOptions):
         self.rnd, self.cols, self.diagonal = rnd, rnd.setup.cols, options.diagonal_damping
-        self._synced = (None, -1)  # (Values, evaluation count) of the stepper's last sync
+        self._synced = (None, -1)  # (state, evaluation count) of the stepper's last sync
 
-    def _sync(self, values) -> None:
-        """Bring the cache to `values` with Jacobians, unless the stepper's last sync was of this
-        same object and the cache has not evaluated anything since (the LM never mutates one)."""
+    def _sync(self, state: RoundState) -> None:
+        """Bring the cache to `state` with Jacobians, unless the stepper's last sync was of this
+        same state and the cache has not evaluated anything since."""
         cache = self.rnd.setup.cache
-        if values is not self._synced[0] or cache.n_evaluations != self._synced[1] or not cache._have_jac:
-            cache.sync(values, with_jacobians=True)
-            self._synced = (values, cache.n_evaluations)
+        if state is not self._synced[0] or cache.n_evaluations != self._synced[1] or not cache._have_jac:
+            cache.ensure(*state.arrays, with_jacobians=True)
+            self._synced = (state, cache.n_evaluations)
 
-    def linearise(self, values, which=None) -> np.ndarray:
-        self._sync(values)
-        self.ne = normal_equations(self.rnd.setup.cache, self.cols, other_hessian(self.rnd.other, values, self.cols))
+    def linearise(self, state: RoundState, which=None) -> np.ndarray:
+        self._sync(state)
+        rnd = self.rnd
+        self.ne = normal_equations(rnd.setup.cache, self.cols, other_hessian(rnd.other, rnd.other_values(state), self.cols))
         return _NOT_STATIONARY
 
-    def step(self, values, lam, which=None):
+    def step(self, state: RoundState, lam, which=None):
         ne, lam = self.ne, float(lam[0])
         damping = () if self.diagonal else (np.ones(self.cols.D), np.ones((ne.Pe, 3)))
         try:
             dc, dx = ne.solve(lam, *damping)
         except (RuntimeError, np.linalg.LinAlgError):
-            return values, np.array([np.nan])
-        return values.retract(self.cols.vector_values(dc, dx)), np.array([ne.predicted_decrease(lam, dc, dx, *damping)])
+            return state, np.array([np.nan])
+        return self.cols.retract(state, dc, dx), np.array([ne.predicted_decrease(lam, dc, dx, *damping)])
 
-    def cost(self, values, which=None) -> np.ndarray:
+    def cost(self, state: RoundState, which=None) -> np.ndarray:
         # with the Jacobians: most candidates are accepted, and linearise() then finds them
-        self._sync(values)
-        return np.array([self.rnd.error(values, synced=True)])
+        self._sync(state)
+        return np.array([self.rnd.error(state, synced=True)])
 
 
 class GtsamStepper:
@@ -113,13 +115,14 @@ class GtsamStepper:
 
 
 def optimise_lm(rnd: Round, options: BundleOptions, progress, it0: int):
-    """Optimizer.LM on the round (module docstring): returns (Values, history).
+    """Optimizer.LM on the round (module docstring): returns (RoundState, history).
 
     history: the graph error before the first step and after every iteration; an iteration that
     ends without an accepted step (lambda beyond 1e16) repeats the last cost and ends the round.
     progress(it0 + iteration, cost) is called for every entry. The cost never increases.
     """
-    stepper = (GtsamStepper if options.linear_solver is LinearSolver.GTSAM else SchurStepper)(rnd, options)
+    on_values = options.linear_solver is LinearSolver.GTSAM
+    stepper = (GtsamStepper if on_values else SchurStepper)(rnd, options)
     lm_options = LMOptions(max_iterations=options.max_iterations, ftol=options.relative_tolerance, xtol=0.0,
                            lambda_initial=options.lambda_initial, lambda_max=1e16)
 
@@ -127,16 +130,16 @@ def optimise_lm(rnd: Round, options: BundleOptions, progress, it0: int):
         if progress is not None:
             progress(it0 + int(iterations[0]), float(cost[0]))
 
-    res = minimise(stepper, rnd.values, lm_options, callback=on_round)
+    res = minimise(stepper, rnd.values if on_values else rnd.state0, lm_options, callback=on_round)
     history = [float(h[0]) for h in res.history]
     if res.status[0] == LMStatus.NO_DECREASE:
         history.append(history[-1])
         on_round(res.iterations + 1, res.cost)
-    return res.x, history
+    return (rnd.setup.cache.read_state(res.x, rnd.setup.cols.extra_keys) if on_values else res.x), history
 
 
 def optimise_gtsam(rnd: Round, options: BundleOptions, progress, it0: int):
-    """gtsam.LevenbergMarquardtOptimizer, .iterate() called here: returns (Values, history).
+    """gtsam.LevenbergMarquardtOptimizer, .iterate() called here: returns (RoundState, history).
 
     Correct but slow for large problems: pybind11 copies the optimiser's internal Values for every
     Python callback."""
@@ -157,4 +160,4 @@ def optimise_gtsam(rnd: Round, options: BundleOptions, progress, it0: int):
         prev = history[-2]
         if prev - err <= options.relative_tolerance * max(prev, 1e-300) or err == 0.0:
             break
-    return opt.values(), history
+    return rnd.setup.cache.read_state(opt.values(), rnd.setup.cols.extra_keys), history

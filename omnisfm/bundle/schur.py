@@ -36,9 +36,12 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
 
+from calib.camera import so3
 from omnisfm.bundle import kernels as _kernels
 from omnisfm.bundle.banded import BandedSystem, BandLayout, band_order, banded_cholesky_solve
-from omnisfm.bundle.factor import FactorLayout, SphereObservationCache, intrinsics_key, point_key, point_keys, pose_key
+from omnisfm.bundle.factor import (
+    FactorLayout, RoundState, SphereObservationCache, intrinsics_key, point_key, point_keys, pose_key,
+)
 
 __all__ = ["DENSE_COUPLING_LIMIT", "SPARSE_REDUCED_LIMIT", "PCG_LIMIT", "Columns", "NormalEquations",
            "normal_equations", "other_hessian", "sparse_spd_solve"]
@@ -83,12 +86,14 @@ class Columns:
             self.dims.append(6)
             off += 6
         self.D_pose = off  # columns [0, D_pose): the free poses, 6 each
+        self.pose_images = np.flatnonzero(layout.free_image)
         for c, idx in enumerate(layout.free_index):
             if len(idx):
                 self.intr_col[c] = off
                 self.keys.append(intrinsics_key(c))
                 self.dims.append(len(idx))
                 off += len(idx)
+        self.extra_keys = [int(key) for key, _ in extra_keys]
         for key, dim in extra_keys:
             self.keys.append(key)
             self.dims.append(int(dim))
@@ -170,13 +175,40 @@ class Columns:
         keep = (np.broadcast_to(Ce[:, None, :], flat.shape) < D).ravel()
         return keep, (flat.ravel() // (D + 1))[keep], (flat.ravel() % (D + 1))[keep]
 
-    def vector_values(self, dc: np.ndarray, dx: np.ndarray) -> gtsam.VectorValues:
-        vv = gtsam.VectorValues()
-        for key, o, d in zip(self.keys, self.offsets.tolist(), self.dims):
-            vv.insert(key, dc[o:o + d])
-        for key, row in zip(self.elim_keys, dx):
-            vv.insert(key, row)
-        return vv
+    def retract(self, state: RoundState, dc: np.ndarray, dx: np.ndarray) -> RoundState:
+        """The state moved by the step (d_c (D,) in column order, d_x (Pe, 3)) as gtsam.Values.
+        retract would move it: a free pose by the right perturbation of world_from_cam T_wc' =
+        T_wc Exp(xi), xi = (omega, v), with the SE(3) exponential R_e = exp(omega), t_e =
+        J_l(omega) v (calib.camera.so3; GTSAM's Pose3 retract), so cam_from_world becomes
+        (R_e^T R, R_e^T (t - t_e)); points and intrinsics by addition; the extra Pose3 variables
+        by GTSAM's own retract."""
+        params, R, t, points = state.params, state.R, state.t, state.points
+        if self.D_pose:
+            imgs = self.pose_images
+            xi = dc[:self.D_pose].reshape(-1, 6)
+            RtT = np.transpose(so3.exp(xi[:, :3]), (0, 2, 1))
+            te = np.einsum("nij,nj->ni", so3.left_jacobian(xi[:, :3]), xi[:, 3:])
+            R, t = R.copy(), t.copy()
+            R[imgs] = RtT @ state.R[imgs]
+            t[imgs] = np.einsum("nij,nj->ni", RtT, state.t[imgs] - te)
+        if np.any(self.intr_col >= 0):
+            params = params.copy()
+            for c in np.flatnonzero(self.intr_col >= 0):
+                o, idx = self.intr_col[c], self.free_index[c]
+                params[c, idx] += dc[o:o + len(idx)]
+        if len(self.elim_points) or len(self.extra_points):
+            points = points.copy()
+            points[self.elim_points] += dx
+            for j in self.extra_points:
+                points[j] += dc[self.extra_col[j]:self.extra_col[j] + 3]
+        extra = state.extra
+        if self.extra_keys:
+            vv = gtsam.VectorValues()
+            for key in self.extra_keys:
+                o = self.key_col[key]
+                vv.insert(key, dc[o:o + 6])
+            extra = extra.retract(vv)
+        return RoundState(params, R, t, points, extra)
 
 
 def other_hessian(other: gtsam.NonlinearFactorGraph, values: gtsam.Values, cols: Columns,
