@@ -874,7 +874,75 @@ static PyObject *point_blocks(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
+/* whiten_rows(J_pose, J_point, J_intr, s, pose_free, cam, index, wc, A, Jx): the whitened rows of
+ * the normal equations (omnisfm.bundle.schur.NormalEquations), per observation row m
+ *   A[m]  = s_m [pose_free_m J_pose[m] | J_intr[m][:, index[cam[m]]]]  (2 x wc; -1 in index and
+ *           the columns beyond it: 0),
+ *   Jx[m] = s_m J_point[m]                                               (2 x 3)
+ * with J_pose (M, 2, 6), J_point (M, 2, 3), J_intr (M, 2, 12), s and pose_free (M,), cam (M,)
+ * int64 and index (n_cam, wc - 6) int64 (camera c's free intrinsics, indices into the 12). */
+static PyObject *whiten_rows(PyObject *self, PyObject *args)
+{
+    PyObject *oJp, *oJx, *oJi, *os, *of, *oc, *oidx, *oA, *oX;
+    Py_ssize_t wc;
+    Bufs b = {.n = 0};
+    if (!PyArg_ParseTuple(args, "OOOOOOOnOO", &oJp, &oJx, &oJi, &os, &of, &oc, &oidx, &wc, &oA, &oX))
+        return NULL;
+    if (wc < 6 || wc > 64) {
+        PyErr_SetString(PyExc_ValueError, "whiten_rows: bad dimensions");
+        return NULL;
+    }
+    Py_ssize_t M = n_items(os, 8), ni = wc - 6;
+    Py_ssize_t nc = ni ? n_items(oidx, 8 * ni) : 0;
+    if (M < 0 || nc < 0)
+        return NULL;
+    const double *Jp = buf(&b, oJp, M * 12, 8, 0, "J_pose");
+    const double *Jx = Jp ? buf(&b, oJx, M * 6, 8, 0, "J_point") : NULL;
+    const double *Ji = Jx ? buf(&b, oJi, M * 24, 8, 0, "J_intr") : NULL;
+    const double *sw = Ji ? buf(&b, os, M, 8, 0, "s") : NULL;
+    const double *pf = sw ? buf(&b, of, M, 8, 0, "pose_free") : NULL;
+    const int64_t *cam = pf ? buf(&b, oc, M, 8, 0, "cam") : NULL;
+    const int64_t *idx = cam ? buf(&b, oidx, nc * ni, 8, 0, "index") : NULL;
+    double *A = idx ? buf(&b, oA, M * 2 * wc, 8, 1, "A") : NULL;
+    double *X = A ? buf(&b, oX, M * 6, 8, 1, "Jx") : NULL;
+    if (!X) {
+        release(&b);
+        return NULL;
+    }
+    for (Py_ssize_t k = 0; k < nc * ni; k++)
+        if (idx[k] < -1 || idx[k] >= 12) {
+            release(&b);
+            PyErr_SetString(PyExc_ValueError, "whiten_rows: index outside the 12 intrinsics");
+            return NULL;
+        }
+    for (Py_ssize_t m = 0; m < M && ni; m++)
+        if (cam[m] < 0 || cam[m] >= nc) {
+            release(&b);
+            PyErr_Format(PyExc_ValueError, "whiten_rows: row %zd refers to a missing camera", m);
+            return NULL;
+        }
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t m = 0; m < M; m++) {
+        double sm = sw[m], sp = sw[m] * pf[m];
+        const int64_t *ix = ni ? idx + cam[m] * ni : NULL;
+        for (int r = 0; r < 2; r++) {
+            double *a = A + (m * 2 + r) * wc;
+            const double *jp = Jp + (m * 2 + r) * 6, *ji = Ji + (m * 2 + r) * 12, *jx = Jx + (m * 2 + r) * 3;
+            for (int k = 0; k < 6; k++)
+                a[k] = sp * jp[k];
+            for (Py_ssize_t k = 0; k < ni; k++)
+                a[6 + k] = ix[k] >= 0 ? sm * ji[ix[k]] : 0.0;
+            for (int k = 0; k < 3; k++)
+                X[(m * 2 + r) * 3 + k] = sm * jx[k];
+        }
+    }
+    Py_END_ALLOW_THREADS
+    release(&b);
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef methods[] = {
+    {"whiten_rows", whiten_rows, METH_VARARGS, "The whitened camera-side and point Jacobian rows."},
     {"point_blocks", point_blocks, METH_VARARGS, "Per point the 3x3 information and gradient of its rows."},
     {"project_observations", project_observations, METH_VARARGS, "Residuals and Jacobians of the observation rows."},
     {"camera_hessian", camera_hessian, METH_VARARGS, "S += A^T A, g += A^T r over observation rows (band storage)."},

@@ -128,6 +128,10 @@ class Columns:
                 C[rows, 6:6 + len(idx)] = self.intr_col[c] + np.arange(len(idx))
         self.C = C
         self.wc = wc
+        # per camera its free intrinsics (indices into the 12) in columns 6.. of the rows, -1 padded
+        self.intr_table = np.full((len(layout.free_index), self.n_max), -1, dtype=np.int64)
+        for c, idx in enumerate(layout.free_index):
+            self.intr_table[c, :len(idx)] = idx
         self.cam_groups = [(c, rows) for c, rows in enumerate(cache._cam_groups) if len(rows)]
         x_row = self.extra_col[op] >= 0
         self.extra_rows = np.flatnonzero(x_row)
@@ -261,32 +265,20 @@ class NormalEquations:
         wc = cols.wc
         self.cols, self.rw = cols, rw
         M = cache.M
-        # camera-side Jacobian rows A (M, 2, wc) in columns cols.C
-        A = np.empty((M, 2, wc))
-        if cols.all_poses_free:
-            np.multiply(cache.J_pose, s[:, None, None], out=A[:, :, :6])
-        else:
-            np.multiply(cache.J_pose, (s * cols.pose_free_row)[:, None, None], out=A[:, :, :6])
-        if cols.n_max:
-            A[:, :, 6:] = 0.0
-            for c, rows in cols.cam_groups:
-                idx = cols.free_index[c]
-                if len(idx):
-                    if len(rows) == M:
-                        np.multiply(cache.J_intr_full[:, :, idx], s[:, None, None], out=A[:, :, 6:6 + len(idx)])
-                    else:
-                        A[rows, :, 6:6 + len(idx)] = cache.J_intr_full[rows][:, :, idx] * s[rows, None, None]
+        # camera-side Jacobian rows A (M, 2, wc) in columns cols.C, point Jacobian rows
+        A, Jall = np.empty((M, 2, wc)), np.empty((M, 2, 3))
+        _kernels.whiten_rows(cache.J_pose, cache.J_point, cache.J_intr_full, np.ascontiguousarray(s, dtype=float),
+                             cols.pose_free_row, cache.obs_camera, cols.intr_table, wc, A, Jall)
         self.A = A
         # rows of the gauge points: their point columns are camera-side too
         xr = cols.extra_rows
-        self._Jx_extra = cache.J_point[xr] * s[xr, None, None]
+        self._Jx_extra = Jall[xr]
         self._extra_point_cols = cols.extra_col[cache.obs_point[xr]][:, None] + np.arange(3)
         self.H_o, self.eta_o, self.f_o = other
         # eliminated points (the cache is sorted by point: their rows are contiguous segments)
         er = cols.elim_rows
         self.Pe = Pe = len(cols.elim_points)
-        Jx = cache.J_point[er] * s[er, None, None] if not cols.all_rows_elim else cache.J_point * s[:, None, None]
-        self.Jx = Jx
+        self.Jx = Jx = Jall if cols.all_rows_elim else Jall[er]
         rwe = rw[er] if not cols.all_rows_elim else rw
         self.Hxx, self.gx = np.empty((Pe, 3, 3)), np.empty((Pe, 3))
         _kernels.point_blocks(Jx, np.ascontiguousarray(rwe, dtype=float), cols.elim_bounds, self.Hxx, self.gx)
