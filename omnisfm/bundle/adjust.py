@@ -52,7 +52,7 @@ from omnisfm.bundle.problem import (
     DEFAULT_FREE_INTRINSICS, BundleOptions, BundleProblem, BundleResult, LinearSolver, Loss, Optimizer,
     ScaleGauge, check_options,
 )
-from omnisfm.bundle.schur import other_hessian
+from omnisfm.bundle.schur import normal_equations, other_hessian
 
 logger = logging.getLogger(__name__)
 
@@ -131,10 +131,17 @@ def _hold_undetermined_intrinsics(setup: Setup, options: BundleOptions, state: t
     Returns (setup, held names per camera, the round of `setup` if it is unchanged else None)."""
     n_cams = len(setup.layout.free_index)
     fixed_names: list[list[str]] = [[] for _ in range(n_cams)]
-    setup.cache.ensure(*state, with_jacobians=True)
+    cache, cols = setup.cache, setup.cols
+    cache.ensure(*state, with_jacobians=True)
     rnd0 = build_round(setup, options, params0)
-    ana = intrinsics_marginal_information(setup.cache, setup.cols,
-                                          other_hessian(rnd0.other, rnd0.other_values(rnd0.state0), setup.cols))
+    other = other_hessian(rnd0.other, rnd0.other_values(rnd0.state0), cols)
+    # Every robust weight 1 at this state: the LM's first linearisation has the matrices of the
+    # unweighted information, so it is built once, here, and handed to the round.
+    unit = bool(np.all(cache.w == 1.0))
+    ne = normal_equations(cache, cols, other, unit_weights=not unit)
+    if unit:
+        rnd0.initial_ne = (ne, rnd0.other.size())
+    ana = intrinsics_marginal_information(ne)
     if ana is None:
         return setup, fixed_names, rnd0
     Minfo, direct, labels = ana

@@ -17,7 +17,7 @@ import scipy.sparse as sp
 
 from omnisfm.bundle import kernels as _kernels
 from omnisfm.bundle.factor import SphereObservationCache
-from omnisfm.bundle.schur import Columns, normal_equations, sparse_spd_solve
+from omnisfm.bundle.schur import NormalEquations, sparse_spd_solve
 
 __all__ = ["KEEP_PRIORITY", "point_information", "undetermined_points", "intrinsics_marginal_information",
            "pivoted_selection"]
@@ -46,11 +46,14 @@ def undetermined_points(H: np.ndarray, count: np.ndarray, tol: float) -> np.ndar
     return (count < 2) | ~(ratio > tol)
 
 
-def intrinsics_marginal_information(cache: SphereObservationCache, cols: Columns, other: tuple):
-    """Marginal information of all free intrinsics (poses, points eliminated; no robust weights)
-    and the direct information diag(H) of the same parameters (gauge and priors included). Returns
+def intrinsics_marginal_information(ne: NormalEquations):
+    """Marginal information of all free intrinsics (poses, points eliminated) and the direct
+    information diag(H) of the same parameters (gauge and priors included), from the normal
+    equations `ne` whose matrices are the information without robust weights
+    (schur.normal_equations with unit_weights, or the LM's own when every weight is 1). Returns
     (M, direct, labels) with labels (camera, parameter index) per row; None if no intrinsics are
     free."""
+    cols = ne.cols
     labels, icols = [], []
     for c, idx in enumerate(cols.free_index):
         if len(idx) and cols.intr_col[c] >= 0:
@@ -58,7 +61,6 @@ def intrinsics_marginal_information(cache: SphereObservationCache, cols: Columns
             icols += list(range(cols.intr_col[c], cols.intr_col[c] + len(idx)))
     if not labels:
         return None
-    ne = normal_equations(cache, cols, other, unit_weights=True)
     icols = np.array(icols)
     ocols = np.setdiff1d(np.arange(cols.D), icols)
     bs = ne.banded()

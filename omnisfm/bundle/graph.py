@@ -134,6 +134,9 @@ class Round:
     _graph: gtsam.NonlinearFactorGraph | None = None
     _values: gtsam.Values | None = None
     _other_at: tuple = (None, -1, None)
+    #: (schur.NormalEquations at state0, number of other factors then) for the LM's first
+    #: linearisation, or None (omnisfm.bundle.adjust's determinability builds it)
+    initial_ne: tuple | None = None
 
     @property
     def graph(self) -> gtsam.NonlinearFactorGraph:

@@ -53,7 +53,11 @@ class SchurStepper:
     def linearise(self, state: RoundState, which=None) -> np.ndarray:
         self._sync(state)
         rnd = self.rnd
-        self.ne = normal_equations(rnd.setup.cache, self.cols, other_hessian(rnd.other, rnd.other_values(state), self.cols))
+        init, rnd.initial_ne = rnd.initial_ne, None
+        if init is not None and state is rnd.state0 and init[1] == rnd.other.size():
+            self.ne = init[0]  # built at this state by the determinability, with the same factors
+        else:
+            self.ne = normal_equations(rnd.setup.cache, self.cols, other_hessian(rnd.other, rnd.other_values(state), self.cols))
         return _NOT_STATIONARY
 
     def step(self, state: RoundState, lam, which=None):

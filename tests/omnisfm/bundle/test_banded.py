@@ -188,12 +188,12 @@ def test_intrinsics_information_through_the_band_matches_the_general_path(monkey
     compared = []
     orig = determinability.intrinsics_marginal_information
 
-    def both(cache, cols, other):
-        band = orig(cache, cols, other)
-        lay = cols.solver_plans.get("layout")
+    def both(ne):
+        band = orig(ne)
+        lay = ne.cols.solver_plans.get("layout")
         assert isinstance(lay, banded.BandLayout) and lay.usable
         lay.usable = False  # the general path
-        general = orig(cache, cols, other)
+        general = orig(ne)
         lay.usable = True
         np.testing.assert_allclose(band[0], general[0], rtol=1e-8, atol=1e-9 * np.abs(general[0]).max())
         np.testing.assert_allclose(band[1], general[1], rtol=1e-12)
