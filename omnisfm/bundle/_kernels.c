@@ -685,7 +685,7 @@ static PyObject *pose_pairs(PyObject *self, PyObject *args)
  * row_cam[m], image obs_image[m], point obs_point[m]): x_cam = R_i X_j + t_i (cam_from_world), s =
  * x_cam / |x_cam|, p = R_p (s + xi e_z) (Puig et al. 2011, eq. 5 with the tilt of Sect. 3.3), m =
  * p_xy / p_z, m' = distort(m) (eqs. 20-21), pixel = (fx m'_x + skew m'_y + cx, fy m'_y + cy);
- * res = pixel - obs_pixels, valid where p_z > 1e-9 and 0 < |x_cam| < inf. with_jac: J_point
+ * res = pixel - obs_pixels, valid where p_z > 1e-9, 0 < |x_cam| < inf and res is finite. with_jac: J_point
  * (2 x 3) = d pixel / d X (world), J_pose (2 x 6) = d pixel / d (rotation, translation) of the
  * right perturbation of world_from_cam (rows (d x x_cam, -d) for d = d pixel / d x_cam), J_intr
  * (2 x 12) = d pixel / d params. Rp, dRp_dx, dRp_dy (n_cam, 3, 3): each camera's tilt matrix and
@@ -719,6 +719,7 @@ MULTIVERSION static void project_rows(Py_ssize_t M, const double *params, const 
         double yd = my * radial + p1 * (r2 + 2 * my * my) + 2 * p2 * mx * my;
         res[2 * m] = fx * xd + sk * yd + cx - uv[2 * m];
         res[2 * m + 1] = fy * yd + cy - uv[2 * m + 1];
+        valid[m] = valid[m] && isfinite(res[2 * m]) && isfinite(res[2 * m + 1]);
         x_cam[3 * m] = xc[0], x_cam[3 * m + 1] = xc[1], x_cam[3 * m + 2] = xc[2];
         if (!with_jac)
             continue;

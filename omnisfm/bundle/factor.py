@@ -66,6 +66,7 @@ Python-owned Values.
 """
 from __future__ import annotations
 
+import functools
 import logging
 from dataclasses import dataclass
 
@@ -232,9 +233,6 @@ class SphereObservationCache:
         self._point_keys = point_keys(self._free_points)
         self.n_variables = len(self._free_images) + len(self._free_points) + len(self._free_cams)
         self._cam_groups = [np.flatnonzero(self.obs_camera == c) for c in range(len(self.params))]
-        # Poses as inserted by insert_initial, to read them back exactly (a Pose3 round trip changes
-        # t by an ulp; read() returns the initial arrays for a pose that is still the initial one).
-        self._pose0 = np.array([_pose3_row(pose3_from_cam_from_world(self.R[i], self.t[i])) for i in self._free_images])
         self._pose_keys = np.array([pose_key(i) for i in self._free_images], dtype=np.int64)
         # Factors: one per observed point.
         if self.M:
@@ -274,30 +272,47 @@ class SphereObservationCache:
         for c in self._free_cams:
             values.insert(intrinsics_key(c), params[c, self.layout.free_index[c]].copy())
 
-    def values_of(self, state: RoundState, keys=None) -> gtsam.Values:
-        """gtsam.Values of `state`: every free variable and the extra ones (keys None), or only
-        `keys` (e.g. those of the gauge and prior factors); KeyError for a key that is not a
-        variable of the round."""
-        out = gtsam.Values()
-        if keys is None:
-            self._insert(out, *state.arrays)
-            if state.extra is not None:
-                out.insert(state.extra)
-            return out
-        lay = self.layout
+    def variables_of(self, keys) -> tuple:
+        """The round's variables with these keys as (key, kind, index) for values_of: kind "x"
+        a free pose (image index), "l" a free point, "k" a camera's free intrinsics, "e" an extra
+        variable; KeyError for a key that is none of them."""
+        lay, out = self.layout, []
         for k in keys:
             sym = gtsam.Symbol(k)
             ch, i = chr(sym.chr()), int(sym.index())
             if ch == "x" and i < len(lay.free_image) and lay.free_image[i]:
-                out.insert(k, pose3_from_cam_from_world(state.R[i], state.t[i]))
+                out.append((k, "x", i))
             elif ch == "l" and i < len(lay.free_point) and lay.free_point[i]:
-                out.insert(k, state.points[i].copy())
+                out.append((k, "l", i))
             elif ch == "k" and i < len(lay.free_index) and len(lay.free_index[i]):
-                out.insert(k, state.params[i, lay.free_index[i]].copy())
+                out.append((k, "k", i))
+            elif ch not in "xlk":
+                out.append((k, "e", i))
+            else:
+                raise KeyError(f"{sym} is not a variable of the round")
+        return tuple(out)
+
+    def values_of(self, state: RoundState, variables=None) -> gtsam.Values:
+        """gtsam.Values of `state`: every free variable and the extra ones (variables None), or
+        only `variables` (from variables_of, e.g. those of the gauge and prior factors)."""
+        out = gtsam.Values()
+        if variables is None:
+            self._insert(out, *state.arrays)
+            if state.extra is not None:
+                out.insert(state.extra)
+            return out
+        for k, kind, i in variables:
+            if kind == "x":
+                R = state.R[i]
+                out.insert(k, gtsam.Pose3(gtsam.Rot3(R.T), -R.T @ state.t[i]))  # pose3_from_cam_from_world
+            elif kind == "l":
+                out.insert(k, state.points[i].copy())
+            elif kind == "k":
+                out.insert(k, state.params[i, self.layout.free_index[i]].copy())
             elif state.extra is not None and state.extra.exists(k):
                 out.insert(k, state.extra.atPose3(k))
             else:
-                raise KeyError(f"{sym} is not a variable of the round")
+                raise KeyError(f"{gtsam.Symbol(k)} is not a variable of the round")
         return out
 
     def read_state(self, values: gtsam.Values, extra_keys=()) -> RoundState:
@@ -308,6 +323,12 @@ class SphereObservationCache:
             for k in extra_keys:
                 extra.insert(k, values.atPose3(k))
         return RoundState(*self.read(values), extra)
+
+    @functools.cached_property
+    def _pose0(self) -> np.ndarray:
+        """The free poses as insert_initial inserts them, to read them back exactly (a Pose3 round
+        trip changes t by an ulp; read() returns the initial arrays for a pose still initial)."""
+        return np.array([_pose3_row(pose3_from_cam_from_world(self.R[i], self.t[i])) for i in self._free_images])
 
     def read(self, values: gtsam.Values):
         """Return (params, R, t, points) with the free parts taken from `values`."""
@@ -359,7 +380,7 @@ class SphereObservationCache:
                                       np.ascontiguousarray(points, dtype=float), self.obs_image, self.obs_point,
                                       self.obs_pixels, Rp, dRx, dRy, with_jacobians, res, valid, x_cam, J_pose,
                                       J_point, J_intr)
-        bad = ~(valid & np.all(np.isfinite(res), axis=1))
+        bad = ~valid  # the kernel's valid: projectable with a finite residual
         has_bad = bool(bad.any())
         if has_bad:
             res[bad] = INVALID_RESIDUAL_PX
@@ -367,7 +388,7 @@ class SphereObservationCache:
         self.state = (params, R, t, points)
         self._have_eval = True
         self.n_evaluations += 1
-        self.e = np.sqrt(np.einsum("mi,mi->m", res, res)) / self.sigma
+        self.e = np.sqrt(res[:, 0] ** 2 + res[:, 1] ** 2) / self.sigma
         self.rho = self.loss.rho(self.e)
         self.w = self.loss.weight(self.e)
         if with_jacobians:

@@ -134,6 +134,7 @@ class Round:
     _graph: gtsam.NonlinearFactorGraph | None = None
     _values: gtsam.Values | None = None
     _other_at: tuple = (None, -1, None)
+    _other_keys: tuple = (-1, ())
     #: (schur.NormalEquations at state0, number of other factors then) for the LM's first
     #: linearisation, or None (omnisfm.bundle.adjust's determinability builds it)
     initial_ne: tuple | None = None
@@ -160,8 +161,9 @@ class Round:
         number of other factors)."""
         n = self.other.size()
         if self._other_at[0] is not state or self._other_at[1] != n:
-            keys = list(self.other.keyVector()) if n else []
-            self._other_at = (state, n, self.setup.cache.values_of(state, keys))
+            if self._other_keys[0] != n:
+                self._other_keys = (n, self.setup.cache.variables_of(list(self.other.keyVector()) if n else []))
+            self._other_at = (state, n, self.setup.cache.values_of(state, self._other_keys[1]))
         return self._other_at[2]
 
     def other_error(self, state: RoundState) -> float:

@@ -183,15 +183,15 @@ class Columns:
         """The state moved by the step (d_c (D,) in column order, d_x (Pe, 3)) as gtsam.Values.
         retract would move it: a free pose by the right perturbation of world_from_cam T_wc' =
         T_wc Exp(xi), xi = (omega, v), with the SE(3) exponential R_e = exp(omega), t_e =
-        J_l(omega) v (calib.camera.so3; GTSAM's Pose3 retract), so cam_from_world becomes
+        J_l(omega) v (calib.camera.so3.se3_exp; GTSAM's Pose3 retract), so cam_from_world becomes
         (R_e^T R, R_e^T (t - t_e)); points and intrinsics by addition; the extra Pose3 variables
         by GTSAM's own retract."""
         params, R, t, points = state.params, state.R, state.t, state.points
         if self.D_pose:
             imgs = self.pose_images
             xi = dc[:self.D_pose].reshape(-1, 6)
-            RtT = np.transpose(so3.exp(xi[:, :3]), (0, 2, 1))
-            te = np.einsum("nij,nj->ni", so3.left_jacobian(xi[:, :3]), xi[:, 3:])
+            Re, te = so3.se3_exp(xi)
+            RtT = np.transpose(Re, (0, 2, 1))
             R, t = R.copy(), t.copy()
             R[imgs] = RtT @ state.R[imgs]
             t[imgs] = np.einsum("nij,nj->ni", RtT, state.t[imgs] - te)
