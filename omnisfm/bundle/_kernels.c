@@ -275,10 +275,11 @@ typedef struct {
     int status;
 } SchurWork;
 
-MULTIVERSION static void *schur_work(void *arg)
+/* The body of schur_work for row width wc; inlined with wc a constant for the common widths (the
+ * loops over a row's columns then compile to fixed-length vector code). */
+static inline __attribute__((always_inline)) void schur_rows(SchurWork *w, const int64_t wc)
 {
-    SchurWork *w = arg;
-    const int64_t wc = w->wc, n_pose = w->n_pose, nb = w->nb, bw = w->bw, r0 = w->r0, r1 = w->r1;
+    const int64_t n_pose = w->n_pose, nb = w->nb, bw = w->bw, r0 = w->r0, r1 = w->r1;
     const int64_t *rows = w->rows, *seg = w->seg, *pos = w->pos, *q = w->q, *nq = w->nq;
     double *ab = w->ab, *g = w->g;
     size_t Lm = (size_t)(w->Lmax > 0 ? w->Lmax : 1);
@@ -287,7 +288,7 @@ MULTIVERSION static void *schur_work(void *arg)
     if (!G || !bb) {
         free(G), free(bb);
         w->status = 4;
-        return NULL;
+        return;
     }
     double *Y = G + Lm * 3 * wc;
     for (int64_t pi = 0; pi < w->Pe; pi++) {
@@ -413,6 +414,20 @@ MULTIVERSION static void *schur_work(void *arg)
                 }
     }
     free(G), free(bb);
+}
+
+/* One thread's share (SchurWork); wc specialised for the poses alone and with up to 6 intrinsics. */
+MULTIVERSION static void *schur_work(void *arg)
+{
+    SchurWork *w = arg;
+    switch (w->wc) {
+    case 6: schur_rows(w, 6); break;
+    case 9: schur_rows(w, 9); break;
+    case 10: schur_rows(w, 10); break;
+    case 11: schur_rows(w, 11); break;
+    case 12: schur_rows(w, 12); break;
+    default: schur_rows(w, w->wc);
+    }
     return NULL;
 }
 

@@ -40,10 +40,23 @@ def point_information(cache: SphereObservationCache, n_points: int, sigma: float
 
 
 def undetermined_points(H: np.ndarray, count: np.ndarray, tol: float) -> np.ndarray:
-    ev = np.linalg.eigvalsh(H)
+    """(P,) bool: fewer than two observations, or the ratio of the smallest to the largest
+    eigenvalue of the point's information H (P, 3, 3) not above tol. The eigenvalues are computed
+    only where the bound lambda_min / lambda_max >= det H / tr(H)^3 (H positive semi-definite:
+    lambda_max <= tr H, lambda_min >= det H / lambda_max^2) does not already decide it."""
+    und = count < 2
     with np.errstate(all="ignore"):
-        ratio = ev[:, 0] / ev[:, 2]
-    return (count < 2) | ~(ratio > tol)
+        tr = np.einsum("pii->p", H)
+        a, b, c = H[:, 0, 0], H[:, 0, 1], H[:, 0, 2]
+        e, f, i = H[:, 1, 1], H[:, 1, 2], H[:, 2, 2]
+        det = a * (e * i - f * f) - b * (b * i - f * c) + c * (b * f - e * c)  # symmetric H
+        sure = det / tr**3 > tol
+    check = np.flatnonzero(~sure & ~und)
+    if len(check):
+        ev = np.linalg.eigvalsh(H[check])
+        with np.errstate(all="ignore"):
+            und[check] = ~(ev[:, 0] / ev[:, 2] > tol)
+    return und
 
 
 def intrinsics_marginal_information(ne: NormalEquations):
@@ -62,7 +75,9 @@ def intrinsics_marginal_information(ne: NormalEquations):
     if not labels:
         return None
     icols = np.array(icols)
-    ocols = np.setdiff1d(np.arange(cols.D), icols)
+    is_i = np.zeros(cols.D, bool)
+    is_i[icols] = True
+    ocols = np.flatnonzero(~is_i)
     bs = ne.banded()
     Mb = None
     if bs is not None:  # the poses in band storage: their elimination leaves the border's information
@@ -73,7 +88,7 @@ def intrinsics_marginal_information(ne: NormalEquations):
     if Mb is not None:
         n = bs.layout.n_pose  # the border columns (intrinsics first) follow the poses in column order
         direct = np.diag(bs.C0.reshape(bs.layout.nb, bs.layout.nb))[icols - n].copy()
-        ii, oo, n_pose = icols - n, np.setdiff1d(np.arange(bs.layout.nb), icols - n), 0
+        ii, oo, n_pose = icols - n, ocols[ocols >= n] - n, 0
         S_ii, S_oi, S_oo = Mb[np.ix_(ii, ii)], Mb[np.ix_(oo, ii)], Mb[np.ix_(oo, oo)]
     elif cols.sparse_reduced:
         S = ne.reduce_sparse(0.0)[0]

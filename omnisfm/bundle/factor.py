@@ -427,13 +427,13 @@ class SphereObservationCache:
                                      self.obs_pixels[rows], sigma=self.sigma, loss=self.loss)
         new.obs_index = self.obs_index[rows][new.obs_index]
         if self._have_eval:
-            src = rows[np.argsort(self.obs_point[rows], kind="stable")]
+            # every row (in the same order): the arrays are shared, as no pass writes into them
+            src = None if len(rows) == self.M else rows[np.argsort(self.obs_point[rows], kind="stable")]
             new.state = (new.params, new.R, new.t, new.points)
-            for name in ("res", "valid", "x_cam", "e", "rho", "w"):
-                setattr(new, name, getattr(self, name)[src])
-            if self._have_jac:
-                for name in ("J_pose", "J_point", "J_intr_full"):
-                    setattr(new, name, getattr(self, name)[src])
+            names = ("res", "valid", "x_cam", "e", "rho", "w") + (("J_pose", "J_point", "J_intr_full") if self._have_jac else ())
+            for name in names:
+                a = getattr(self, name)
+                setattr(new, name, a if src is None else a[src])
             new._have_eval, new._have_jac = True, self._have_jac
         return new
 
