@@ -9,7 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from omnisfm.bundle import _kernels, banded, optimise
+from omnisfm.bundle import _kernels, banded, optimise, schur
 from omnisfm.bundle import adjust as bundle
 from omnisfm.bundle.problem import BundleProblem, ScaleGauge
 from omnisfm.bundle.rig import rig_constraints
@@ -224,3 +224,76 @@ def test_threads_write_the_same_system(monkeypatch, threads):
     np.testing.assert_array_equal(many[0], one[0])
     np.testing.assert_array_equal(many[1], one[1])
     assert np.abs(one[0]).max() > 0
+
+
+def test_whiten_rows_matches_numpy_and_checks_its_input():
+    # seed 6: 7 rows of two cameras (free intrinsics (fx, fy, cx) and (xi,)), some poses held
+    rng = np.random.default_rng(6)
+    M = 7
+    Jp, Jx, Ji = rng.normal(size=(M, 2, 6)), rng.normal(size=(M, 2, 3)), rng.normal(size=(M, 2, 12))
+    s, free = rng.uniform(0.5, 2.0, M), (rng.random(M) < 0.6).astype(float)
+    cam = rng.integers(0, 2, M).astype(np.int64)
+    index = np.array([[1, 2, 3], [0, -1, -1]], np.int64)
+    A, X = np.empty((M, 2, 9)), np.empty((M, 2, 3))
+    _kernels.whiten_rows(Jp, Jx, Ji, s, free, cam, index, 9, A, X)
+    np.testing.assert_array_equal(X, Jx * s[:, None, None])
+    np.testing.assert_array_equal(A[:, :, :6], Jp * (s * free)[:, None, None])
+    for m in range(M):
+        idx = index[cam[m]][index[cam[m]] >= 0]
+        np.testing.assert_array_equal(A[m, :, 6:6 + len(idx)], Ji[m][:, idx] * s[m])
+        assert not A[m, :, 6 + len(idx):].any()
+    with pytest.raises(ValueError, match="outside the 12"):
+        _kernels.whiten_rows(Jp, Jx, Ji, s, free, cam, np.array([[1, 2, 12], [0, -1, -1]], np.int64), 9, A, X)
+    with pytest.raises(ValueError, match="missing camera"):
+        _kernels.whiten_rows(Jp, Jx, Ji, s, free, cam + 1, index, 9, A, X)
+    with pytest.raises(ValueError, match="expected"):
+        _kernels.whiten_rows(Jp, Jx, Ji, s, free, cam, index, 9, np.empty((M, 2, 8)), X)
+
+
+def test_points_are_undetermined_by_their_eigenvalue_ratio():
+    # seed 8: 3x3 informations with condition numbers from 1 to 1e16 and scales over 12 decades;
+    # the det / trace^3 bound only spares the eigenvalues where it decides: the same answer
+    from omnisfm.bundle.determinability import undetermined_points
+
+    rng = np.random.default_rng(8)
+    P = 5000
+    Q = np.linalg.qr(rng.normal(size=(P, 3, 3)))[0]
+    ev = np.stack([10 ** rng.uniform(-16, 0, P), 10 ** rng.uniform(-4, 0, P), np.ones(P)], 1)
+    H = np.einsum("pij,pj,pkj->pik", Q, ev * 10 ** rng.uniform(-6, 6, P)[:, None], Q)
+    H = 0.5 * (H + np.transpose(H, (0, 2, 1)))
+    count = rng.integers(0, 5, P)
+    lam = np.linalg.eigvalsh(H)
+    expected = (count < 2) | ~(lam[:, 0] / lam[:, 2] > 1e-10)
+    assert 0.2 < expected.mean() < 0.8
+    np.testing.assert_array_equal(undetermined_points(H, count, 1e-10), expected)
+
+
+@pytest.mark.parametrize("loss", [bundle.Loss.LINEAR, bundle.Loss.HUBER])
+def test_the_determinability_shares_the_first_linearisation_when_every_weight_is_one(monkeypatch, loss):
+    # seed 11: without a loss every weight is 1 and the LM's first linearisation is the
+    # determinability's; with Huber at 0.3 px (noise 0.5 px) it is not, and the determinability
+    # builds the unweighted one. Its information is the unweighted one either way.
+    from omnisfm.bundle import adjust, determinability
+
+    seen, first = [], []
+    orig = determinability.intrinsics_marginal_information
+    monkeypatch.setattr(adjust, "intrinsics_marginal_information", lambda ne: seen.append(ne) or orig(ne))
+    orig_lin = optimise.SchurStepper.linearise
+
+    def linearise(self, state, which=None):
+        out = orig_lin(self, state, which)
+        if not first:  # the unweighted normal equations at the same state
+            ne, cache = self.ne, self.rnd.setup.cache
+            first.append((ne, bool(np.all(cache.w == 1.0)),
+                          schur.normal_equations(cache, ne.cols, (ne.H_o, ne.eta_o, ne.f_o), unit_weights=True)))
+        return out
+
+    monkeypatch.setattr(optimise.SchurStepper, "linearise", linearise)
+    opts = bundle.BundleOptions(free_intrinsics=("fx", "fy", "cx"), loss=loss, loss_scale_px=0.3, max_iterations=1,
+                                compute_covariances=False)
+    bundle.run(opts, _scene_problem(11))
+    ne, unit, unweighted = first[0]
+    assert (ne is seen[0]) == unit == (loss is bundle.Loss.LINEAR)
+    got, ref = orig(seen[0]), orig(unweighted)
+    np.testing.assert_allclose(got[0], ref[0], rtol=1e-12, atol=1e-12 * np.abs(ref[0]).max())
+    np.testing.assert_array_equal(got[1], ref[1])
