@@ -52,27 +52,6 @@ def left_jacobian(rvec: np.ndarray) -> np.ndarray:
     return np.eye(3) + a * K + b * (K @ K)
 
 
-def se3_exp(xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The SE(3) exponential of xi = (omega, v) (N, 6) (rad, m), GTSAM's Pose3.Expmap:
-    (R (N, 3, 3), t (N, 3)) with R = exp(omega) and t = J_l(omega) v (series to theta^2 terms
-    below theta = 1e-4, accurate to theta^4)."""
-    xi = np.asarray(xi, dtype=float)
-    w, v = xi[:, :3], xi[:, 3:]
-    th2 = np.einsum("ni,ni->n", w, w)
-    th = np.sqrt(th2)
-    small = th < 1e-4
-    ts = np.where(small, 1.0, th)
-    sin, cos = np.sin(ts), np.cos(ts)
-    a = np.where(small, 1.0 - th2 / 6.0, sin / ts)[:, None, None]
-    b = np.where(small, 0.5 - th2 / 24.0, (1.0 - cos) / ts**2)[:, None, None]
-    c = np.where(small, 1.0 / 6.0 - th2 / 120.0, (ts - sin) / ts**3)[:, None, None]
-    K = skew(w)
-    K2 = K @ K
-    R = np.eye(3) + a * K + b * K2
-    t = np.einsum("nij,nj->ni", np.eye(3) + b * K + c * K2, v)
-    return R, t
-
-
 def rot_x(a: float) -> np.ndarray:
     c, s = np.cos(a), np.sin(a)
     return np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]])

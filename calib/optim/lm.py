@@ -26,9 +26,11 @@ Damping (Nielsen 1999): with the gain ratio
 a step is accepted when F decreases (rho > 0); then lambda <- lambda max(1/3, 1 - (2 rho - 1)^3)
 and nu <- 2; on rejection lambda <- lambda nu and nu <- 2 nu, and the same linearisation is
 stepped again. A problem stops when the relative decrease (F(x) - F(x + delta)) / F(x) is at most
-ftol, F reaches 0, the step is small (|delta| <= xtol (|x| + xtol), array states only), its
-gradient vanishes, lambda exceeds lambda_max (no further decrease possible) or after
-max_iterations accepted steps.
+ftol, or the first step after a linearisation (the least damped one) has a model decrease of at
+most ftol F(x) (the model itself promises no decrease that would count: at the optimum the cost
+changes of further steps are rounding, and would only be rejected with growing lambda), F reaches
+0, the step is small (|delta| <= xtol (|x| + xtol), array states only), its gradient vanishes,
+lambda exceeds lambda_max (no further decrease possible) or after max_iterations accepted steps.
 
 `levenberg_marquardt(fun, fun_jac, x0, ...)` is the dense adapter for small problems (residuals r
 (m,) and Jacobian J (m, n) from one pass): it solves (J^T W J + lambda diag(J^T W J)) delta =
@@ -78,7 +80,7 @@ class LMStatus(enum.IntEnum):
     """Why a problem stopped."""
 
     RUNNING = 0
-    CONVERGED = 1  # small relative decrease, small step or zero cost
+    CONVERGED = 1  # small relative decrease (actual or modelled), small step or zero cost
     STATIONARY = 2  # the gradient vanishes at x
     NO_DECREASE = 3  # lambda exceeded lambda_max without an accepted step
     MAX_ITERATIONS = 4
@@ -174,6 +176,7 @@ def minimise(stepper: Stepper, x0, options: LMOptions = LMOptions(), *, n_proble
         status[limit] = LMStatus.MAX_ITERATIONS
         run &= ~limit
         relinearise &= run
+        fresh = relinearise.copy()
         if relinearise.any():
             stationary = np.asarray(stepper.linearise(x, relinearise), bool) & relinearise
             status[stationary] = LMStatus.STATIONARY
@@ -183,6 +186,12 @@ def minimise(stepper: Stepper, x0, options: LMOptions = LMOptions(), *, n_proble
         rounds += 1
         x_new, decrease = stepper.step(x, lam, run)
         decrease = np.asarray(decrease, dtype=float)
+        modelled = run & fresh & (np.abs(decrease) <= options.ftol * cost)  # (module docstring)
+        if modelled.any():
+            status[modelled] = LMStatus.CONVERGED
+            run &= ~modelled
+            if not run.any():
+                break
         trial = run & np.isfinite(decrease) & (decrease > 0)
         cost_new = np.full(B, np.inf)
         if trial.any():

@@ -890,6 +890,67 @@ static PyObject *point_blocks(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
+/* retract_poses(R, t, xi, images): cam_from_world (R (n, 3, 3), t (n, 3), updated in place) of the
+ * images moved by the right perturbation of world_from_cam T_wc' = T_wc Exp(xi_k), xi (K, 6) =
+ * (omega, v) per image images[k] (GTSAM's Pose3 retract, the SE(3) exponential R_e = exp(omega),
+ * t_e = J_l(omega) v, with the series of its coefficients to theta^2 below theta = 1e-4):
+ * R' = R_e^T R, t' = R_e^T (t - t_e). */
+static PyObject *retract_poses(PyObject *self, PyObject *args)
+{
+    PyObject *oR, *ot, *oxi, *oim;
+    Bufs b = {.n = 0};
+    if (!PyArg_ParseTuple(args, "OOOO", &oR, &ot, &oxi, &oim))
+        return NULL;
+    Py_ssize_t n = n_items(oR, 9 * 8), K = n_items(oim, 8);
+    if (n < 0 || K < 0)
+        return NULL;
+    double *R = buf(&b, oR, n * 9, 8, 1, "R");
+    double *t = R ? buf(&b, ot, n * 3, 8, 1, "t") : NULL;
+    const double *xi = t ? buf(&b, oxi, K * 6, 8, 0, "xi") : NULL;
+    const int64_t *im = xi ? buf(&b, oim, K, 8, 0, "images") : NULL;
+    if (!im) {
+        release(&b);
+        return NULL;
+    }
+    for (Py_ssize_t k = 0; k < K; k++)
+        if (im[k] < 0 || im[k] >= n) {
+            release(&b);
+            PyErr_Format(PyExc_ValueError, "retract_poses: image %lld outside the %zd poses", (long long)im[k], n);
+            return NULL;
+        }
+    for (Py_ssize_t k = 0; k < K; k++) {
+        const double *w = xi + 6 * k, *v = w + 3;
+        double th2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2], th = sqrt(th2), a, bb, c;
+        if (th < 1e-4) {
+            a = 1.0 - th2 / 6.0, bb = 0.5 - th2 / 24.0, c = 1.0 / 6.0 - th2 / 120.0;
+        } else {
+            double sn = sin(th), cs = cos(th);
+            a = sn / th, bb = (1.0 - cs) / th2, c = (th - sn) / (th2 * th);
+        }
+        /* K = [w]_x, K^2 = w w^T - th^2 I */
+        double Km[9] = {0, -w[2], w[1], w[2], 0, -w[0], -w[1], w[0], 0}, K2[9], Re[9], V[9];
+        for (int i = 0; i < 3; i++)
+            for (int j = 0; j < 3; j++)
+                K2[3 * i + j] = w[i] * w[j] - (i == j ? th2 : 0.0);
+        for (int e = 0; e < 9; e++) {
+            double I = (e % 4 == 0) ? 1.0 : 0.0;
+            Re[e] = I + a * Km[e] + bb * K2[e];
+            V[e] = I + bb * Km[e] + c * K2[e];
+        }
+        double *Ri = R + 9 * im[k], *ti = t + 3 * im[k], Rn[9], d[3];
+        for (int i = 0; i < 3; i++)
+            d[i] = ti[i] - (V[3 * i] * v[0] + V[3 * i + 1] * v[1] + V[3 * i + 2] * v[2]);
+        for (int i = 0; i < 3; i++) { /* R_e^T: row i of it is column i of R_e */
+            for (int j = 0; j < 3; j++)
+                Rn[3 * i + j] = Re[i] * Ri[j] + Re[3 + i] * Ri[3 + j] + Re[6 + i] * Ri[6 + j];
+            ti[i] = Re[i] * d[0] + Re[3 + i] * d[1] + Re[6 + i] * d[2];
+        }
+        memcpy(Ri, Rn, sizeof Rn);
+    }
+    release(&b);
+    Py_RETURN_NONE;
+}
+
 /* whiten_rows(J_pose, J_point, J_intr, s, pose_free, cam, index, wc, A, Jx): the whitened rows of
  * the normal equations (omnisfm.bundle.schur.NormalEquations), per observation row m
  *   A[m]  = s_m [pose_free_m J_pose[m] | J_intr[m][:, index[cam[m]]]]  (2 x wc; -1 in index and
@@ -958,6 +1019,7 @@ static PyObject *whiten_rows(PyObject *self, PyObject *args)
 }
 
 static PyMethodDef methods[] = {
+    {"retract_poses", retract_poses, METH_VARARGS, "cam_from_world moved by GTSAM's Pose3 retract of world_from_cam."},
     {"whiten_rows", whiten_rows, METH_VARARGS, "The whitened camera-side and point Jacobian rows."},
     {"point_blocks", point_blocks, METH_VARARGS, "Per point the 3x3 information and gradient of its rows."},
     {"project_observations", project_observations, METH_VARARGS, "Residuals and Jacobians of the observation rows."},

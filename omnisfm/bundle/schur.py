@@ -36,7 +36,6 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
 
-from calib.camera import so3
 from omnisfm.bundle import kernels as _kernels
 from omnisfm.bundle.banded import BandedSystem, BandLayout, band_order, banded_cholesky_solve
 from omnisfm.bundle.factor import (
@@ -86,7 +85,7 @@ class Columns:
             self.dims.append(6)
             off += 6
         self.D_pose = off  # columns [0, D_pose): the free poses, 6 each
-        self.pose_images = np.flatnonzero(layout.free_image)
+        self.pose_images = np.flatnonzero(layout.free_image).astype(np.int64)
         for c, idx in enumerate(layout.free_index):
             if len(idx):
                 self.intr_col[c] = off
@@ -183,18 +182,13 @@ class Columns:
         """The state moved by the step (d_c (D,) in column order, d_x (Pe, 3)) as gtsam.Values.
         retract would move it: a free pose by the right perturbation of world_from_cam T_wc' =
         T_wc Exp(xi), xi = (omega, v), with the SE(3) exponential R_e = exp(omega), t_e =
-        J_l(omega) v (calib.camera.so3.se3_exp; GTSAM's Pose3 retract), so cam_from_world becomes
-        (R_e^T R, R_e^T (t - t_e)); points and intrinsics by addition; the extra Pose3 variables
-        by GTSAM's own retract."""
+        J_l(omega) v (GTSAM's Pose3 retract, compiled: kernels.retract_poses), so cam_from_world
+        becomes (R_e^T R, R_e^T (t - t_e)); points and intrinsics by addition; the extra Pose3
+        variables by GTSAM's own retract."""
         params, R, t, points = state.params, state.R, state.t, state.points
         if self.D_pose:
-            imgs = self.pose_images
-            xi = dc[:self.D_pose].reshape(-1, 6)
-            Re, te = so3.se3_exp(xi)
-            RtT = np.transpose(Re, (0, 2, 1))
             R, t = R.copy(), t.copy()
-            R[imgs] = RtT @ state.R[imgs]
-            t[imgs] = np.einsum("nij,nj->ni", RtT, state.t[imgs] - te)
+            _kernels.retract_poses(R, t, np.ascontiguousarray(dc[:self.D_pose]), self.pose_images)
         if np.any(self.intr_col >= 0):
             params = params.copy()
             for c in np.flatnonzero(self.intr_col >= 0):

@@ -137,6 +137,39 @@ def test_rejections_until_lambda_max_stop_with_no_decrease():
     assert res.x == 0.0 and res.iterations[0] == 0 and len(res.history) == 1
 
 
+class _Script:
+    """B = 1 stepper whose step k has model decrease decreases[k] and leads to cost costs[k + 1]."""
+
+    def __init__(self, costs, decreases):
+        self.costs, self.decreases, self.n_cost, self.n_step = costs, decreases, 0, 0
+
+    def linearise(self, x, which):
+        return np.zeros(1, bool)
+
+    def step(self, x, lam, which):
+        self.n_step += 1
+        return self.n_step, np.array([self.decreases[self.n_step - 1]])
+
+    def cost(self, x, which):
+        self.n_cost += 1
+        return np.array([self.costs[x]])
+
+
+def test_a_fresh_linearisation_that_models_no_decrease_converges():
+    # step 1 (fresh) decreases 10 -> 5; step 2 (fresh) models 1e-14 <= ftol * 5: converged without
+    # evaluating its cost
+    st = _Script([10.0, 5.0, 4.999], [6.0, 1e-14])
+    res = minimise(st, 0, LMOptions(ftol=1e-12, xtol=0.0))
+    assert res.status[0] == LMStatus.CONVERGED and res.iterations[0] == 1 and res.x == 1
+    assert st.n_step == 2 and st.n_cost == 2  # x0 and step 1 only
+    # the same small model decrease after a rejection (not a fresh linearisation) does not stop:
+    # step 1 rejected (cost up), step 2 (same linearisation, more damping) models 1e-14 and is
+    # tried, step 3 after its acceptance models 1e-14 again and stops
+    st = _Script([10.0, 11.0, 9.0, 8.0], [1.0, 1e-14, 1e-14])
+    res = minimise(st, 0, LMOptions(ftol=1e-12, xtol=0.0))
+    assert st.n_step == 3 and st.n_cost == 3 and res.x == 2 and res.status[0] == LMStatus.CONVERGED
+
+
 def _curve(x):
     return x[0] * np.exp(x[1] * T) + x[2]
 

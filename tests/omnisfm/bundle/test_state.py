@@ -94,3 +94,19 @@ def test_values_of_a_state_read_back(monkeypatch):
     assert some.size() == 1 and some.atPose3(pose_key(2)).equals(cache.values_of(state).atPose3(pose_key(2)), 0.0)
     with pytest.raises(KeyError, match="not a variable"):
         cache.variables_of([pose_key(0)])
+
+
+def test_retract_kernel_checks_its_images():
+    from omnisfm.bundle import kernels
+
+    R, t = np.tile(np.eye(3), (3, 1, 1)), np.zeros((3, 3))
+    with pytest.raises(ValueError, match="outside the 3 poses"):
+        kernels.retract_poses(R, t, np.zeros(6), np.array([3], np.int64))
+    with pytest.raises(ValueError, match="expected"):
+        kernels.retract_poses(R, t, np.zeros(5), np.array([1], np.int64))
+    kernels.retract_poses(R, t, np.r_[0.0, 0.0, np.pi / 2, 1.0, 0.0, 0.0], np.array([1], np.int64))
+    # image 1's world_from_cam turned by 90 deg about z and moved along its x: cam_from_world
+    # R' = Rz(90)^T, t' = -R' (J_l v), J_l v = (2 / pi) (1, 1, 0) for this rotation
+    np.testing.assert_allclose(R[1], [[0, 1, 0], [-1, 0, 0], [0, 0, 1]], atol=1e-15)
+    np.testing.assert_allclose(t[1], -R[1] @ (np.array([1.0, 1.0, 0.0]) * 2 / np.pi), atol=1e-15)
+    assert np.array_equal(R[0], np.eye(3)) and not t[[0, 2]].any()
