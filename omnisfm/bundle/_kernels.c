@@ -165,9 +165,11 @@ static int check_rows(const int64_t *rows, Py_ssize_t R, Py_ssize_t M, const int
     return 0;
 }
 
-MULTIVERSION static void camera_rows(const double *A, const double *rw, const int64_t *rows, Py_ssize_t R,
-                                     const int64_t *pos, const int64_t *q, const int64_t *nq, int64_t wc, int64_t n_pose,
-                                     int64_t nb, int64_t bw, double *ab, double *Bm, double *Cm, double *g)
+static inline __attribute__((always_inline)) void camera_rows_w(const double *A, const double *rw, const int64_t *rows,
+                                                                 Py_ssize_t R, const int64_t *pos, const int64_t *q,
+                                                                 const int64_t *nq, const int64_t wc, int64_t n_pose,
+                                                                 int64_t nb, int64_t bw, double *ab, double *Bm, double *Cm,
+                                                                 double *g)
 {
     for (Py_ssize_t t = 0; t < R; t++) {
         int64_t m = rows[t], p = pos[m], qq = q[m], n = nq[m] < wc - 6 ? nq[m] : wc - 6;
@@ -196,6 +198,23 @@ MULTIVERSION static void camera_rows(const double *A, const double *rw, const in
                 row[k] += a0[6 + i] * a0[6 + k] + a1[6 + i] * a1[6 + k];
         }
     }
+}
+
+/* S += A_m^T A_m, g += A_m^T rw_m over the rows (camera_hessian), wc specialised as in schur_work. */
+MULTIVERSION static void camera_rows(const double *A, const double *rw, const int64_t *rows, Py_ssize_t R,
+                                     const int64_t *pos, const int64_t *q, const int64_t *nq, int64_t wc, int64_t n_pose,
+                                     int64_t nb, int64_t bw, double *ab, double *Bm, double *Cm, double *g)
+{
+#define CAMERA_ROWS(W) camera_rows_w(A, rw, rows, R, pos, q, nq, W, n_pose, nb, bw, ab, Bm, Cm, g)
+    switch (wc) {
+    case 6: CAMERA_ROWS(6); break;
+    case 9: CAMERA_ROWS(9); break;
+    case 10: CAMERA_ROWS(10); break;
+    case 11: CAMERA_ROWS(11); break;
+    case 12: CAMERA_ROWS(12); break;
+    default: CAMERA_ROWS(wc);
+    }
+#undef CAMERA_ROWS
 }
 
 /* camera_hessian(A, rw, rows, pos, q, nq, wc, n_pose, nb, bw, ab, B, C, g):
