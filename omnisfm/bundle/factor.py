@@ -303,8 +303,7 @@ class SphereObservationCache:
             return out
         for k, kind, i in variables:
             if kind == "x":
-                R = state.R[i]
-                out.insert(k, gtsam.Pose3(gtsam.Rot3(R.T), -R.T @ state.t[i]))  # pose3_from_cam_from_world
+                out.insert(k, pose3_from_cam_from_world(state.R[i], state.t[i]))
             elif kind == "l":
                 out.insert(k, state.points[i].copy())
             elif kind == "k":
@@ -430,7 +429,8 @@ class SphereObservationCache:
             # every row (in the same order): the arrays are shared, as no pass writes into them
             src = None if len(rows) == self.M else rows[np.argsort(self.obs_point[rows], kind="stable")]
             new.state = (new.params, new.R, new.t, new.points)
-            names = ("res", "valid", "x_cam", "e", "rho", "w") + (("J_pose", "J_point", "J_intr_full") if self._have_jac else ())
+            names = ("res", "valid", "x_cam", "e", "rho", "w")
+            names += ("J_pose", "J_point", "J_intr_full") if self._have_jac else ()
             for name in names:
                 a = getattr(self, name)
                 setattr(new, name, a if src is None else a[src])

@@ -3,9 +3,9 @@
 Optimizer.LM runs the project's LM loop (calib.optim.lm.minimise, Nielsen's damping, one problem)
 with a stepper over the round: the cost of a candidate is the graph error, the step is the damped
 Gauss-Newton step of the graph's linearisation (IRLS-whitened rows per observation), and
-candidates are the state retracted by the step (GTSAM's retract). The damped system is (J^T W J + lambda D) delta =
--J^T W r with D the diagonal of the observation factors' information clamped to [1e-6, 1e32] (as
-GTSAM's LM), or I without diagonal damping. The steppers:
+candidates are the state retracted by the step (GTSAM's retract). The damped system is
+(J^T W J + lambda D) delta = -J^T W r with D the diagonal of the observation factors' information
+clamped to [1e-6, 1e32] (as GTSAM's LM), or I without diagonal damping. The steppers:
 
 - SchurStepper (LinearSolver.SCHUR): the state as arrays (omnisfm.bundle.factor.RoundState), the
   observation factors' linearisation from the vectorised pass of the observation cache (no
@@ -57,7 +57,8 @@ class SchurStepper:
         if init is not None and state is rnd.state0 and init[1] == rnd.other.size():
             self.ne = init[0]  # built at this state by the determinability, with the same factors
         else:
-            self.ne = normal_equations(rnd.setup.cache, self.cols, other_hessian(rnd.other, rnd.other_values(state), self.cols))
+            other = other_hessian(rnd.other, rnd.other_values(state), self.cols)
+            self.ne = normal_equations(rnd.setup.cache, self.cols, other)
         return _NOT_STATIONARY
 
     def step(self, state: RoundState, lam, which=None):

@@ -141,7 +141,6 @@ class Columns:
         self.solver_plans: dict = {}  # symbolic factorisation data reused across the round's solves
         self.dense = 3 * len(self.elim_points) * (D + 1) <= DENSE_COUPLING_LIMIT and not self.sparse_reduced
         self.pose_free_row = (pc >= 0).astype(float)
-        self.all_poses_free = bool(np.all(pc >= 0))
         self.all_rows_elim = len(self.elim_rows) == cache.M
         ept = self.elim_pt
         self.elim_seg = np.flatnonzero(np.r_[True, ept[1:] != ept[:-1]]) if len(ept) else np.zeros(0, int)
