@@ -138,8 +138,10 @@ def _entries(H):
     if sp.issparse(H):
         Hc = sp.coo_matrix(H)
         return Hc.row, Hc.col, Hc.data
-    r, c = np.nonzero(H)
-    return r, c, H[r, c]
+    used = np.flatnonzero(H.any(axis=0))  # the few columns the other factors touch
+    sub = H[np.ix_(used, used)]
+    r, c = np.nonzero(sub)
+    return used[r], used[c], sub[r, c]
 
 
 def _pose_pattern(H, n_pose: int):
@@ -169,8 +171,7 @@ class BandedSystem:
                            np.broadcast_to(Cx[:, None, :], Hx.shape)[keep], Hx[keep])
             k = Cx < cols.D
             np.add.at(g, layout.bpos[Cx[k]], gx[k])
-        Cm2 = Cm.reshape(nb, nb)
-        self.diag = np.clip(np.r_[ab[bw::bw + 1], np.diag(Cm2)], 1e-6, 1e32)  # band positions
+        self.diag = np.clip(np.concatenate((ab[bw::bw + 1], Cm[::nb + 1])), 1e-6, 1e32)  # band positions
         r, c, v = _entries(ne.H_o)
         if len(r):
             layout.scatter(ab, B, Cm, r, c, v)
