@@ -13,8 +13,9 @@ distance prior, left free in pycolmap (Ceres' LM damping handles the 1-dim null 
 optimal cost is gauge independent. Both final states are re-scored with the same function
 (1/2 sum |r|^2 from calib.camera.project_in_cam).
 
-Wall times are medians over REPEATS runs (ours and pycolmap interleaved; the machine may be
-shared), `python scripts/bench_refine.py [REPEATS]`, default 5.
+Wall times are medians over REPEATS runs (ours and pycolmap interleaved, after half a second of
+untimed runs of each on the same problem; the machine may be shared),
+`python scripts/bench_refine.py [REPEATS]`, default 5.
 
 Part 2 adds observations with z < 0 (points behind the image planes, within the field of view),
 which pycolmap's EUCM cannot project (img_from_cam is NaN for z < 0).
@@ -166,6 +167,21 @@ def run_pycolmap(cam0, poses0, X0, oi, op, uv, refine_xi=False):
     return cam, poses, X, wall, t_build, summary
 
 
+def warm_up(*problem, seconds: float = 0.5) -> None:
+    """Untimed runs of each on the problem, alternating, for `seconds` (at least one of each): the
+    first runs of a process or after a change of problem size are slower for both (measured at 10
+    images: the first three about 2x), code and data not yet in the caches and the CPU clock low."""
+    t0 = time.perf_counter()
+    while True:
+        run_ours(*problem)
+        try:
+            run_pycolmap(*problem)
+        except Exception:  # pragma: no cover - reported by the timed runs
+            return
+        if time.perf_counter() - t0 >= seconds:
+            return
+
+
 def main(repeats: int = 5):
     rng = np.random.default_rng(SEED)
     cam, poses, X, oi, op, uv, zc = make_scene(rng)
@@ -176,6 +192,7 @@ def main(repeats: int = 5):
     print(f"  initial cost {c0:.6g}, RMS {rms0:.3f} px")
 
     walls_ours, walls_pc = [], []
+    warm_up(cam0, poses0, X0, oi, op, uv)
     for _ in range(repeats):
         res, w = run_ours(cam0, poses0, X0, oi, op, uv)
         walls_ours.append(w)
@@ -262,6 +279,7 @@ def sizes_part(sizes, repeats: int):
             cam, poses, X, oi, op, uv, zc = corridor_problem(n, behind)
             cam0, poses0, X0 = perturb(rng, cam, poses, X, scale=0.2)  # the corridor's points are 1-5 m away
             walls_ours, walls_pc = [], []
+            warm_up(cam0, poses0, X0, oi, op, uv)
             for _ in range(repeats):
                 res, w = run_ours(cam0, poses0, X0, oi, op, uv)
                 walls_ours.append(w)
