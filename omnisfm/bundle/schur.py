@@ -104,7 +104,8 @@ class Columns:
             self.dims.append(3)
             off += 3
         self.D = off
-        self.offsets = np.r_[0, np.cumsum(self.dims)].astype(int)[:-1]
+        dims = np.asarray(self.dims, dtype=int)
+        self.offsets = np.cumsum(dims) - dims
         self.key_col = dict(zip(self.keys, self.offsets.tolist()))
         self.free_index = layout.free_index
         self.elim = layout.free_point & ~extra
@@ -118,9 +119,11 @@ class Columns:
         D = self.D
         self.n_max = max([len(ix) for ix in layout.free_index] + [0])
         wc = 6 + self.n_max
-        C = np.full((cache.M, wc), D, dtype=int)  # column D: a dummy, dropped
+        C = np.empty((cache.M, wc), dtype=int)  # column D: a dummy, dropped
+        C[:, 6:] = D
         pc = self.pose_col[oi]
-        C[:, :6] = np.where(pc[:, None] >= 0, pc[:, None] + np.arange(6), D)
+        np.add(pc[:, None], np.arange(6), out=C[:, :6])
+        C[pc < 0, :6] = D
         for c, idx in enumerate(layout.free_index):
             rows = cache._cam_groups[c]
             if len(idx) and len(rows):
@@ -143,8 +146,8 @@ class Columns:
         self.pose_free_row = (pc >= 0).astype(float)
         self.all_rows_elim = len(self.elim_rows) == cache.M
         ept = self.elim_pt
-        self.elim_seg = np.flatnonzero(np.r_[True, ept[1:] != ept[:-1]]) if len(ept) else np.zeros(0, int)
-        self.elim_bounds = np.r_[self.elim_seg, len(ept)].astype(np.int64)  # the points' row segments
+        self.elim_seg = np.flatnonzero(np.concatenate(([True], ept[1:] != ept[:-1]))) if len(ept) else np.zeros(0, int)
+        self.elim_bounds = np.append(self.elim_seg, len(ept)).astype(np.int64)  # the points' row segments
         if len(self.elim_seg) != len(self.elim_points):
             raise ValueError("every free point needs an observation")
 
