@@ -18,17 +18,13 @@ def skew(v: np.ndarray) -> np.ndarray:
 
 
 def exp(rvec: np.ndarray) -> np.ndarray:
-    """Rodrigues' formula: rotation vector (3,) or (N, 3) -> rotation matrix (3, 3) or (N, 3, 3),
-    R = I + sin(t) / t K + (1 - cos(t)) / t^2 K^2 with K = [r]_x, t = |r| (second-order series
-    below t = 1e-8)."""
+    """Rodrigues' formula: rotation vector (3,) -> rotation matrix (3, 3)."""
     rvec = np.asarray(rvec, dtype=float)
-    theta = np.linalg.norm(rvec, axis=-1)[..., None, None]
+    theta = float(np.linalg.norm(rvec))
     K = skew(rvec)
-    small = theta < 1e-8
-    ts = np.where(small, 1.0, theta)
-    a = np.where(small, 1.0, np.sin(ts) / ts)
-    b = np.where(small, 0.5, (1 - np.cos(ts)) / ts**2)
-    return np.eye(3) + a * K + b * (K @ K)
+    if theta < 1e-8:
+        return np.eye(3) + K + 0.5 * K @ K
+    return np.eye(3) + np.sin(theta) / theta * K + (1 - np.cos(theta)) / theta**2 * K @ K
 
 
 def log(R: np.ndarray) -> np.ndarray:
@@ -39,17 +35,14 @@ def log(R: np.ndarray) -> np.ndarray:
 
 
 def left_jacobian(rvec: np.ndarray) -> np.ndarray:
-    """J_l(r) with exp(r + d) = exp(J_l(r) d) exp(r) to first order; (3,) -> (3, 3) or (N, 3) ->
-    (N, 3, 3): J_l = I + (1 - cos t) / t^2 K + (t - sin t) / t^3 K^2 (series below t = 1e-6). It
-    is also the V of the SE(3) exponential, t_exp = J_l(omega) v."""
+    """J_l(r) with exp(r + d) = exp(J_l(r) d) exp(r) to first order; (3,) -> (3, 3)."""
     rvec = np.asarray(rvec, dtype=float)
-    theta = np.linalg.norm(rvec, axis=-1)[..., None, None]
+    theta = float(np.linalg.norm(rvec))
     K = skew(rvec)
-    small = theta < 1e-6
-    ts = np.where(small, 1.0, theta)
-    a = np.where(small, 0.5, (1 - np.cos(ts)) / ts**2)
-    b = np.where(small, 1.0 / 6.0, (ts - np.sin(ts)) / ts**3)
-    return np.eye(3) + a * K + b * (K @ K)
+    if theta < 1e-6:
+        return np.eye(3) + 0.5 * K + K @ K / 6.0
+    return (np.eye(3) + (1 - np.cos(theta)) / theta**2 * K
+            + (theta - np.sin(theta)) / theta**3 * K @ K)
 
 
 def rot_x(a: float) -> np.ndarray:

@@ -95,6 +95,13 @@ static int check_segments(const int64_t *seg, Py_ssize_t Pe, Py_ssize_t Me, cons
     return 0;
 }
 
+/* The segments seg (Pe + 1,) of Me rows (check_segments), or NULL with an exception. */
+static const int64_t *get_segments(Bufs *b, PyObject *oseg, Py_ssize_t Pe, Py_ssize_t Me, const char *name)
+{
+    const int64_t *seg = buf(b, oseg, Pe + 1, 8, 0, "seg");
+    return seg && !check_segments(seg, Pe, Me, name) ? seg : NULL;
+}
+
 /* The observation rows' camera side: A (M, 2, wc) and the positions pos, q, nq (M,) each. */
 typedef struct {
     const double *A;
@@ -127,10 +134,10 @@ static int get_points(Bufs *b, PyObject *oJ, PyObject *orows, PyObject *oseg, co
         return -1;
     pt->Jx = buf(b, oJ, pt->Me * 6, 8, 0, "Jx");
     pt->rows = pt->Jx ? buf(b, orows, pt->Me, 8, 0, "rows") : NULL;
-    pt->seg = pt->rows && pt->Pe >= 0 ? buf(b, oseg, pt->Pe + 1, 8, 0, "seg") : NULL;
+    pt->seg = pt->rows && pt->Pe >= 0 ? get_segments(b, oseg, pt->Pe, pt->Me, name) : NULL;
     if (pt->rows && pt->Pe < 0)
         PyErr_Format(PyExc_ValueError, "%s: no segments", name);
-    return pt->seg && !check_segments(pt->seg, pt->Pe, pt->Me, name) ? 0 : -1;
+    return pt->seg ? 0 : -1;
 }
 
 /* The reduced system's storage (module comment): ab ((bw + 1) n_pose), B (n_pose nb), C (nb nb),
@@ -659,12 +666,8 @@ static PyObject *pose_pairs(PyObject *self, PyObject *args)
         return NULL;
     }
     const int64_t *blk = buf(&b, oblk, Me, 8, 0, "blk");
-    const int64_t *seg = blk ? buf(&b, oseg, Pe + 1, 8, 0, "seg") : NULL;
+    const int64_t *seg = blk ? get_segments(&b, oseg, Pe, Me, "pose_pairs") : NULL;
     if (!seg) {
-        release(&b);
-        return NULL;
-    }
-    if (check_segments(seg, Pe, Me, "pose_pairs")) {
         release(&b);
         return NULL;
     }
@@ -879,14 +882,10 @@ static PyObject *point_blocks(PyObject *self, PyObject *args)
     }
     const double *J = buf(&b, oJ, Me * 6, 8, 0, "Jx");
     const double *rw = J ? buf(&b, orw, Me * 2, 8, 0, "rw") : NULL;
-    const int64_t *seg = rw ? buf(&b, oseg, Pe + 1, 8, 0, "seg") : NULL;
+    const int64_t *seg = rw ? get_segments(&b, oseg, Pe, Me, "point_blocks") : NULL;
     double *H = seg ? buf(&b, oH, Pe * 9, 8, 1, "Hxx") : NULL;
     double *g = H ? buf(&b, og, Pe * 3, 8, 1, "gx") : NULL;
     if (!g) {
-        release(&b);
-        return NULL;
-    }
-    if (check_segments(seg, Pe, Me, "point_blocks")) {
         release(&b);
         return NULL;
     }

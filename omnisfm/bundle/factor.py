@@ -259,19 +259,6 @@ class SphereObservationCache:
         """The cache's initial state (its constant parts), with the extra variables `extra`."""
         return RoundState(self.params, self.R, self.t, self.points, extra)
 
-    def insert_initial(self, values: gtsam.Values) -> None:
-        """Insert the free variables at the cache's initial state into `values`."""
-        self._insert(values, self.params, self.R, self.t, self.points)
-
-    def _insert(self, values: gtsam.Values, params, R, t, points) -> None:
-        for i in self._free_images:
-            values.insert(pose_key(i), pose3_from_cam_from_world(R[i], t[i]))
-        ins = values.insert  # as a Vector (3,): gtsam.utilities.extractVectors reads them back at once
-        for key, p in zip(self._point_keys, points[self._free_points]):
-            ins(key, p)
-        for c in self._free_cams:
-            values.insert(intrinsics_key(c), params[c, self.layout.free_index[c]].copy())
-
     def variables_of(self, keys) -> tuple:
         """The round's variables with these keys as (key, kind, index) for values_of: kind "x"
         a free pose (image index), "l" a free point, "k" a camera's free intrinsics, "e" an extra
@@ -297,7 +284,13 @@ class SphereObservationCache:
         only `variables` (from variables_of, e.g. those of the gauge and prior factors)."""
         out = gtsam.Values()
         if variables is None:
-            self._insert(out, *state.arrays)
+            for i in self._free_images:
+                out.insert(pose_key(i), pose3_from_cam_from_world(state.R[i], state.t[i]))
+            ins = out.insert  # as a Vector (3,): gtsam.utilities.extractVectors reads them back at once
+            for key, p in zip(self._point_keys, state.points[self._free_points]):
+                ins(key, p)
+            for c in self._free_cams:
+                out.insert(intrinsics_key(c), state.params[c, self.layout.free_index[c]].copy())
             if state.extra is not None:
                 out.insert(state.extra)
             return out
@@ -325,8 +318,9 @@ class SphereObservationCache:
 
     @functools.cached_property
     def _pose0(self) -> np.ndarray:
-        """The free poses as insert_initial inserts them, to read them back exactly (a Pose3 round
-        trip changes t by an ulp; read() returns the initial arrays for a pose still initial)."""
+        """The free poses as values_of inserts them at the initial state, to read them back exactly
+        (a Pose3 round trip changes t by an ulp; read() returns the initial arrays for a pose still
+        initial)."""
         return np.array([_pose3_row(pose3_from_cam_from_world(self.R[i], self.t[i])) for i in self._free_images])
 
     def read(self, values: gtsam.Values):

@@ -170,17 +170,13 @@ class Round:
         """The other factors' part of the graph error at `state`."""
         return float(self.other.error(self.other_values(state))) if self.other.size() else 0.0
 
-    def error(self, x, synced: bool = False) -> float:
-        """graph.error() at x (a RoundState or gtsam.Values), the observation part from one
-        vectorised pass (synced: the cache already corresponds to x)."""
+    def error(self, state: RoundState, synced: bool = False) -> float:
+        """graph.error() at `state`, the observation part from one vectorised pass (synced: the
+        cache already corresponds to the state)."""
         cache = self.setup.cache
-        if isinstance(x, RoundState):
-            if not synced:
-                cache.ensure(*x.arrays, with_jacobians=False)
-            return cache.cost() + self.other_error(x)
         if not synced:
-            cache.sync(x, with_jacobians=False)
-        return cache.cost() + float(self.other.error(x))
+            cache.ensure(*state.arrays, with_jacobians=False)
+        return cache.cost() + self.other_error(state)
 
 
 def build_round(setup: Setup, options: BundleOptions, initial_params: np.ndarray) -> Round:

@@ -70,8 +70,7 @@ def _cache_and_graph(seed, free_idx=(0, 1, 2, 3, 4), fixed_first=True, loss=None
     graph = gtsam.NonlinearFactorGraph()
     for f in factors:
         graph.add(f)
-    values = gtsam.Values()
-    cache.insert_initial(values)
+    values = cache.values_of(cache.initial_state())
     return cache, factors, graph, values, zneg[cache.obs_index]
 
 
@@ -443,7 +442,7 @@ def test_vectorised_cost_equals_the_graph_error():
         for key in list(vals.keys()):
             if chr(gtsam.Symbol(key).chr()) == "l":
                 vals.update(key, vals.atVector(key) + scale * np.array([1.0, -0.5, 0.2]))
-        assert rnd.error(vals) == pytest.approx(rnd.graph.error(vals), rel=1e-12)
+        assert rnd.error(setup.cache.read_state(vals)) == pytest.approx(rnd.graph.error(vals), rel=1e-12)
 
 
 def _round_at(prob, opts, state_prob):
